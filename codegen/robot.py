@@ -1,0 +1,185 @@
+"""The robot: a URDF parsed by Pinocchio, locked joints removed, turned into a plain serial-chain
+description (joint axes, placements, 10 inertial parameters a link) that the CasADi graphs are
+built from. The Pinocchio model is kept beside it as the independent oracle.
+
+Conventions (Pinocchio's, so the oracle compares one to one):
+- joint i's frame is placed in its parent joint's frame by (R_i, p_i); its motion is about/along
+  `axis_i` in its own frame;
+- theta_i = (m, m c_x, m c_y, m c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz), the inertia about the
+  joint frame origin, in the joint frame (Pinocchio's toDynamicParameters);
+- continuous joints are plain angles here; `pin_q` maps to Pinocchio's (cos, sin) pair.
+"""
+from __future__ import annotations
+
+import sysconfig
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import SpecError
+
+# Built-in model name -> path under example-robot-data's robots/ folder (or package data).
+ERD_MODELS = {
+    "panda": "panda_description/urdf/panda.urdf",
+    "ur5": "ur_description/urdf/ur5_robot.urdf",
+    "ur3": "ur_description/urdf/ur3_robot.urdf",
+    "ur10": "ur_description/urdf/ur10_robot.urdf",
+}
+SHIPPED_MODELS = ("planar2", "planar3")
+
+_REVOLUTE = {"JointModelRX": "x", "JointModelRY": "y", "JointModelRZ": "z",
+             "JointModelRUBX": "x", "JointModelRUBY": "y", "JointModelRUBZ": "z"}
+_PRISMATIC = {"JointModelPX": "x", "JointModelPY": "y", "JointModelPZ": "z"}
+_AXES = {"x": np.array([1.0, 0, 0]), "y": np.array([0, 1.0, 0]), "z": np.array([0, 0, 1.0])}
+
+
+@dataclass
+class Robot:
+    urdf: str                      # resolved path
+    pin_model: pin.Model           # reduced: locked joints removed
+    joint_names: list              # n
+    kinds: list                    # "revolute" | "prismatic" per joint
+    continuous: list               # bool per joint (Pinocchio stores cos, sin)
+    axes: np.ndarray               # (n, 3) unit axis in the joint frame
+    R: np.ndarray                  # (n, 3, 3) joint frame in parent joint frame
+    p: np.ndarray                  # (n, 3)
+    theta: np.ndarray              # (n, 10) inertial parameters from the URDF
+    contact_joint: int             # index (0..n-1) of the joint whose frame carries the point
+    contact_R: np.ndarray          # (3, 3) contact frame in that joint frame
+    contact_p: np.ndarray          # (3,) contact point in that joint frame
+    gravity: np.ndarray            # (3,) in the base frame
+    lower: np.ndarray              # (n,) position limits (-inf/inf where none)
+    upper: np.ndarray
+    velocity_limit: np.ndarray
+    effort_limit: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+    def pin_q(self, q: np.ndarray) -> np.ndarray:
+        """Our q (angles, positions) -> Pinocchio's configuration vector."""
+        out = np.zeros(self.pin_model.nq)
+        for i, jm in enumerate(self.pin_model.joints[1:]):
+            if self.continuous[i]:
+                out[jm.idx_q], out[jm.idx_q + 1] = np.cos(q[i]), np.sin(q[i])
+            else:
+                out[jm.idx_q] = q[i]
+        return out
+
+    def theta_vector(self) -> np.ndarray:
+        """(10 n,) URDF parameters, stacked link by link."""
+        return self.theta.reshape(-1).copy()
+
+
+def models_dir() -> Path:
+    """example-robot-data installs its robots under <site-packages>/cmeel.prefix/share."""
+    for base in (sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]):
+        d = Path(base) / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+        if d.is_dir():
+            return d
+    raise SpecError("robot.urdf: example-robot-data is not installed "
+                    "(pip install example-robot-data)")
+
+
+def resolve_urdf(name: str, base_dir: str | None = None) -> Path:
+    if name in SHIPPED_MODELS:
+        return Path(str(resources.files("codegen") / "robots" / f"{name}.urdf"))
+    if name in ERD_MODELS:
+        return models_dir() / ERD_MODELS[name]
+    path = Path(name)
+    if not path.is_absolute() and base_dir is not None:
+        path = Path(base_dir) / path
+    if not path.is_file():
+        raise SpecError(f"spec field robot.urdf: {name!r} is neither a built-in model "
+                        f"({', '.join(SHIPPED_MODELS + tuple(ERD_MODELS))}) nor an existing file")
+    return path
+
+
+def _joint_kind(jm) -> tuple[str, np.ndarray, bool]:
+    name = jm.shortname()
+    if name in _REVOLUTE:
+        return "revolute", _AXES[_REVOLUTE[name]], name.startswith("JointModelRUB")
+    if name in _PRISMATIC:
+        return "prismatic", _AXES[_PRISMATIC[name]], False
+    if name in ("JointModelRevoluteUnaligned", "JointModelRevoluteUnboundedUnaligned"):
+        ax = np.array(jm.extract().axis, dtype=float)
+        return "revolute", ax / np.linalg.norm(ax), "Unbounded" in name
+    if name == "JointModelPrismaticUnaligned":
+        ax = np.array(jm.extract().axis, dtype=float)
+        return "prismatic", ax / np.linalg.norm(ax), False
+    raise SpecError(f"robot.urdf: joint type {name} is not supported (revolute, continuous and "
+                    f"prismatic joints only; lock the others with robot.locked_joints)")
+
+
+def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
+               base_dir: str | None = None) -> Robot:
+    path = resolve_urdf(urdf, base_dir)
+    try:
+        full = pin.buildModelFromUrdf(str(path))
+    except Exception as e:  # Pinocchio raises plain RuntimeError/ValueError on bad XML
+        raise SpecError(f"spec field robot.urdf: {path} could not be parsed: "
+                        f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    names = list(full.names)
+    q_ref = pin.neutral(full)
+    lock_ids = []
+    for jname, value in locked_joints.items():
+        if jname not in names[1:]:
+            raise SpecError(f"spec field robot.locked_joints: no joint {jname!r} in {path.name} "
+                            f"(joints: {', '.join(names[1:])})")
+        jid = full.getJointId(jname)
+        jm = full.joints[jid]
+        if jm.nq == 2:  # continuous joint: cos, sin
+            q_ref[jm.idx_q], q_ref[jm.idx_q + 1] = np.cos(value), np.sin(value)
+        elif jm.nq == 1:
+            q_ref[jm.idx_q] = value
+        else:
+            raise SpecError(f"spec field robot.locked_joints: joint {jname!r} is not a "
+                            f"single-axis joint")
+        lock_ids.append(jid)
+    model = pin.buildReducedModel(full, sorted(lock_ids), q_ref) if lock_ids else full
+    n = model.njoints - 1
+    if n < 2:
+        raise SpecError(f"robot.urdf: {path.name} has {n} movable joint(s) after locking; "
+                        f"at least 2 are needed")
+    for j in range(1, model.njoints):
+        if model.parents[j] != j - 1:
+            raise SpecError(f"robot.urdf: {path.name} is not a serial chain (joint "
+                            f"{model.names[j]!r} branches); lock the joints of the other "
+                            f"branches with robot.locked_joints")
+    kinds, axes, cont = [], [], []
+    for jm in model.joints[1:]:
+        k, ax, c = _joint_kind(jm)
+        kinds.append(k), axes.append(ax), cont.append(c)
+    frames = [f.name for f in model.frames]
+    if frame not in frames:
+        raise SpecError(f"spec field robot.frame: no frame {frame!r} in {path.name} "
+                        f"(frames: {', '.join(frames[1:])})")
+    fr = model.frames[model.getFrameId(frame)]
+    if fr.parentJoint == 0:
+        raise SpecError(f"spec field robot.frame: {frame!r} is fixed to the base; choose a frame "
+                        f"on the moving chain")
+    offset = np.asarray(offset, dtype=float)
+    lo = np.array(model.lowerPositionLimit, dtype=float)
+    hi = np.array(model.upperPositionLimit, dtype=float)
+    lower, upper = np.full(n, -np.inf), np.full(n, np.inf)
+    for i, jm in enumerate(model.joints[1:]):
+        if not cont[i]:
+            lower[i], upper[i] = lo[jm.idx_q], hi[jm.idx_q]
+    return Robot(
+        urdf=str(path), pin_model=model, joint_names=list(model.names)[1:],
+        kinds=kinds, continuous=cont, axes=np.array(axes),
+        R=np.array([model.jointPlacements[j].rotation for j in range(1, n + 1)]),
+        p=np.array([model.jointPlacements[j].translation for j in range(1, n + 1)]),
+        theta=np.array([model.inertias[j].toDynamicParameters() for j in range(1, n + 1)]),
+        contact_joint=fr.parentJoint - 1,
+        contact_R=np.array(fr.placement.rotation),
+        contact_p=np.array(fr.placement.act(offset)),
+        gravity=np.array(model.gravity.linear),
+        lower=lower, upper=upper,
+        velocity_limit=np.array([model.velocityLimit[jm.idx_v] for jm in model.joints[1:]]),
+        effort_limit=np.array([model.effortLimit[jm.idx_v] for jm in model.joints[1:]]),
+    )

@@ -1,0 +1,379 @@
+"""The controller spec: a TOML file, read with tomllib and checked field by field.
+
+Every field, its type, default and meaning lives in one table (`FIELDS`); the README's spec
+section and the checks are both driven by it, so they cannot disagree. Sizes that depend on the
+robot (how many joints q2 has, ...) are checked later, where the robot is known
+(`codegen.model.build`), with the same error type.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .errors import SpecError
+
+C_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,39}$")
+C_KEYWORDS = {
+    "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
+    "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
+    "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
+    "union", "unsigned", "void", "volatile", "while", "casadi",
+}
+SCHEMES = ("le-online", "le-desired", "ne")
+SURFACES = ("plane", "sphere", "cylinder")
+
+
+@dataclass(frozen=True)
+class Field:
+    key: str          # dotted: section.name
+    kind: str         # see _check
+    default: Any      # REQUIRED: must be given; None: optional, absent
+    doc: str
+    choices: tuple = ()
+
+
+REQUIRED = object()
+
+# One row a field. Kinds: ident, str, num, pos (> 0), nonneg (>= 0), int (>= 1), bool,
+# vec3, nums (list of numbers), num_or_nums (scalar or list), names (list of strings),
+# joint_map (table name -> number), choice, theta0 ("urdf" | "zero" | number), force (number or table).
+FIELDS: tuple[Field, ...] = (
+    Field("name", "ident", REQUIRED, "C identifier; prefixes every generated symbol"),
+    Field("robot.urdf", "str", REQUIRED,
+          "a built-in model (planar2, planar3, ur5, panda) or a path to a URDF file"),
+    Field("robot.locked_joints", "joint_map", {},
+          "joints held fixed at the given value (rad or m); removed from q"),
+    Field("robot.frame", "str", REQUIRED, "frame that carries the contact point"),
+    Field("robot.offset", "vec3", [0.0, 0.0, 0.0], "contact point in that frame, metres"),
+    Field("robot.nominal_q", "nums", REQUIRED,
+          "a configuration near the task, one value per joint of q (URDF order)"),
+    Field("constraint", "constraints", REQUIRED,
+          "one table, or an array of tables for r > 1 (see below)"),
+    Field("partition.dependent", "names", None,
+          "q1: the r dependent joints; omitted: the r joints that maximise the smallest "
+          "singular value of Phi1 at nominal_q"),
+    Field("controller.scheme", "choice", "ne", "le-online | le-desired | ne", SCHEMES),
+    Field("controller.estimates", "choice", "split",
+          "split (the paper's theta1, theta2) | shared (one theta)", ("split", "shared")),
+    Field("controller.rate", "pos", 1000.0, "control rate, Hz"),
+    Field("controller.theta0", "theta0", "urdf",
+          "initial estimates: \"urdf\", \"zero\", or a number scaling the URDF values"),
+    Field("controller.phi_tol", "pos", 5e-3,
+          "largest |phi(q)| the step accepts, metres; above it the step returns an error"),
+    Field("controller.phi1_min_sv", "pos", 1e-3,
+          "smallest singular value of Phi1 the step accepts"),
+    Field("controller.newton_iterations", "int", 8,
+          "fixed Newton iterations of Omega(q2) (quadratic convergence: 8 reach 1e-12 from "
+          "a guess within 0.1 rad)"),
+    Field("gains.k_r", "pos", 5.0, "reference velocity gain of (3.4), 1/s"),
+    Field("gains.K_p", "num_or_nums", 100.0, "position gain, scalar or one per q2 joint"),
+    Field("gains.K_v", "num_or_nums", 20.0, "sliding-variable gain, scalar or one per q2 joint"),
+    Field("gains.K_f", "num_or_nums", 1.0, "force gain, scalar or one per constraint"),
+    Field("gains.Gamma", "num_or_nums", 100.0,
+          "the paper's Gamma of (3.8)/(3.11); the adaptation rate is its inverse"),
+    Field("gains.sigma", "nonneg", 1.0, "nonlinear damping of (3.10), le-desired only"),
+    Field("gains.mu", "nonneg", 10.0, "NE inertia-weighted damping of (C2), 1/s"),
+    Field("gains.sigma_j", "num_or_nums", 100.0,
+          "NE adaptation gains of (C2), scalar or one per link"),
+    Field("trajectory.kind", "choice", "sinusoids", "sinusoids | surface-path",
+          ("sinusoids", "surface-path")),
+    Field("trajectory.center", "nums", None, "q2 centre, rad; default: q2 of nominal_q"),
+    Field("trajectory.amplitude", "num_or_nums", 0.2, "rad; scalar or one per q2 joint"),
+    Field("trajectory.frequency", "num_or_nums", None,
+          "Hz; scalar or one per q2 joint; default: 0.3 Hz times distinct irrational ratios"),
+    Field("trajectory.harmonics", "int", 2,
+          "sinusoids per joint (frequency, 1.618 x frequency, ...): more excitation"),
+    Field("trajectory.duration", "pos", 10.0, "seconds"),
+    Field("trajectory.ramp", "nonneg", 1.0,
+          "seconds over which the motion fades in from rest (smooth start)"),
+    Field("trajectory.path", "nums", None,
+          "surface-path: tangent direction of a straight Cartesian stroke, 3 numbers"),
+    Field("force.desired", "force", 10.0,
+          "N along the surface normal (pressing is positive); a number, or a table "
+          "{kind = \"ramp\" | \"sinusoid\", ...}"),
+    Field("plant.payload_mass", "nonneg", 0.0, "kg, rigidly held at the contact frame"),
+    Field("plant.payload_com", "vec3", [0.0, 0.0, 0.0], "payload centre of mass in that frame, m"),
+    Field("plant.mass_scale", "num_or_nums", 1.0,
+          "true link masses (and inertias) / URDF values; scalar or one per link"),
+    Field("plant.friction", "num_or_nums", 0.0,
+          "unmodelled viscous friction, N m s/rad; scalar or one per joint"),
+    Field("sim.sensor", "choice", "ideal", "ideal | sampled", ("ideal", "sampled")),
+    Field("sim.substeps", "int", 4, "RK4 substeps per control period in the sampled mode"),
+    Field("sim.force_noise", "nonneg", 0.0, "force sensor noise std, N"),
+    Field("sim.force_bias", "num", 0.0, "force sensor bias, N"),
+    Field("sim.joint_noise", "nonneg", 0.0, "joint position noise std, rad"),
+    Field("sim.delay", "nonneg_int", 0, "extra measurement delay, samples"),
+    Field("sim.quantisation", "nonneg", 0.0, "joint encoder resolution, rad (0: none)"),
+    Field("sim.seed", "nonneg_int", 0, "noise seed"),
+    Field("table.storage", "choice", "dense", "le-desired table: dense | sparse | float32",
+          ("dense", "sparse", "float32")),
+    Field("table.decimation", "int", 1,
+          "le-desired table: store every k-th sample and interpolate linearly between them"),
+)
+FIELD_BY_KEY = {f.key: f for f in FIELDS}
+SECTIONS = sorted({f.key.split(".")[0] for f in FIELDS if "." in f.key})
+CONSTRAINT_KEYS = {
+    "plane": {"point": "vec3", "normal": "vec3"},
+    "sphere": {"center": "vec3", "radius": "pos"},
+    "cylinder": {"point": "vec3", "axis": "vec3", "radius": "pos"},
+}
+
+
+@dataclass(frozen=True)
+class Surface:
+    """One scalar constraint pi(p) = 0 whose gradient is the unit outward normal."""
+    type: str
+    point: tuple = (0.0, 0.0, 0.0)     # plane, cylinder: a point (on the plane, on the axis)
+    normal: tuple = (0.0, 0.0, 1.0)    # plane: unit normal; cylinder: unit axis
+    radius: float = 0.0                # sphere, cylinder
+
+
+@dataclass
+class Spec:
+    """A checked spec. `values` maps every dotted key of FIELDS to its value (defaults filled);
+    `raw` is the TOML as read (for the manifest and the hash)."""
+    values: dict
+    surfaces: list
+    raw: dict
+    text: str
+    source: str
+    extra: dict = field(default_factory=dict)
+
+    def __getitem__(self, key: str):
+        return self.values[key]
+
+    @property
+    def name(self) -> str:
+        return self.values["name"]
+
+    @property
+    def hash(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()[:16]
+
+    def with_overrides(self, pairs: list[str]) -> "Spec":
+        """`section.key=value` pairs (value in TOML syntax), as `ahc simulate --set` gives them."""
+        raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.raw.items()}
+        for pair in pairs:
+            key, eq, value = pair.partition("=")
+            if not eq or key.strip() not in FIELD_BY_KEY or "." not in key:
+                raise SpecError(f"--set {pair!r}: expected section.key=value with a known key "
+                                f"(e.g. gains.K_f=2.0)")
+            sec, name = key.strip().split(".", 1)
+            try:
+                parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+            except tomllib.TOMLDecodeError:
+                parsed = value.strip()
+            raw.setdefault(sec, {})[name] = parsed
+        return parse(raw, text=self.text + "\n# overrides: " + " ".join(pairs), source=self.source)
+
+
+def _num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _check(f: Field, v):
+    """Return the value in canonical form or raise SpecError naming the field."""
+    where = f"spec field {f.key}"
+    k = f.kind
+    if k == "ident":
+        if not isinstance(v, str) or not C_IDENT.match(v) or v.lower() in C_KEYWORDS:
+            raise SpecError(f"{where}: {v!r} is not a usable C identifier (letters, digits, _; "
+                            f"not starting with a digit; at most 40 characters; not a keyword)")
+        return v
+    if k == "str":
+        if not isinstance(v, str) or not v:
+            raise SpecError(f"{where}: expected a non-empty string, got {v!r}")
+        return v
+    if k == "choice":
+        if v not in f.choices:
+            raise SpecError(f"{where}: {v!r} is not one of {', '.join(f.choices)}")
+        return v
+    if k == "bool":
+        if not isinstance(v, bool):
+            raise SpecError(f"{where}: expected true or false, got {v!r}")
+        return v
+    if k in ("num", "pos", "nonneg"):
+        if not _num(v):
+            raise SpecError(f"{where}: expected a finite number, got {v!r}")
+        if k == "pos" and v <= 0 or k == "nonneg" and v < 0:
+            raise SpecError(f"{where}: expected a {'positive' if k == 'pos' else 'non-negative'} "
+                            f"number, got {v!r}")
+        return float(v)
+    if k in ("int", "nonneg_int"):
+        if not isinstance(v, int) or isinstance(v, bool) or v < (1 if k == "int" else 0):
+            raise SpecError(f"{where}: expected a whole number >= {1 if k == 'int' else 0}, "
+                            f"got {v!r}")
+        return v
+    if k in ("vec3", "nums"):
+        if not isinstance(v, list) or not all(_num(x) for x in v) or not v:
+            raise SpecError(f"{where}: expected a list of finite numbers, got {v!r}")
+        if k == "vec3" and len(v) != 3:
+            raise SpecError(f"{where}: expected 3 numbers, got {len(v)}")
+        return [float(x) for x in v]
+    if k == "num_or_nums":
+        if _num(v):
+            if f.key.startswith("gains.") and v <= 0:
+                raise SpecError(f"{where}: gains must be positive, got {v!r}")
+            return float(v)
+        vals = _check(Field(f.key, "nums", None, ""), v)
+        if f.key.startswith("gains.") and min(vals) <= 0:
+            raise SpecError(f"{where}: gains must be positive, got {v!r}")
+        return vals
+    if k == "names":
+        if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
+            raise SpecError(f"{where}: expected a list of joint names, got {v!r}")
+        return list(v)
+    if k == "joint_map":
+        if not isinstance(v, dict) or not all(_num(x) for x in v.values()):
+            raise SpecError(f"{where}: expected a table joint_name = value, got {v!r}")
+        return {str(a): float(b) for a, b in v.items()}
+    if k == "theta0":
+        if v in ("urdf", "zero"):
+            return v
+        if _num(v) and v >= 0:
+            return float(v)
+        raise SpecError(f"{where}: expected \"urdf\", \"zero\" or a non-negative scale, got {v!r}")
+    if k == "force":
+        return _check_force(where, v)
+    raise AssertionError(k)
+
+
+def _check_force(where: str, v):
+    if _num(v):
+        return {"kind": "constant", "value": float(v)}
+    if not isinstance(v, dict):
+        raise SpecError(f"{where}: expected a number or a table with kind = ramp | sinusoid")
+    kinds = {"constant": ("value",), "ramp": ("start", "end", "time"),
+             "sinusoid": ("mean", "amplitude", "frequency")}
+    kind = v.get("kind")
+    if kind not in kinds:
+        raise SpecError(f"{where}.kind: {kind!r} is not one of {', '.join(kinds)}")
+    out = {"kind": kind}
+    for key in kinds[kind]:
+        if not _num(v.get(key)):
+            raise SpecError(f"{where}.{key}: expected a number for a {kind} force, got "
+                            f"{v.get(key)!r}")
+        out[key] = float(v[key])
+    unknown = set(v) - set(kinds[kind]) - {"kind"}
+    if unknown:
+        raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} for a {kind} force")
+    if kind == "ramp" and out["time"] <= 0:
+        raise SpecError(f"{where}.time: the ramp time must be positive")
+    return out
+
+
+def _check_surface(i: int, tbl) -> Surface:
+    where = f"spec field constraint[{i}]" if i >= 0 else "spec field constraint"
+    if not isinstance(tbl, dict):
+        raise SpecError(f"{where}: expected a table with type = plane | sphere | cylinder")
+    typ = tbl.get("type")
+    if typ not in CONSTRAINT_KEYS:
+        raise SpecError(f"{where}.type: {typ!r} is not one of {', '.join(SURFACES)}")
+    keys = CONSTRAINT_KEYS[typ]
+    unknown = set(tbl) - set(keys) - {"type"}
+    if unknown:
+        raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} for a {typ} "
+                        f"(it takes {', '.join(keys)})")
+    vals = {}
+    for key, kind in keys.items():
+        if key not in tbl:
+            raise SpecError(f"{where}.{key}: missing; a {typ} needs {', '.join(keys)}")
+        vals[key] = _check(Field(f"{where[11:]}.{key}", kind, None, ""), tbl[key])
+    for key in ("normal", "axis"):
+        if key in vals:
+            nrm = math.sqrt(sum(x * x for x in vals[key]))
+            if nrm < 1e-9:
+                raise SpecError(f"{where}.{key}: must not be the zero vector")
+            vals[key] = [x / nrm for x in vals[key]]
+    if typ == "plane":
+        return Surface("plane", tuple(vals["point"]), tuple(vals["normal"]))
+    if typ == "sphere":
+        return Surface("sphere", tuple(vals["center"]), radius=vals["radius"])
+    return Surface("cylinder", tuple(vals["point"]), tuple(vals["axis"]), vals["radius"])
+
+
+def parse(raw: dict, text: str = "", source: str = "<spec>") -> Spec:
+    """Check a TOML document (as a dict) against FIELDS; fill defaults."""
+    if not isinstance(raw, dict):
+        raise SpecError("spec: expected a TOML document")
+    known_top = {f.key for f in FIELDS if "." not in f.key} | set(SECTIONS)
+    for key in raw:
+        if key not in known_top:
+            raise SpecError(f"spec: unknown section or field {key!r} (known: "
+                            f"{', '.join(sorted(known_top))})")
+    for sec in SECTIONS:
+        if sec in raw:
+            if not isinstance(raw[sec], dict):
+                raise SpecError(f"spec field {sec}: expected a table [{sec}]")
+            for key in raw[sec]:
+                if f"{sec}.{key}" not in FIELD_BY_KEY:
+                    names = [f.key.split('.', 1)[1] for f in FIELDS if f.key.startswith(sec + ".")]
+                    raise SpecError(f"spec field {sec}.{key}: unknown (known in [{sec}]: "
+                                    f"{', '.join(names)})")
+    values = {}
+    for f in FIELDS:
+        if f.kind == "constraints":
+            continue
+        sec, _, name = f.key.rpartition(".")
+        tbl = raw.get(sec, {}) if sec else raw
+        if name in tbl:
+            values[f.key] = _check(f, tbl[name])
+        elif f.default is REQUIRED:
+            raise SpecError(f"spec field {f.key}: missing ({f.doc})")
+        else:
+            values[f.key] = f.default
+    cons = raw.get("constraint")
+    if cons is None:
+        raise SpecError("spec field constraint: missing; add a [constraint] table "
+                        "(type = plane | sphere | cylinder)")
+    if isinstance(cons, list):
+        if not cons:
+            raise SpecError("spec field constraint: the array of tables is empty")
+        surfaces = [_check_surface(i, c) for i, c in enumerate(cons)]
+    else:
+        surfaces = [_check_surface(-1, cons)]
+    if len(surfaces) > 3:
+        raise SpecError("spec field constraint: at most 3 constraints on a contact point")
+    return Spec(values=values, surfaces=surfaces, raw=raw, text=text, source=source)
+
+
+# --- built-in examples ---------------------------------------------------------------------
+
+def examples() -> list[str]:
+    """Names of the built-in specs shipped with the package."""
+    folder = resources.files("codegen") / "specs"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def example_text(name: str) -> str:
+    if name not in examples():
+        raise SpecError(f"example {name!r}: unknown; built-in examples: {', '.join(examples())}")
+    return (resources.files("codegen") / "specs" / f"{name}.toml").read_text()
+
+
+def load(source: str | Path) -> Spec:
+    """A spec from a file path or a built-in example name."""
+    path = Path(source)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise SpecError(f"spec file {str(path)!r}: not found")
+        text, src = path.read_text(), str(path)
+    elif str(source) in examples():
+        text, src = example_text(str(source)), f"example:{source}"
+    else:
+        raise SpecError(f"spec {str(source)!r}: neither a file nor a built-in example "
+                        f"({', '.join(examples())})")
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"spec {src}: malformed TOML: {e}") from None
+    spec = parse(raw, text=text, source=src)
+    if src.startswith(("/", ".")) or not src.startswith("example:"):
+        spec.extra["base_dir"] = str(path.resolve().parent)
+    return spec
