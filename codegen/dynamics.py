@@ -1,0 +1,161 @@
+"""Rigid-body dynamics of the serial chain as CasADi SX graphs: RNEA, the Slotine-Li form
+M ddqr + C(q, dq) dqr + G with the Christoffel C (THEORY 2), the regressor Y (THEORY 3), M, C, G.
+
+One body-frame Newton-Euler recursion serves them all (Pinocchio's conventions, spatial.py):
+- forward pass: actual link velocities v_i (from dq), reference velocities vr_i (from dqr) and
+  reference accelerations a_i = iXp a_p + S_i ddqr_i + v_i x (S_i dqr_i), with a_0 = -gravity so
+  that G comes out of the same pass. a_i is J_i ddqr + dJ_i dqr where dJ_i is the derivative of
+  the *base-frame* Jacobian (axes move with v_k), seen in link coordinates;
+- link force f_i = I_i a_i + B(I_i, v_i) vr_i with
+  B(I, v) = 1/2 [v x* I - I (v x) + (I v) xbar*]   (Echeandia & Wensing 2021, Niemeyer &
+  Slotine 1991). B + B^T = v x* I - I v x = dI/dt in base coordinates, which is what makes
+  dM/dt - 2C skew; B(I, v) v = v x* I v gives back the ordinary RNEA at dqr = dq;
+- inward pass: f_p += pXi f_i; tau_i = S_i^T f_i.
+The cost is O(n). Everything is linear in theta, so Y is the exact Jacobian with respect to theta.
+
+Shapes: q, dq, dqr, ddqr (n,); theta (10 n,), link by link in Pinocchio's order; tau (n,).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from . import spatial as sp
+from .kinematics import joint_transforms
+from .robot import Robot
+
+SX = ca.SX
+
+
+@dataclass
+class Link:
+    """What the forward pass knows about link i (all in link i's frame)."""
+    R: SX           # (3, 3) frame in the parent frame
+    p: SX           # (3,)
+    S: tuple        # motion subspace (linear, angular), constants
+    v: tuple        # actual spatial velocity
+    vr: tuple       # reference velocity (v itself when dqr is dq)
+    a: tuple        # reference acceleration J ddqr + dJ dqr (with a_0 = -gravity if asked)
+
+
+def _zero_motion() -> tuple:
+    return (SX.zeros(3), SX.zeros(3))
+
+
+def forward_pass(robot: Robot, q: SX, dq: SX, dqr: SX | None, ddqr: SX,
+                 gravity: bool = True) -> list[Link]:
+    """Link velocities and reference accelerations. dqr None: dqr = dq (plain RNEA; saves the
+    second velocity pass). gravity False drops the base acceleration (for M and C)."""
+    g = ca.DM(robot.gravity)
+    v_p, vr_p = _zero_motion(), _zero_motion()
+    a_p = (-g, SX.zeros(3)) if gravity else _zero_motion()
+    links = []
+    for i, (R, p, S) in enumerate(joint_transforms(robot, q)):
+        v = sp.add(sp.motion_to_child(R, p, v_p), sp.scale(dq[i], S))
+        vr = v if dqr is None else sp.add(sp.motion_to_child(R, p, vr_p), sp.scale(dqr[i], S))
+        dqr_i = dq[i] if dqr is None else dqr[i]
+        a = sp.add(sp.motion_to_child(R, p, a_p), sp.scale(ddqr[i], S),
+                   sp.motion_cross_motion(v, sp.scale(dqr_i, S)))
+        links.append(Link(R, p, S, v, vr, a))
+        v_p, vr_p, a_p = v, vr, a
+    return links
+
+
+def link_force(theta_i: SX, link: Link) -> tuple:
+    """f = I a + B(I, v) vr, written as I (a - 1/2 v x vr) + 1/2 [v x* (I vr) + vr x* (I v)]
+    (three inertia products); at vr = v it is the usual I a + v x* I v."""
+    v, vr = link.v, link.vr
+    if vr is v:
+        return sp.add(sp.inertia_times(theta_i, link.a),
+                      sp.motion_cross_force(v, sp.inertia_times(theta_i, v)))
+    a_eff = sp.add(link.a, sp.scale(-0.5, sp.motion_cross_motion(v, vr)))
+    bias = sp.add(sp.motion_cross_force(v, sp.inertia_times(theta_i, vr)),
+                  sp.motion_cross_force(vr, sp.inertia_times(theta_i, v)))
+    return sp.add(sp.inertia_times(theta_i, a_eff), sp.scale(0.5, bias))
+
+
+def inward_pass(links: list[Link], forces: list[tuple]) -> SX:
+    """Accumulate link forces towards the base; tau_i = S_i^T f_i. Returns (n,)."""
+    n = len(links)
+    tau = [None] * n
+    acc = None
+    for i in reversed(range(n)):
+        f = forces[i] if acc is None else sp.add(forces[i], acc)
+        tau[i] = sp.dot(links[i].S, f)
+        acc = sp.force_to_parent(links[i].R, links[i].p, f)
+    return ca.vertcat(*tau)
+
+
+def link_parameters(theta: SX, i: int) -> SX:
+    """theta_i, link i's 10 parameters, from the stacked (10 n,) vector."""
+    return theta[10 * i:10 * i + 10]
+
+
+def _recursion(robot: Robot, q, dq, dqr, ddqr, theta, gravity: bool = True) -> SX:
+    links = forward_pass(robot, q, dq, dqr, ddqr, gravity)
+    forces = [link_force(link_parameters(theta, i), lk) for i, lk in enumerate(links)]
+    return inward_pass(links, forces)
+
+
+def rnea(robot: Robot, q: SX, dq: SX, ddq: SX, theta: SX) -> SX:
+    """(n,) inverse dynamics M ddq + C dq + G (gravity as a base acceleration)."""
+    return _recursion(robot, q, dq, None, ddq, theta)
+
+
+def slotine_li(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX) -> SX:
+    """(n,) M(q) ddqr + C(q, dq) dqr + G(q), C the Christoffel factorisation; O(n)."""
+    return _recursion(robot, q, dq, dqr, ddqr, theta)
+
+
+def regressor(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX) -> SX:
+    """(n, 10 n) Y with Y theta = slotine_li(q, dq, dqr, ddqr, theta). The recursion is linear
+    in theta, so its Jacobian does not depend on theta."""
+    theta = SX.sym("theta", 10 * robot.n)
+    return ca.jacobian(slotine_li(robot, q, dq, dqr, ddqr, theta), theta)
+
+
+def mass_matrix(robot: Robot, q: SX, theta: SX) -> SX:
+    """(n, n) M(q): the recursion at rest, without gravity, differentiated in ddqr."""
+    ddq = SX.sym("ddq", robot.n)
+    z = SX.zeros(robot.n)
+    return ca.jacobian(_recursion(robot, q, z, None, ddq, theta, gravity=False), ddq)
+
+
+def coriolis_matrix(robot: Robot, q: SX, dq: SX, theta: SX) -> SX:
+    """(n, n) the Christoffel C(q, dq): the recursion's part linear in dqr."""
+    dqr = SX.sym("dqr", robot.n)
+    z = SX.zeros(robot.n)
+    return ca.jacobian(_recursion(robot, q, dq, dqr, z, theta, gravity=False), dqr)
+
+
+def gravity_vector(robot: Robot, q: SX, theta: SX) -> SX:
+    """(n,) G(q)."""
+    z = SX.zeros(robot.n)
+    return _recursion(robot, q, z, None, z, theta)
+
+
+def symbols(n: int) -> dict[str, SX]:
+    """The named inputs of the dynamics Functions: q, dq, ddq, dqr, ddqr (n,), theta (10 n,)."""
+    out = {k: SX.sym(k, n) for k in ("q", "dq", "ddq", "dqr", "ddqr")}
+    out["theta"] = SX.sym("theta", 10 * n)
+    return out
+
+
+def functions(robot: Robot) -> dict[str, ca.Function]:
+    """'rnea', 'slotine_li', 'regressor', 'M', 'C', 'G' as casadi Functions with named inputs
+    (q, dq, ddq, dqr, ddqr, theta as above) and one named output each."""
+    s = symbols(robot.n)
+    table = {
+        "rnea": (("q", "dq", "ddq", "theta"), "tau", rnea),
+        "slotine_li": (("q", "dq", "dqr", "ddqr", "theta"), "tau", slotine_li),
+        "regressor": (("q", "dq", "dqr", "ddqr"), "Y", regressor),
+        "M": (("q", "theta"), "M", mass_matrix),
+        "C": (("q", "dq", "theta"), "C", coriolis_matrix),
+        "G": (("q", "theta"), "G", gravity_vector),
+    }
+    out = {}
+    for name, (ins, res, build) in table.items():
+        args = [s[k] for k in ins]
+        out[name] = ca.Function(name, args, [build(robot, *args)], list(ins), [res])
+    return out

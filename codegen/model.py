@@ -1,0 +1,161 @@
+"""A spec made concrete: the robot, the surfaces, the partition, and the checks that need the
+robot's sizes (n, r, m). `build` is the one entry point the CLI, the emitters and the harness
+use, so every size error is reported the same way before anything is written."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import constraint, dynamics, ne
+from .errors import SpecError
+from .robot import Robot, load_robot
+from .spec import Spec
+
+_NON_FLOPS = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_PARAMETER, ca.OP_ASSIGN}
+
+
+@dataclass
+class Model:
+    spec: Spec
+    robot: Robot
+    surfaces: list
+    part: "constraint.Partition"
+    nominal_q: np.ndarray     # spec's nominal_q projected onto the surface (q1 by Newton)
+
+    @property
+    def n(self) -> int:
+        return self.robot.n
+
+    @property
+    def r(self) -> int:
+        return len(self.surfaces)
+
+    @property
+    def m(self) -> int:
+        return self.n - self.r
+
+    @property
+    def p(self) -> int:
+        return 10 * self.n
+
+    @property
+    def n_estimates(self) -> int:
+        """Length of theta-hat: 2p for the paper's split estimates, p when shared."""
+        return 2 * self.p if self.spec["controller.estimates"] == "split" else self.p
+
+    def gain(self, key: str, size: int) -> np.ndarray:
+        """A scalar-or-list gain as a vector of `size` (lengths were checked in build)."""
+        v = self.spec[key]
+        return np.full(size, v) if isinstance(v, float) else np.array(v)
+
+    def theta0(self) -> np.ndarray:
+        """Initial estimates per controller.theta0, stacked as the controller holds them."""
+        t0 = self.spec["controller.theta0"]
+        base = {"urdf": 1.0, "zero": 0.0}.get(t0, t0) * self.robot.theta_vector()
+        return np.tile(base, 2) if self.spec["controller.estimates"] == "split" else base
+
+    def functions(self) -> dict:
+        """The CasADi Functions of the symbolic model, for `ahc model` and the tests."""
+        n, rob = self.n, self.robot
+        q, dq, dqr, ddqr = (ca.SX.sym(k, n) for k in ("q", "dq", "dqr", "ddqr"))
+        dq2 = ca.SX.sym("dq2", self.m)
+        theta = ca.SX.sym("theta", self.p)
+        mu = ca.SX.sym("mu")
+        cq = constraint.constraint_quantities(rob, self.surfaces, self.part, q, dq2)
+        fs = dict(dynamics.functions(rob))
+        fs["phi"] = ca.Function("phi", [q], [cq["phi"]], ["q"], ["phi"])
+        fs["E"] = ca.Function("E", [q], [cq["E"]], ["q"], ["E"])
+        fs["F"] = ca.Function("F", [q, dq2], [cq["F"]], ["q", "dq2"], ["F"])
+        fs["ne_torque"] = ca.Function(
+            "ne_torque", [q, dq, dqr, ddqr, theta, mu],
+            [ne.ne_torque(rob, q, dq, dqr, ddqr, theta, mu)],
+            ["q", "dq", "dqr", "ddqr", "theta", "mu"], ["tau_r"])
+        return fs
+
+
+def flops(f: ca.Function) -> int:
+    """Floating-point operations of an SX Function (inputs, outputs, constants not counted)."""
+    return sum(1 for k in range(f.n_instructions()) if f.instruction_id(k) not in _NON_FLOPS)
+
+
+def _check_length(spec: Spec, key: str, sizes: dict) -> None:
+    v = spec[key]
+    if isinstance(v, list) and len(v) not in sizes:
+        want = " or ".join(f"{s} ({what})" for s, what in sizes.items())
+        raise SpecError(f"spec field {key}: has {len(v)} values; expected a scalar or {want}")
+
+
+def build(spec: Spec) -> Model:
+    """Load the robot and check every size-dependent field of the spec."""
+    rob = load_robot(spec["robot.urdf"], spec["robot.locked_joints"], spec["robot.frame"],
+                     spec["robot.offset"], spec.extra.get("base_dir"))
+    n, r = rob.n, len(spec.surfaces)
+    if r >= n:
+        raise SpecError(f"spec field constraint: {r} constraints leave no free motion for "
+                        f"{n} joints (need r < n)")
+    m = n - r
+    nq = spec["robot.nominal_q"]
+    if len(nq) != n:
+        raise SpecError(f"spec field robot.nominal_q: has {len(nq)} values; the robot has {n} "
+                        f"joints after locking ({', '.join(rob.joint_names)})")
+    nq = np.array(nq)
+    outside = [rob.joint_names[i] for i in range(n) if not rob.lower[i] - 1e-9 <= nq[i]
+               <= rob.upper[i] + 1e-9]
+    if outside:
+        raise SpecError(f"spec field robot.nominal_q: outside the joint limits at "
+                        f"{', '.join(outside)}")
+    for key, sizes in (("gains.K_p", {m: "one per q2 joint"}), ("gains.K_v", {m: "one per q2 joint"}),
+                       ("gains.K_f", {r: "one per constraint"}),
+                       ("gains.Gamma", {10 * n: "one per parameter"}),
+                       ("gains.sigma_j", {n: "one per link"}),
+                       ("trajectory.amplitude", {m: "one per q2 joint"}),
+                       ("trajectory.frequency", {m: "one per q2 joint"}),
+                       ("plant.mass_scale", {n: "one per link"}),
+                       ("plant.friction", {n: "one per joint"})):
+        _check_length(spec, key, sizes)
+    if spec["trajectory.center"] is not None and len(spec["trajectory.center"]) != m:
+        raise SpecError(f"spec field trajectory.center: expected {m} values (one per q2 joint)")
+    constraint.surface_check(rob, spec.surfaces, nq)
+    part = constraint.choose_partition(rob, spec.surfaces, nq, spec["partition.dependent"])
+    nominal = nq.copy()
+    nominal[part.dep] = _omega(rob, spec.surfaces, part, nq[part.ind], nq[part.dep])
+    return Model(spec=spec, robot=rob, surfaces=spec.surfaces, part=part, nominal_q=nominal)
+
+
+def _omega(rob, surfaces, part, q2, q1_guess) -> np.ndarray:
+    """q1 = Omega(q2) numerically, through the same Newton graph the C code uses."""
+    s2, s1 = ca.SX.sym("q2", len(part.ind)), ca.SX.sym("q1", len(part.dep))
+    f = ca.Function("Omega", [s2, s1], [constraint.omega_newton(rob, surfaces, part, s2, s1, 12)])
+    return np.array(f(q2, q1_guess)).reshape(-1)
+
+
+def phi1_min_sv(model: Model, q: np.ndarray) -> float:
+    """Smallest singular value of Phi1 at q (numpy's SVD of the CasADi Phi1)."""
+    qs = ca.SX.sym("q", model.n)
+    cq = constraint.constraint_quantities(model.robot, model.surfaces, model.part, qs,
+                                          ca.SX.zeros(model.m))
+    phi1 = np.array(ca.Function("Phi1", [qs], [cq["Phi1"]])(q))
+    return float(np.linalg.svd(phi1, compute_uv=False).min())
+
+
+def summary(model: Model) -> str:
+    """The text of `ahc model`: sizes, names, partition, conditioning, operation counts."""
+    rob, part = model.robot, model.part
+    sv = phi1_min_sv(model, model.nominal_q)
+    lines = [
+        f"model {model.spec.name}  ({rob.urdf})",
+        f"  n = {model.n} joints, r = {model.r} constraints, m = {model.m} free, "
+        f"p = {model.p} parameters ({model.n_estimates} estimates, "
+        f"{model.spec['controller.estimates']})",
+        f"  joints: {', '.join(rob.joint_names)}",
+        f"  q1 (dependent):   {', '.join(rob.joint_names[i] for i in part.dep)}",
+        f"  q2 (independent): {', '.join(rob.joint_names[i] for i in part.ind)}",
+        f"  smallest singular value of Phi1 at nominal_q: {sv:.4g}",
+        f"  scheme {model.spec['controller.scheme']} at {model.spec['controller.rate']:g} Hz",
+        "  CasADi functions (instructions / flops):",
+    ]
+    for name, f in model.functions().items():
+        lines.append(f"    {name:<12} {f.n_instructions():>8} / {flops(f):>8}")
+    return "\n".join(lines)

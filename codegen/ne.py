@@ -1,0 +1,70 @@
+"""The NE law (C1)-(C3) of Jean & Fu, THEORY 7: the control torque tau_r from one Newton-Euler
+recursion with the estimated inertias, and the per-link adaptation vectors.
+
+(C2) in the mixed-velocity reading that makes Lemma 4.1 exact: the recursion of dynamics.py with
+the reference acceleration a_j - mu v~_j (v~_j = v_j - vr_j = J_j (dq - dqr)), i.e. with the joint
+argument ddqr - mu (dq - dqr), so
+    tau_r = M^ (ddqr - mu (dq - dqr)) + C^(q, dq) dqr + G^,
+C^ the Christoffel factorisation built from the estimates.
+
+Adaptation: link j's force F_j = W_j theta_j is linear in its 10 parameters; the law needs
+W_j^T v~_j, the gradient of the power v~_j . F_j with respect to theta_j. Stacked over the links
+this is Y(q, dq, dqr, ddqr - mu (dq - dqr))^T e with v~_j = J_j e: the LE gradient with a
+block-diagonal gain. (C1), the reference on the dependent joints, is the caller's (constraint).
+
+Shapes: q, dq, dqr, ddqr, e (n,); theta (10 n,); mu a scalar (SX or number).
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from . import spatial as sp
+from .dynamics import Link, forward_pass, inward_pass, link_force, link_parameters
+from .robot import Robot
+
+SX = ca.SX
+
+
+def _damped_acceleration(dq: SX, dqr: SX, ddqr: SX, mu) -> SX:
+    """ddqr - mu (dq - dqr): in every link a_j - mu v~_j, since the recursion is linear in it."""
+    return ddqr - mu * (dq - dqr)
+
+
+def ne_torque(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX, mu) -> SX:
+    """(n,) tau_r of (C2) with the estimates theta."""
+    links = forward_pass(robot, q, dq, dqr, _damped_acceleration(dq, dqr, ddqr, mu))
+    forces = [link_force(link_parameters(theta, j), lk) for j, lk in enumerate(links)]
+    return inward_pass(links, forces)
+
+
+def _inertia_pairing(w: tuple, a: tuple) -> SX:
+    """(10,) d/dtheta of w . (I(theta) a), for motions w, a: the pairing of a motion with an
+    inertia times a motion, written as a row of the 10 parameters (m, mc, Ixx..Izz)."""
+    (wv, ww), (av, aw) = w, a
+    return ca.vertcat(
+        ca.dot(wv, av),
+        sp.cross(wv, aw) + sp.cross(av, ww),
+        ww[0] * aw[0], ww[0] * aw[1] + ww[1] * aw[0], ww[1] * aw[1],
+        ww[0] * aw[2] + ww[2] * aw[0], ww[1] * aw[2] + ww[2] * aw[1], ww[2] * aw[2])
+
+
+def link_adaptation(link: Link, w: tuple) -> SX:
+    """(10,) W_j^T w for F_j = I (a - 1/2 v x vr) + 1/2 [v x* (I vr) + vr x* (I v)]
+    (dynamics.link_force), using w . (u x* F) = -(u x w) . F."""
+    v, vr = link.v, link.vr
+    a_eff = sp.add(link.a, sp.scale(-0.5, sp.motion_cross_motion(v, vr)))
+    return (_inertia_pairing(w, a_eff)
+            - 0.5 * _inertia_pairing(sp.motion_cross_motion(v, w), vr)
+            - 0.5 * _inertia_pairing(sp.motion_cross_motion(vr, w), v))
+
+
+def ne_adaptation(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, e: SX) -> SX:
+    """(10 n,) W_j^T (J_j e), j = 1..n, stacked; W_j at the arguments of ne_torque. With
+    e = dq - dqr, J_j e is link j's velocity error v~_j; the split law passes e zero outside
+    the joints it adapts for."""
+    links = forward_pass(robot, q, dq, dqr, _damped_acceleration(dq, dqr, ddqr, mu))
+    out, w = [], (SX.zeros(3), SX.zeros(3))
+    for j, lk in enumerate(links):
+        w = sp.add(sp.motion_to_child(lk.R, lk.p, w), sp.scale(e[j], lk.S))   # J_j e
+        out.append(link_adaptation(lk, w))
+    return ca.vertcat(*out)

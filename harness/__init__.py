@@ -1,0 +1,1 @@
+"""The reference side: Pinocchio + numpy oracle, plant, trajectories, reference controllers, simulation."""

@@ -1,0 +1,85 @@
+"""The `ahc` console command. It lives in the harness because some commands (simulate, verify,
+bench) need the reference side; codegen never imports from here."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from codegen.errors import SpecError
+
+# command -> (module with add_arguments/command, one-line help)
+COMMANDS = {
+    "examples": ("harness.cli", "list the built-in specs"),
+    "example": ("harness.cli", "print a built-in spec as TOML, to start your own from"),
+    "model": ("harness.cli", "summarise the symbolic model of a spec"),
+    "generate-c": ("harness.generate", "emit the standalone C controller of a spec"),
+    "build": ("harness.build", "compile a generated directory (gcc, -Werror)"),
+    "verify": ("harness.verify", "check compiled C against the Python reference"),
+    "simulate": ("harness.simulate", "closed-loop simulation with the reference plant"),
+    "bench": ("harness.bench", "time the controllers against Pinocchio"),
+    "regen": ("harness.generate", "regenerate generated/ for the built-in examples"),
+    "demo": ("harness.demo", "the main job on panda-plane: generate, build, simulate"),
+}
+
+
+def _examples(args) -> int:
+    from codegen import spec
+    for name in spec.examples():
+        first = spec.example_text(name).splitlines()[0].lstrip("# ")
+        print(f"{name:<14} {first}")
+    return 0
+
+
+def _example(args) -> int:
+    from codegen import spec
+    sys.stdout.write(spec.example_text(args.name))
+    return 0
+
+
+def _model(args) -> int:
+    from codegen import model, spec
+    s = spec.load(args.spec).with_overrides(args.set)
+    print(model.summary(model.build(s)))
+    return 0
+
+
+def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
+    if name == "example":
+        p.add_argument("name", help="a name from `ahc examples`")
+    elif name == "model":
+        p.add_argument("spec", help="a spec file or a built-in example name")
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override one spec field, e.g. controller.scheme=\"ne\"")
+
+
+LOCAL = {"examples": _examples, "example": _example, "model": _model}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(prog="ahc", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    mod = None
+    for name, (modname, helptext) in COMMANDS.items():
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        if name != chosen:
+            continue  # import only the module of the command that runs: startup stays fast
+        if modname == __name__:
+            add_arguments(name, p)
+        else:
+            mod = importlib.import_module(modname)
+            (mod.add_regen_arguments if name == "regen" else mod.add_arguments)(p)
+    args = parser.parse_args(argv)
+    try:
+        if mod is None:
+            return LOCAL[args.command](args)
+        return mod.regen_command(args) if args.command == "regen" else mod.command(args)
+    except SpecError as e:
+        print(f"ahc {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

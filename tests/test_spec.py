@@ -1,0 +1,108 @@
+"""Spec parsing, the built-in examples, and bad input: one line naming the field, exit 2."""
+import re
+import tomllib
+
+import pytest
+
+from codegen import spec
+from codegen.errors import SpecError
+from harness.cli import main
+
+PLANAR = spec.example_text("planar2-line")
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def write(tmp_path, text, name="bad.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+def test_every_example_parses_and_round_trips(capsys):
+    assert set(spec.examples()) >= {"planar2-line", "planar3-line", "ur5-plane", "panda-plane",
+                                    "panda-sphere"}
+    for name in spec.examples():
+        s = spec.load(name)
+        assert spec.C_IDENT.match(s.name)
+        code, out, _ = run_cli(capsys, "example", name)
+        assert code == 0 and tomllib.loads(out) == s.raw
+
+
+def test_examples_command_lists_all(capsys):
+    code, out, _ = run_cli(capsys, "examples")
+    assert code == 0
+    assert [line.split()[0] for line in out.splitlines()] == spec.examples()
+
+
+def test_defaults_filled_and_documented():
+    s = spec.load("planar2-line")
+    for f in spec.FIELDS:
+        assert f.doc, f.key
+        if f.default is not spec.REQUIRED and f.kind != "constraints":
+            assert f.key in s.values
+    assert s["gains.mu"] == 10.0 and s["controller.phi_tol"] == 5e-3
+
+
+def test_overrides():
+    s = spec.load("planar2-line").with_overrides(["gains.K_f=2.0", 'controller.scheme="ne"'])
+    assert s["gains.K_f"] == 2.0 and s["controller.scheme"] == "ne"
+    with pytest.raises(SpecError, match="gains.nope"):
+        spec.load("planar2-line").with_overrides(["gains.nope=1"])
+
+
+def test_model_summary(capsys):
+    code, out, _ = run_cli(capsys, "model", "planar3-line")
+    assert code == 0
+    assert "n = 3 joints, r = 1 constraints, m = 2 free, p = 30" in out
+    assert re.search(r"smallest singular value of Phi1 at nominal_q: [0-9.]+", out)
+    assert "regressor" in out and "ne_torque" in out
+
+
+BAD = [
+    # (description, edit of the planar2 spec text, field the message must name)
+    ("missing urdf", ('urdf = "planar2"', 'urdf = "no/such.urdf"'), "robot.urdf"),
+    ("unknown frame", ('frame = "tip"', 'frame = "nope"'), "robot.frame"),
+    ("unknown locked joint", ('[robot]', '[robot]\nlocked_joints = { jointX = 0.0 }'),
+     "robot.locked_joints"),
+    ("malformed toml", ("[gains]", "[gains"), "malformed TOML"),
+    ("wrong type", ("k_r = 5.0", 'k_r = "fast"'), "gains.k_r"),
+    ("wrong length", ("nominal_q = [0.5, -1.2]", "nominal_q = [0.5, -1.2, 0.3]"),
+     "robot.nominal_q"),
+    ("offset length", ("offset = [0.0, 0.0, 0.0]", "offset = [0.0, 0.0]"), "robot.offset"),
+    ("gain length", ("K_p = 100.0", "K_p = [100.0, 50.0]"), "gains.K_p"),
+    ("far surface", ("point = [0.7447, 0.0, 0.0180]", "point = [0.7447, 0.0, 0.5]"),
+     "constraint"),
+    ("unknown partition joint", ("[controller]", '[partition]\ndependent = ["jointZ"]\n\n'
+                                 "[controller]"), "partition.dependent"),
+    ("bad name", ('name = "planar2_line"', 'name = "2bad-name"'), "name"),
+    ("unknown field", ("[gains]", "[gains]\nK_x = 1.0"), "gains.K_x"),
+    ("negative gain", ("K_v = 20.0", "K_v = -1.0"), "gains.K_v"),
+]
+
+
+@pytest.mark.parametrize("what,edit,field", BAD, ids=[b[0] for b in BAD])
+def test_bad_input_one_line_exit_2(tmp_path, capsys, what, edit, field):
+    old, new = edit
+    assert old in PLANAR
+    path = write(tmp_path, PLANAR.replace(old, new, 1))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    code, out, err = run_cli(capsys, "model", path)
+    assert code == 2, (what, out, err)
+    assert len(err.strip().splitlines()) == 1 and field in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+
+
+def test_singular_partition_rejected(tmp_path, capsys):
+    # With link 2 horizontal (q1 + q2 = 0), turning joint 2 moves the tip only vertically:
+    # against a wall with normal x, d(phi)/d(q_joint2) = 0 and joint2 cannot be q1.
+    text = PLANAR.replace("nominal_q = [0.5, -1.2]", "nominal_q = [0.5, -0.5]")
+    text = text.replace("point = [0.7447, 0.0, 0.0180]", "point = [0.838791, 0.0, -0.239713]")
+    text = text.replace("normal = [0.0, 0.0, 1.0]", "normal = [1.0, 0.0, 0.0]")
+    text = text.replace("[controller]", '[partition]\ndependent = ["joint2"]\n\n[controller]')
+    code, _, err = run_cli(capsys, "model", write(tmp_path, text))
+    assert code == 2 and "partition.dependent" in err and len(err.strip().splitlines()) == 1
