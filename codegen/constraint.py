@@ -10,13 +10,20 @@ Phi1 is inverted in closed form (r <= 3): the generated C then holds a handful o
 and one division by det(Phi1), no pivoting branches. The step guards that division with
 `phi1_min_sv`.
 
-Omega(q2) by Newton (`omega_newton`), tolerance measured on the built-in examples
-(tests/test_constraint.py::test_newton_iterations, 40 random starts each, the guess within
-0.1 rad of the solution in every q1 joint, |q1 - Omega(q2)| measured against a 30-iteration
-solve): 4 iterations reach 1e-12 on every start of planar2, planar3, ur5 and panda (plane and
-sphere); the worst residual after 3 iterations is ~1e-9 (quadratic convergence: the error
-roughly squares each step). The spec's default of 8 iterations (controller.newton_iterations)
-therefore leaves a margin of 4 steps for guesses a few times farther away.
+Omega(q2) by Newton (`omega_newton`), tolerance measured (tests/test_constraint.py::
+test_newton_iterations: 40 starts per case, q2 within 0.2 rad of nominal, the guess within 0.1 rad
+of the solution in every q1 joint; worst |q1 - Omega(q2)| after k iterations):
+
+    k              1        2        3        4
+    planar2      4e-4     2e-9     1e-16    1e-16
+    ur5 plane    1e-3     2e-7     3e-15    2e-16
+    panda plane  3e-3     2e-6     9e-13    4e-16
+    panda sphere 9e-3     6e-5     2e-9     4e-16
+    panda r = 3  3e-2     3e-4     1e-7     5e-15
+
+so 4 iterations reach 1e-12 from within 0.1 rad on every robot and surface tested (quadratic
+convergence: the error roughly squares each step). The spec default of 8
+(controller.newton_iterations) leaves 4 spare steps for guesses farther away.
 """
 from __future__ import annotations
 
@@ -35,6 +42,7 @@ from .spec import Surface
 SX = ca.SX
 
 SV_SINGULAR = 1e-6     # Phi1 with a smaller singular value at nominal_q is rejected
+TIE = 1e-9             # relative: singular values this close count as a tie in choose_partition
 TINY = 1e-300          # guards 0/0 in phi1_min_sv: a zero Phi1 gives 0, never NaN
 
 
@@ -74,8 +82,8 @@ def _phi_numeric(robot: Robot, surfaces: list, q: np.ndarray) -> tuple[np.ndarra
 @dataclass(frozen=True)
 class Partition:
     """q1 = q[dep] (r dependent joints), q2 = q[ind] (m independent joints), both sorted."""
-    dep: list
-    ind: list
+    dep: list[int]
+    ind: list[int]
 
     @property
     def perm(self) -> list:
@@ -101,9 +109,12 @@ def choose_partition(robot: Robot, surfaces: list, nominal_q,
         raise SpecError(f"spec field constraint: {r} constraint(s) on a robot with {n} joints "
                         f"leave no independent joint (need r < n)")
     _, Phi = _phi_numeric(robot, surfaces, nominal_q)
-    ranked = sorted(itertools.combinations(range(n), r), key=lambda c: -_min_sv(Phi, c))
+    combos = list(itertools.combinations(range(n), r))
+    ranked = sorted(combos, key=lambda c: -_min_sv(Phi, c))
     if dependent_names is None:
-        best = ranked[0]
+        # exact ties happen (symmetric poses); the first in URDF order wins, not rounding noise
+        top = _min_sv(Phi, ranked[0])
+        best = next(c for c in combos if _min_sv(Phi, c) >= top * (1 - TIE))
         if _min_sv(Phi, best) < SV_SINGULAR:
             raise SpecError(f"spec field constraint: dphi/dq at robot.nominal_q has rank < {r} "
                             f"(the constraints are redundant or the contact point cannot move "
@@ -121,8 +132,8 @@ def choose_partition(robot: Robot, surfaces: list, nominal_q,
     sv = _min_sv(Phi, dep)
     if sv < SV_SINGULAR:
         good = [c for c in ranked if _min_sv(Phi, c) >= SV_SINGULAR][:3]
-        names = "; ".join(", ".join(robot.joint_names[i] for i in c) + f" (sv {_min_sv(Phi, c):.3g})"
-                          for c in good)
+        names = "; ".join(", ".join(robot.joint_names[i] for i in c)
+                          + f" (sv {_min_sv(Phi, c):.3g})" for c in good)
         raise SpecError(f"{where}: Phi1 = dphi/dq1 is singular at robot.nominal_q (smallest "
                         f"singular value {sv:.2e} < {SV_SINGULAR:g}): these joints cannot keep "
                         f"the point on the surface; choose e.g. {names or 'none works'}, "
@@ -204,7 +215,11 @@ def phi1_min_sv(Phi1: SX) -> SX:
     The smallest one is computed as |det| / (product of the larger ones), which keeps its
     relative accuracy when Phi1 is nearly singular (where a direct eigenvalue formula would lose
     it to cancellation). r = 3: the largest eigenvalue of B = Phi1^T Phi1 by the trigonometric
-    formula (Smith 1961), the middle one from the remaining quadratic."""
+    formula (Smith 1961), the other two from the remaining quadratic.
+    Accuracy (tests/test_constraint.py, against numpy.linalg.svd): one small singular value,
+    error below 1e-10 of it plus 1e-14 sv_max; two nearly equal singular values, an absolute
+    error up to ~sqrt(eps) sv_max (1e-9 measured), harmless for a guard at 1e-3. A zero Phi1
+    gives 0, never NaN."""
     r = Phi1.shape[0]
     if r == 1:
         return ca.fabs(Phi1[0, 0])
@@ -221,7 +236,13 @@ def phi1_min_sv(Phi1: SX) -> SX:
     p = ca.sqrt(ca.sumsqr(D) / 6)
     h = ca.fmin(ca.fmax(_det(D / ca.fmax(p, TINY)) / 2, -1), 1)
     l1 = c + 2 * p * ca.cos(ca.acos(h) / 3)     # the largest eigenvalue
-    s, prod = tr - l1, det2 / ca.fmax(l1, TINY)    # l2 + l3, l2 l3
+    # l2 + l3 and l2 l3 from the invariants: prod = det(B) / l1 and, by Cauchy-Binet,
+    # l1 l2 + l1 l3 + l2 l3 = sum of the squared 2x2 minors of Phi1 (no cancellation when two
+    # singular values are small, unlike tr(B) - l1).
+    c0, c1, c2 = Phi1[:, 0], Phi1[:, 1], Phi1[:, 2]
+    minors2 = ca.sumsqr(_cross(c0, c1)) + ca.sumsqr(_cross(c1, c2)) + ca.sumsqr(_cross(c2, c0))
+    prod = det2 / ca.fmax(l1, TINY)
+    s = (minors2 - prod) / ca.fmax(l1, TINY)
     l2 = (s + ca.sqrt(ca.fmax(s ** 2 - 4 * prod, 0))) / 2
     return ca.sqrt(prod / ca.fmax(l2, TINY))
 
@@ -230,7 +251,7 @@ def omega_newton(robot: Robot, surfaces: list, part: Partition, q2: SX, q1_guess
                  iterations: int) -> SX:
     """Omega(q2) (r,): `iterations` Newton steps q1 <- q1 - Phi1^{-1} phi on phi(q1, q2) = 0,
     from q1_guess (r,), unrolled so that CasADi emits it as straight-line C. Tolerance: see the
-    module docstring (4 steps reach 1e-12 from within 0.1 rad)."""
+    module docstring (4 steps reach 1e-12 from a guess within 0.1 rad)."""
     r = len(surfaces)
     q1s, q2s = SX.sym("q1", r), SX.sym("q2", len(part.ind))
     qs = scatter_rows(part, q1s, q2s)

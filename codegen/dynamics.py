@@ -4,8 +4,10 @@ M ddqr + C(q, dq) dqr + G with the Christoffel C (THEORY 2), the regressor Y (TH
 One body-frame Newton-Euler recursion serves them all (Pinocchio's conventions, spatial.py):
 - forward pass: actual link velocities v_i (from dq), reference velocities vr_i (from dqr) and
   reference accelerations a_i = iXp a_p + S_i ddqr_i + v_i x (S_i dqr_i), with a_0 = -gravity so
-  that G comes out of the same pass. a_i is J_i ddqr + dJ_i dqr where dJ_i is the derivative of
-  the *base-frame* Jacobian (axes move with v_k), seen in link coordinates;
+  that G comes out of the same pass. a_i is iX0 (J0_i ddqr + dJ0_i dqr), J0_i the base-frame
+  Jacobian (its columns move with v_k). The body-frame derivative would give vr_i x (S_i dq_i)
+  instead; that C reproduces C dq but is not the Christoffel one (dM/dt - 2C is not skew; the
+  tests catch it);
 - link force f_i = I_i a_i + B(I_i, v_i) vr_i with
   B(I, v) = 1/2 [v x* I - I (v x) + (I v) xbar*]   (Echeandia & Wensing 2021, Niemeyer &
   Slotine 1991). B + B^T = v x* I - I v x = dI/dt in base coordinates, which is what makes
@@ -37,6 +39,7 @@ class Link:
     v: tuple        # actual spatial velocity
     vr: tuple       # reference velocity (v itself when dqr is dq)
     a: tuple        # reference acceleration J ddqr + dJ dqr (with a_0 = -gravity if asked)
+    a_mix: tuple    # a - 1/2 v x vr: what the inertia multiplies in the mixed force (a if vr is v)
 
 
 def _zero_motion() -> tuple:
@@ -57,7 +60,8 @@ def forward_pass(robot: Robot, q: SX, dq: SX, dqr: SX | None, ddqr: SX,
         dqr_i = dq[i] if dqr is None else dqr[i]
         a = sp.add(sp.motion_to_child(R, p, a_p), sp.scale(ddqr[i], S),
                    sp.motion_cross_motion(v, sp.scale(dqr_i, S)))
-        links.append(Link(R, p, S, v, vr, a))
+        a_mix = a if vr is v else sp.add(a, sp.scale(-0.5, sp.motion_cross_motion(v, vr)))
+        links.append(Link(R, p, S, v, vr, a, a_mix))
         v_p, vr_p, a_p = v, vr, a
     return links
 
@@ -69,10 +73,9 @@ def link_force(theta_i: SX, link: Link) -> tuple:
     if vr is v:
         return sp.add(sp.inertia_times(theta_i, link.a),
                       sp.motion_cross_force(v, sp.inertia_times(theta_i, v)))
-    a_eff = sp.add(link.a, sp.scale(-0.5, sp.motion_cross_motion(v, vr)))
     bias = sp.add(sp.motion_cross_force(v, sp.inertia_times(theta_i, vr)),
                   sp.motion_cross_force(vr, sp.inertia_times(theta_i, v)))
-    return sp.add(sp.inertia_times(theta_i, a_eff), sp.scale(0.5, bias))
+    return sp.add(sp.inertia_times(theta_i, link.a_mix), sp.scale(0.5, bias))
 
 
 def inward_pass(links: list[Link], forces: list[tuple]) -> SX:
@@ -92,10 +95,14 @@ def link_parameters(theta: SX, i: int) -> SX:
     return theta[10 * i:10 * i + 10]
 
 
+def joint_torques(links: list[Link], theta: SX) -> SX:
+    """(n,) the inward pass over the link forces with parameters theta (10 n,)."""
+    return inward_pass(links, [link_force(link_parameters(theta, i), lk)
+                               for i, lk in enumerate(links)])
+
+
 def _recursion(robot: Robot, q, dq, dqr, ddqr, theta, gravity: bool = True) -> SX:
-    links = forward_pass(robot, q, dq, dqr, ddqr, gravity)
-    forces = [link_force(link_parameters(theta, i), lk) for i, lk in enumerate(links)]
-    return inward_pass(links, forces)
+    return joint_torques(forward_pass(robot, q, dq, dqr, ddqr, gravity), theta)
 
 
 def rnea(robot: Robot, q: SX, dq: SX, ddq: SX, theta: SX) -> SX:
@@ -136,26 +143,37 @@ def gravity_vector(robot: Robot, q: SX, theta: SX) -> SX:
 
 
 def symbols(n: int) -> dict[str, SX]:
-    """The named inputs of the dynamics Functions: q, dq, ddq, dqr, ddqr (n,), theta (10 n,)."""
-    out = {k: SX.sym(k, n) for k in ("q", "dq", "ddq", "dqr", "ddqr")}
-    out["theta"] = SX.sym("theta", 10 * n)
+    """The named inputs of the dynamics and NE Functions: q, dq, ddq, dqr, ddqr, e (n,),
+    theta (10 n,), mu (scalar)."""
+    out = {k: SX.sym(k, n) for k in ("q", "dq", "ddq", "dqr", "ddqr", "e")}
+    out["theta"], out["mu"] = SX.sym("theta", 10 * n), SX.sym("mu")
     return out
+
+
+def make_functions(robot: Robot, table: dict) -> dict[str, ca.Function]:
+    """name -> casadi Function from a table name -> (input names, output names, builder);
+    builder(robot, *inputs) returns one SX or a tuple of them."""
+    s = symbols(robot.n)
+    out = {}
+    for name, (ins, res, build) in table.items():
+        args = [s[k] for k in ins]
+        val = build(robot, *args)
+        vals = list(val) if isinstance(val, tuple) else [val]
+        out[name] = ca.Function(name, args, vals, list(ins), list(res))
+    return out
+
+
+FUNCTIONS = {
+    "rnea": (("q", "dq", "ddq", "theta"), ("tau",), rnea),
+    "slotine_li": (("q", "dq", "dqr", "ddqr", "theta"), ("tau",), slotine_li),
+    "regressor": (("q", "dq", "dqr", "ddqr"), ("Y",), regressor),
+    "M": (("q", "theta"), ("M",), mass_matrix),
+    "C": (("q", "dq", "theta"), ("C",), coriolis_matrix),
+    "G": (("q", "theta"), ("G",), gravity_vector),
+}
 
 
 def functions(robot: Robot) -> dict[str, ca.Function]:
     """'rnea', 'slotine_li', 'regressor', 'M', 'C', 'G' as casadi Functions with named inputs
-    (q, dq, ddq, dqr, ddqr, theta as above) and one named output each."""
-    s = symbols(robot.n)
-    table = {
-        "rnea": (("q", "dq", "ddq", "theta"), "tau", rnea),
-        "slotine_li": (("q", "dq", "dqr", "ddqr", "theta"), "tau", slotine_li),
-        "regressor": (("q", "dq", "dqr", "ddqr"), "Y", regressor),
-        "M": (("q", "theta"), "M", mass_matrix),
-        "C": (("q", "dq", "theta"), "C", coriolis_matrix),
-        "G": (("q", "theta"), "G", gravity_vector),
-    }
-    out = {}
-    for name, (ins, res, build) in table.items():
-        args = [s[k] for k in ins]
-        out[name] = ca.Function(name, args, [build(robot, *args)], list(ins), [res])
-    return out
+    (q, dq, ddq, dqr, ddqr, theta as above) and named outputs (tau, Y, M, C, G)."""
+    return make_functions(robot, FUNCTIONS)

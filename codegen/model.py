@@ -59,19 +59,14 @@ class Model:
     def functions(self) -> dict:
         """The CasADi Functions of the symbolic model, for `ahc model` and the tests."""
         n, rob = self.n, self.robot
-        q, dq, dqr, ddqr = (ca.SX.sym(k, n) for k in ("q", "dq", "dqr", "ddqr"))
+        q = ca.SX.sym("q", n)
         dq2 = ca.SX.sym("dq2", self.m)
-        theta = ca.SX.sym("theta", self.p)
-        mu = ca.SX.sym("mu")
         cq = constraint.constraint_quantities(rob, self.surfaces, self.part, q, dq2)
         fs = dict(dynamics.functions(rob))
         fs["phi"] = ca.Function("phi", [q], [cq["phi"]], ["q"], ["phi"])
         fs["E"] = ca.Function("E", [q], [cq["E"]], ["q"], ["E"])
         fs["F"] = ca.Function("F", [q, dq2], [cq["F"]], ["q", "dq2"], ["F"])
-        fs["ne_torque"] = ca.Function(
-            "ne_torque", [q, dq, dqr, ddqr, theta, mu],
-            [ne.ne_torque(rob, q, dq, dqr, ddqr, theta, mu)],
-            ["q", "dq", "dqr", "ddqr", "theta", "mu"], ["tau_r"])
+        fs.update(ne.functions(rob))
         return fs
 
 

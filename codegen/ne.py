@@ -19,22 +19,21 @@ from __future__ import annotations
 import casadi as ca
 
 from . import spatial as sp
-from .dynamics import Link, forward_pass, inward_pass, link_force, link_parameters
+from .dynamics import Link, forward_pass, joint_torques, make_functions
 from .robot import Robot
 
 SX = ca.SX
 
 
-def _damped_acceleration(dq: SX, dqr: SX, ddqr: SX, mu) -> SX:
-    """ddqr - mu (dq - dqr): in every link a_j - mu v~_j, since the recursion is linear in it."""
-    return ddqr - mu * (dq - dqr)
+def _links(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu) -> list[Link]:
+    """The forward pass at the joint acceleration ddqr - mu (dq - dqr): in every link the
+    reference acceleration becomes a_j - mu v~_j, since the pass is linear in it."""
+    return forward_pass(robot, q, dq, dqr, ddqr - mu * (dq - dqr))
 
 
 def ne_torque(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX, mu) -> SX:
     """(n,) tau_r of (C2) with the estimates theta."""
-    links = forward_pass(robot, q, dq, dqr, _damped_acceleration(dq, dqr, ddqr, mu))
-    forces = [link_force(link_parameters(theta, j), lk) for j, lk in enumerate(links)]
-    return inward_pass(links, forces)
+    return joint_torques(_links(robot, q, dq, dqr, ddqr, mu), theta)
 
 
 def _inertia_pairing(w: tuple, a: tuple) -> SX:
@@ -52,19 +51,50 @@ def link_adaptation(link: Link, w: tuple) -> SX:
     """(10,) W_j^T w for F_j = I (a - 1/2 v x vr) + 1/2 [v x* (I vr) + vr x* (I v)]
     (dynamics.link_force), using w . (u x* F) = -(u x w) . F."""
     v, vr = link.v, link.vr
-    a_eff = sp.add(link.a, sp.scale(-0.5, sp.motion_cross_motion(v, vr)))
-    return (_inertia_pairing(w, a_eff)
+    return (_inertia_pairing(w, link.a_mix)
             - 0.5 * _inertia_pairing(sp.motion_cross_motion(v, w), vr)
             - 0.5 * _inertia_pairing(sp.motion_cross_motion(vr, w), v))
+
+
+def _adaptation(links: list[Link], e: SX) -> SX:
+    out, w = [], (SX.zeros(3), SX.zeros(3))
+    for j, lk in enumerate(links):
+        w = sp.add(sp.motion_to_child(lk.R, lk.p, w), sp.scale(e[j], lk.S))   # J_j e
+        out.append(link_adaptation(lk, w))
+    return ca.vertcat(*out)
 
 
 def ne_adaptation(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, e: SX) -> SX:
     """(10 n,) W_j^T (J_j e), j = 1..n, stacked; W_j at the arguments of ne_torque. With
     e = dq - dqr, J_j e is link j's velocity error v~_j; the split law passes e zero outside
     the joints it adapts for."""
-    links = forward_pass(robot, q, dq, dqr, _damped_acceleration(dq, dqr, ddqr, mu))
-    out, w = [], (SX.zeros(3), SX.zeros(3))
-    for j, lk in enumerate(links):
-        w = sp.add(sp.motion_to_child(lk.R, lk.p, w), sp.scale(e[j], lk.S))   # J_j e
-        out.append(link_adaptation(lk, w))
-    return ca.vertcat(*out)
+    return _adaptation(_links(robot, q, dq, dqr, ddqr, mu), e)
+
+
+def ne_terms(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, thetas: list[SX],
+             es: list[SX]) -> tuple[list[SX], list[SX]]:
+    """tau_r (n,) for each estimate vector in thetas and W^T J e (10 n,) for each e in es, all
+    from one forward pass (the split law needs two of each: theta1, theta2; e1, e2)."""
+    links = _links(robot, q, dq, dqr, ddqr, mu)
+    return [joint_torques(links, th) for th in thetas], [_adaptation(links, e) for e in es]
+
+
+def ne_law(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX, mu,
+           e: SX) -> tuple[SX, SX]:
+    """(tau_r (n,), adaptation (10 n,)) from one shared forward pass: what a control step
+    with shared estimates needs; the same values as ne_torque and ne_adaptation."""
+    (tau_r,), (w,) = ne_terms(robot, q, dq, dqr, ddqr, mu, [theta], [e])
+    return tau_r, w
+
+
+FUNCTIONS = {
+    "ne_torque": (("q", "dq", "dqr", "ddqr", "theta", "mu"), ("tau_r",), ne_torque),
+    "ne_adaptation": (("q", "dq", "dqr", "ddqr", "mu", "e"), ("w",), ne_adaptation),
+    "ne_law": (("q", "dq", "dqr", "ddqr", "theta", "mu", "e"), ("tau_r", "w"), ne_law),
+}
+
+
+def functions(robot: Robot) -> dict[str, ca.Function]:
+    """'ne_torque' -> tau_r (n,), 'ne_adaptation' -> w (10 n,), 'ne_law' -> (tau_r, w), as
+    casadi Functions with the named inputs listed in FUNCTIONS."""
+    return make_functions(robot, FUNCTIONS)

@@ -115,6 +115,16 @@ def _joint_kind(jm) -> tuple[str, np.ndarray, bool]:
                     f"prismatic joints only; lock the others with robot.locked_joints)")
 
 
+def _snap(R: np.ndarray) -> np.ndarray:
+    """Round rotation entries within 1e-14 of 0 or +-1 (rpy rounding, e.g. 2.2e-16 in Panda's
+    URDF) to the exact value, so CasADi drops the terms they multiply. Real small values (UR5 has
+    4.9e-12) are kept: snapping those would move the model away from Pinocchio's."""
+    out = R.copy()
+    for target in (-1.0, 0.0, 1.0):
+        out[np.abs(out - target) < 1e-14] = target
+    return out
+
+
 def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
                base_dir: str | None = None) -> Robot:
     path = resolve_urdf(urdf, base_dir)
@@ -172,7 +182,7 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
     return Robot(
         urdf=str(path), pin_model=model, joint_names=list(model.names)[1:],
         kinds=kinds, continuous=cont, axes=np.array(axes),
-        R=np.array([model.jointPlacements[j].rotation for j in range(1, n + 1)]),
+        R=_snap(np.array([model.jointPlacements[j].rotation for j in range(1, n + 1)])),
         p=np.array([model.jointPlacements[j].translation for j in range(1, n + 1)]),
         theta=np.array([model.inertias[j].toDynamicParameters() for j in range(1, n + 1)]),
         contact_joint=fr.parentJoint - 1,

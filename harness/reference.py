@@ -56,6 +56,14 @@ def surface_pi(s: Surface, p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray
     return float(rho - s.radius), u, (P - np.outer(u, u)) / rho
 
 
+def solve_small(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A^{-1} B for the small r x r systems here; r = 1 by division (numpy's solve costs
+    microseconds of overhead, and the plant calls this many times a step)."""
+    if A.shape == (1, 1):
+        return B / A[0, 0]
+    return np.linalg.solve(A, B)
+
+
 # --- partition --------------------------------------------------------------------------------
 
 def choose_partition(Phi: np.ndarray, names: list[str] | None = None,
@@ -110,6 +118,13 @@ class Reference:
                 self.model.inertias[j + 1] = pin.Inertia.FromDynamicParameters(
                     self.theta[10 * j:10 * j + 10])
         self.data = self.model.createData()
+        self._cache_key, self._cache = None, None
+        jm = list(self.model.joints)[1:]
+        cont = np.asarray(robot.continuous, bool)
+        self._plain = not cont.any()
+        self._plain_j, self._cont_j = np.nonzero(~cont)[0], np.nonzero(cont)[0]
+        self._iq = np.array([jm[int(j)].idx_q for j in self._plain_j], dtype=int)
+        self._ic = np.array([jm[int(j)].idx_q for j in self._cont_j], dtype=int)
 
     @classmethod
     def from_spec(cls, spec: Spec, theta: np.ndarray | None = None) -> "Reference":
@@ -130,7 +145,28 @@ class Reference:
         return Reference(self.robot, self.surfaces, self.dep, self.ind, theta)
 
     def _pq(self, q: np.ndarray) -> np.ndarray:
-        return self.robot.pin_q(np.asarray(q, dtype=float))
+        """Our q -> Pinocchio's configuration (continuous joints as cos, sin), vectorised."""
+        q = np.asarray(q, dtype=float)
+        if self._plain:
+            return q
+        out = np.empty(self.model.nq)
+        out[self._iq] = q[self._plain_j]
+        out[self._ic] = np.cos(q[self._cont_j])
+        out[self._ic + 1] = np.sin(q[self._cont_j])
+        return out
+
+    def _contact(self, q: np.ndarray):
+        """(p (3,), Jh (3, n), pi (r,), N (r, 3), [H_pi (3, 3)] * r) at q; one Pinocchio pass,
+        cached for the last q (Newton, Phi and phi at one q reuse it)."""
+        key = np.asarray(q, dtype=float).tobytes()
+        if key != self._cache_key:
+            J = pin.computeFrameJacobian(self.model, self.data, self._pq(q), self.frame_id, _LWA)
+            p = np.array(self.data.oMf[self.frame_id].translation)
+            surf = [surface_pi(s, p) for s in self.surfaces]
+            self._cache = (p, np.array(J[:3]), np.array([v for v, _, _ in surf]),
+                           np.array([g for _, g, _ in surf]), [H for _, _, H in surf])
+            self._cache_key = key
+        return self._cache
 
     # --- dynamics ---------------------------------------------------------------------------
     def Yp(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
@@ -182,13 +218,11 @@ class Reference:
     # --- contact kinematics -----------------------------------------------------------------
     def h(self, q: np.ndarray) -> np.ndarray:
         """(3,) contact point in the base frame."""
-        pin.framesForwardKinematics(self.model, self.data, self._pq(q))
-        return np.array(self.data.oMf[self.frame_id].translation)
+        return self._contact(q)[0].copy()
 
     def Jh(self, q: np.ndarray) -> np.ndarray:
         """(3, n) d h / dq."""
-        J = pin.computeFrameJacobian(self.model, self.data, self._pq(q), self.frame_id, _LWA)
-        return np.array(J[:3])
+        return self._contact(q)[1].copy()
 
     def dJh(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """(3, n) d(Jh)/dt at (q, dq)."""
@@ -198,31 +232,35 @@ class Reference:
         return np.array(pin.getFrameJacobianTimeVariation(self.model, self.data, self.frame_id,
                                                           _LWA)[:3])
 
-    def _surf(self, q):
-        p = self.h(q)
-        return [surface_pi(s, p) for s in self.surfaces]
-
     def phi(self, q: np.ndarray) -> np.ndarray:
         """(r,) phi(q) = pi(h(q)), metres."""
-        return np.array([v for v, _, _ in self._surf(q)])
+        return self._contact(q)[2].copy()
 
     def normals(self, q: np.ndarray) -> np.ndarray:
         """(r, 3) unit outward normals d(pi)/dp at h(q)."""
-        return np.array([g for _, g, _ in self._surf(q)])
+        return self._contact(q)[3].copy()
 
     def Phi(self, q: np.ndarray) -> np.ndarray:
         """(r, n) d(phi)/dq = N Jh."""
-        return self.normals(q) @ self.Jh(q)
+        _, J, _, N, _ = self._contact(q)
+        return N @ J
 
     def dPhi(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """(r, n) d(Phi)/dt = N dJh/dt + (H_pi Jh dq)^T Jh, one row a surface."""
-        surf, J = self._surf(q), self.Jh(q)
-        dJ, v = self.dJh(q, dq), J @ np.asarray(dq, float)
-        return np.array([g @ dJ + (H @ v) @ J for _, g, H in surf])
+        dJ = self.dJh(q, dq)
+        _, J, _, N, Hs = self._contact(q)
+        v = J @ np.asarray(dq, float)
+        return N @ dJ + np.array([(H @ v) @ J for H in Hs])
 
     def dPhi_dq_times(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """(r,) d(Phi)/dt dq: d2(phi)/dt2 = Phi ddq + this."""
-        return self.dPhi(q, dq) @ np.asarray(dq, float)
+        """(r,) d(Phi)/dt dq: d2(phi)/dt2 = Phi ddq + this. The dJh dq part is the contact
+        point's classical acceleration at ddq = 0."""
+        dq = np.asarray(dq, float)
+        pin.forwardKinematics(self.model, self.data, self._pq(q), dq, np.zeros(self.n))
+        a = pin.getFrameClassicalAcceleration(self.model, self.data, self.frame_id, _LWA).linear
+        _, J, _, N, Hs = self._contact(q)
+        v = J @ dq
+        return N @ np.asarray(a) + np.array([v @ H @ v for H in Hs])
 
     # --- partitioned constraint quantities --------------------------------------------------
     def Phi1(self, q: np.ndarray) -> np.ndarray:
@@ -232,7 +270,7 @@ class Reference:
     def E(self, q: np.ndarray) -> np.ndarray:
         """(r, m) dOmega/dq2 = -Phi1^{-1} Phi2."""
         Ph = self.Phi(q)
-        return -np.linalg.solve(Ph[:, self.dep], Ph[:, self.ind])
+        return -solve_small(Ph[:, self.dep], Ph[:, self.ind])
 
     def X(self, q: np.ndarray) -> np.ndarray:
         """(n, m) dq = X dq2: rows dep = E, rows ind = I."""
@@ -252,8 +290,8 @@ class Reference:
     def F(self, q: np.ndarray, dq2: np.ndarray) -> np.ndarray:
         """(r, m) dE/dt along dq = X dq2: -Phi1^{-1} dPhi/dt X."""
         Ph = self.Phi(q)
-        X = self._embed_X(-np.linalg.solve(Ph[:, self.dep], Ph[:, self.ind]))
-        return -np.linalg.solve(Ph[:, self.dep], self.dPhi(q, X @ np.asarray(dq2, float)) @ X)
+        X = self._embed_X(-solve_small(Ph[:, self.dep], Ph[:, self.ind]))
+        return -solve_small(Ph[:, self.dep], self.dPhi(q, X @ np.asarray(dq2, float)) @ X)
 
     def join(self, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
         """(n,) full vector from its dep and ind parts."""
@@ -270,7 +308,7 @@ class Reference:
             res = self.phi(q)
             if np.max(np.abs(res)) <= OMEGA_TOL:
                 return q1
-            q1 = q1 - np.linalg.solve(self.Phi1(q), res)
+            q1 = q1 - solve_small(self.Phi1(q), res)
         raise SpecError(f"constraint: Omega(q2) did not converge (|phi| = "
                         f"{np.max(np.abs(res)):.2e} m at q2 = {np.round(q2, 4).tolist()}); the "
                         f"surface is out of reach there, or Phi1 is singular")
@@ -282,13 +320,13 @@ class Reference:
         guess = np.zeros(self.r) if q1_guess is None else q1_guess
         q = self.join(self.omega(q2, guess), q2)
         Ph = self.Phi(q)
-        E = -np.linalg.solve(Ph[:, self.dep], Ph[:, self.ind])
+        E = -solve_small(Ph[:, self.dep], Ph[:, self.ind])
         X = self._embed_X(E)
         dq2 = np.asarray(dq2, float)
         dq = X @ dq2
         if ddq2 is None:
             return q, dq, None
-        Fdq2 = -np.linalg.solve(Ph[:, self.dep], self.dPhi(q, dq) @ dq)
+        Fdq2 = -solve_small(Ph[:, self.dep], self.dPhi(q, dq) @ dq)
         ddq = X @ np.asarray(ddq2, float)
         ddq[self.dep] += Fdq2
         return q, dq, ddq

@@ -33,7 +33,8 @@ MIXED_URDF = """<?xml version="1.0"?>
     <origin xyz="0.3 0 0"/></joint>
 </robot>"""
 LINK = """<link name="{name}"><inertial><origin xyz="{c}" rpy="0.1 0.2 0.3"/><mass value="{m}"/>
-  <inertia ixx="0.02" ixy="0.001" ixz="0.002" iyy="0.03" iyz="0.003" izz="0.04"/></inertial></link>"""
+  <inertia ixx="0.02" ixy="0.001" ixz="0.002" iyy="0.03" iyz="0.003" izz="0.04"/>
+</inertial></link>"""
 
 
 @pytest.fixture(scope="module")
@@ -152,3 +153,22 @@ def test_coriolis_is_not_the_reference_velocity_form(arms):
     a = num(f["C"](q, dq, theta)) @ dqr
     b = num(f["C"](q, dqr, theta)) @ dqr
     assert relerr(a, b) > 1e-2
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_coriolis_is_the_christoffel_form(arms, name):
+    """C_ij = sum_k Gamma_ijk dq_k, Gamma_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2, with
+    dM/dq_k from central differences (h = 1e-6) of Pinocchio's crba: pins C down completely
+    (skew symmetry alone does not)."""
+    robot, f = arms[name]
+    rng = np.random.default_rng(7)
+    n, h = robot.n, 1e-6
+    q, dq = random_state(rng, n, 2)
+    theta = random_theta(rng, robot)
+    dM = np.array([(pin_MCG(robot, q + h * ek, dq, theta)[0]
+                    - pin_MCG(robot, q - h * ek, dq, theta)[0]) / (2 * h) for ek in np.eye(n)])
+    # dM[k, i, j] = dM_ij / dq_k
+    gamma = 0.5 * (np.einsum("kij->ijk", dM) + np.einsum("jik->ijk", dM)
+                   - np.einsum("ijk->ijk", dM))
+    C = np.einsum("ijk,k->ij", gamma, dq)
+    assert relerr(num(f["C"](q, dq, theta)), C) < 1e-7

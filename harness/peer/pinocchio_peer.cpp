@@ -161,16 +161,25 @@ static States read_states(const std::string & path, const Model & model) {
 
 struct Outputs {
   VecX tau, dtheta;      // torque (nv); adaptation product Y_SL^T e (np)
-  MatX Y, Y2;            // regressors (nv x np)
+  MatX Y;                // the Slotine-Li regressor (nv x np)
 };
 
-static void rnea_step(const Model & model, Data & data, const States & s, int64_t i, Outputs & o) {
-  o.tau = pinocchio::rnea(model, data, CRef(s.q[i]), CRef(s.dq[i]), CRef(s.ddqr[i]));
+// The nominal model (URDF inertias) serves rnea and the regressors; the le-online route writes
+// the estimates theta^ into its own copy, `est`, as a user keeps an estimated model beside the
+// nominal one.
+struct Peer {
+  Model model, est;
+  Data data, data_est;
+  explicit Peer(const Model & m) : model(m), est(m), data(m), data_est(m) {}
+};
+
+// rnea and the regressor leave their results in data.tau and data.jointTorqueRegressor.
+static void rnea_step(Peer & p, const States & s, int64_t i) {
+  pinocchio::rnea(p.model, p.data, CRef(s.q[i]), CRef(s.dq[i]), CRef(s.ddqr[i]));
 }
 
-static void regressor_step(const Model & model, Data & data, const States & s, int64_t i,
-                           Outputs & o) {
-  o.Y = pinocchio::computeJointTorqueRegressor(model, data, s.q[i], s.dq[i], s.ddqr[i]);
+static void regressor_step(Peer & p, const States & s, int64_t i) {
+  pinocchio::computeJointTorqueRegressor(p.model, p.data, s.q[i], s.dq[i], s.ddqr[i]);
 }
 
 // The Slotine-Li regressor from two calls of Pinocchio's joint-torque regressor.
@@ -179,15 +188,17 @@ static void regressor_step(const Model & model, Data & data, const States & s, i
 // C(q, dq) dqr = [c(dq + dqr) - c(dq - dqr)] / 4, and with c(k v) = k^2 c(v):
 //   Y_SL(q, dq, dqr, ddqr) = 2 Y(q, (dq + dqr) / (2 sqrt 2), ddqr / 2) - Y(q, (dq - dqr) / 2, 0)
 // (the gravity columns enter 2 - 1 = 1 times). Exact up to rounding; o.Y holds the result.
-static void slotine_li_regressor(const Model & model, Data & data, const States & s, int64_t i,
-                                 Outputs & o, VecX & v1, VecX & a1, VecX & v2, VecX & a2) {
-  v1 = (s.dq[i] + s.dqr[i]) * (0.5 * M_SQRT1_2);
-  a1 = 0.5 * s.ddqr[i];
-  v2 = 0.5 * (s.dq[i] - s.dqr[i]);
-  o.Y = pinocchio::computeJointTorqueRegressor(model, data, s.q[i], v1, a1);
-  o.Y2 = pinocchio::computeJointTorqueRegressor(model, data, s.q[i], v2, a2);
-  o.Y *= 2.0;
-  o.Y -= o.Y2;
+struct LeWork {
+  VecX v1, a1, v2, a2, e;  // a2 stays zero
+};
+
+static void slotine_li_regressor(Peer & p, const States & s, int64_t i, Outputs & o, LeWork & w) {
+  w.v1 = (s.dq[i] + s.dqr[i]) * (0.5 * M_SQRT1_2);
+  w.a1 = 0.5 * s.ddqr[i];
+  w.v2 = 0.5 * (s.dq[i] - s.dqr[i]);
+  o.Y = pinocchio::computeJointTorqueRegressor(p.model, p.data, s.q[i], w.v1, w.a1);
+  pinocchio::computeJointTorqueRegressor(p.model, p.data, s.q[i], w.v2, w.a2);
+  o.Y = 2.0 * o.Y - p.data.jointTorqueRegressor;
 }
 
 // The le-online route of the brief (what a user would write with Pinocchio), per step:
@@ -200,31 +211,27 @@ static void slotine_li_regressor(const Model & model, Data & data, const States 
 //     space, X s) and Y_SL from two joint-torque regressor calls (slotine_li_regressor).
 // Not included (the same for every route): the constraint quantities E, F, X, the force term
 // kappa, the gains, and the integration of theta^; our generated le-online step does those too.
-struct LeWork {
-  VecX v1, a1, v2, a2, e;
-};
-
-static void le_online_step(Model & model, Data & data, const States & s, int64_t i, Outputs & o,
-                           LeWork & w) {
+static void le_online_step(Peer & p, const States & s, int64_t i, Outputs & o, LeWork & w) {
   const VecX & th = s.theta[i];
-  for (int j = 1; j < model.njoints; ++j)
-    model.inertias[j] = pinocchio::Inertia::FromDynamicParameters(th.segment<10>(10 * (j - 1)));
+  for (int j = 1; j < p.est.njoints; ++j)
+    p.est.inertias[j] = pinocchio::Inertia::FromDynamicParameters(th.segment<10>(10 * (j - 1)));
   const CRef q(s.q[i]), dq(s.dq[i]);
-  pinocchio::crba(model, data, q);
-  data.M.triangularView<Eigen::StrictlyLower>() = data.M.transpose().triangularView<Eigen::StrictlyLower>();
-  pinocchio::computeCoriolisMatrix(model, data, q, dq);
-  pinocchio::computeGeneralizedGravity(model, data, q);
-  o.tau.noalias() = data.M * s.ddqr[i];
-  o.tau.noalias() += data.C * s.dqr[i];
-  o.tau += data.g;
-  slotine_li_regressor(model, data, s, i, o, w.v1, w.a1, w.v2, w.a2);
+  Data & d = p.data_est;
+  pinocchio::crba(p.est, d, q);
+  d.M.triangularView<Eigen::StrictlyLower>() = d.M.transpose().triangularView<Eigen::StrictlyLower>();
+  pinocchio::computeCoriolisMatrix(p.est, d, q, dq);
+  pinocchio::computeGeneralizedGravity(p.est, d, q);
+  o.tau.noalias() = d.M * s.ddqr[i];
+  o.tau.noalias() += d.C * s.dqr[i];
+  o.tau += d.g;
+  slotine_li_regressor(p, s, i, o, w);
   w.e = s.dq[i] - s.dqr[i];
   o.dtheta.noalias() = o.Y.transpose() * w.e;
 }
 
-static void le_online_regressor_step(Model & model, Data & data, const States & s, int64_t i,
-                                     Outputs & o, LeWork & w) {
-  slotine_li_regressor(model, data, s, i, o, w.v1, w.a1, w.v2, w.a2);
+static void le_online_regressor_step(Peer & p, const States & s, int64_t i, Outputs & o,
+                                     LeWork & w) {
+  slotine_li_regressor(p, s, i, o, w);
   o.tau.noalias() = o.Y * s.theta[i];
   w.e = s.dq[i] - s.dqr[i];
   o.dtheta.noalias() = o.Y.transpose() * w.e;
@@ -251,43 +258,44 @@ static const int N_IMPLS = 4;
 
 // One element of the outputs that each call leaves behind; summed into a sink that is printed,
 // so the compiler cannot drop the work (and it reads memory the call wrote).
-static double touch(int kind, const Outputs & o, int64_t i) {
+static double touch(int kind, const Peer & p, const Outputs & o, int64_t i) {
   switch (kind) {
   case 0:
-    return o.tau[i % o.tau.size()];
-  case 1:
-    return o.Y(i % o.Y.rows(), i % o.Y.cols());
+    return p.data.tau[i % p.data.tau.size()];
+  case 1: {
+    const MatX & Y = p.data.jointTorqueRegressor;
+    return Y(i % Y.rows(), i % Y.cols());
+  }
   default:
     return o.tau[i % o.tau.size()] + o.dtheta[i % o.dtheta.size()];
   }
 }
 
-static void call(int kind, Model & model, Data & data, const States & s, int64_t i, Outputs & o,
-                 LeWork & w) {
+static void call(int kind, Peer & p, const States & s, int64_t i, Outputs & o, LeWork & w) {
   switch (kind) {
   case 0:
-    rnea_step(model, data, s, i, o);
+    rnea_step(p, s, i);
     break;
   case 1:
-    regressor_step(model, data, s, i, o);
+    regressor_step(p, s, i);
     break;
   case 2:
-    le_online_step(model, data, s, i, o, w);
+    le_online_step(p, s, i, o, w);
     break;
   default:
-    le_online_regressor_step(model, data, s, i, o, w);
+    le_online_regressor_step(p, s, i, o, w);
   }
 }
 
 // Time `calls` calls cycled over the states; returns ns a call.
-static double timed_block(int kind, Model & model, Data & data, const States & s, int64_t calls,
-                          Outputs & o, LeWork & w, double & sink) {
+static double timed_block(int kind, Peer & p, const States & s, int64_t calls, Outputs & o,
+                          LeWork & w, double & sink) {
   double acc = 0.0;
   const double t0 = now_ns();
   for (int64_t k = 0; k < calls; ++k) {
     const int64_t i = k % s.N;
-    call(kind, model, data, s, i, o, w);
-    acc += touch(kind, o, k);
+    call(kind, p, s, i, o, w);
+    acc += touch(kind, p, o, k);
   }
   const double t1 = now_ns();
   sink += acc;
@@ -315,66 +323,68 @@ static void init_outputs(const Model & model, Outputs & o, LeWork & w) {
   o.tau = VecX::Zero(nv);
   o.dtheta = VecX::Zero(np);
   o.Y = MatX::Zero(nv, np);
-  o.Y2 = MatX::Zero(nv, np);
-  w.v1 = w.a1 = w.v2 = w.e = VecX::Zero(nv);
-  w.a2 = VecX::Zero(nv);
+  w.v1 = w.a1 = w.v2 = w.a2 = w.e = VecX::Zero(nv);
 }
 
-static int cmd_time(Model & model, const States & s, int repeats, double target_ms) {
-  Data data(model);
+static double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const size_t h = v.size() / 2;
+  return v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]);
+}
+
+static int cmd_time(const Model & model, const States & s, int repeats, double target_ms) {
+  Peer p(model);
   Outputs o;
   LeWork w;
   init_outputs(model, o, w);
   double sink = 0.0;
-  // Calibrate: warm up each implementation, then size its block to about target_ms.
+  // Warm up each implementation, then size its block to about target_ms.
+  const int64_t probe = std::max<int64_t>(s.N, 200);
   int64_t calls[N_IMPLS];
   for (int m = 0; m < N_IMPLS; ++m) {
-    timed_block(IMPLS[m].kind, model, data, s, std::max<int64_t>(s.N, 200), o, w, sink);
-    const double ns = timed_block(IMPLS[m].kind, model, data, s, std::max<int64_t>(s.N, 200), o,
-                                  w, sink);
+    timed_block(IMPLS[m].kind, p, s, probe, o, w, sink);
+    const double ns = timed_block(IMPLS[m].kind, p, s, probe, o, w, sink);
     calls[m] = std::max<int64_t>(int64_t(target_ms * 1e6 / std::max(ns, 1.0)), 100);
   }
   std::vector<std::vector<double>> ns(N_IMPLS);
   for (int r = 0; r < repeats; ++r)
     for (int k = 0; k < N_IMPLS; ++k) {
       const int m = (k + r) % N_IMPLS;  // rotate the order: drifts of a noisy machine spread out
-      timed_block(IMPLS[m].kind, model, data, s, std::min<int64_t>(calls[m], 1000), o, w, sink);
-      ns[m].push_back(timed_block(IMPLS[m].kind, model, data, s, calls[m], o, w, sink));
+      timed_block(IMPLS[m].kind, p, s, std::min<int64_t>(calls[m], 1000), o, w, sink);  // re-warm
+      ns[m].push_back(timed_block(IMPLS[m].kind, p, s, calls[m], o, w, sink));
     }
   std::printf("[");
   for (int m = 0; m < N_IMPLS; ++m) {
-    std::vector<double> v = ns[m];
-    std::sort(v.begin(), v.end());
-    const size_t h = v.size() / 2;
-    const double med = v.size() % 2 ? v[h] : 0.5 * (v[h - 1] + v[h]);
+    const auto mm = std::minmax_element(ns[m].begin(), ns[m].end());
     std::printf("%s\n {\"impl\": \"%s\", \"n\": %d, \"ns_per_call_median\": %.3f, "
                 "\"ns_per_call_min\": %.3f, \"ns_per_call_max\": %.3f, \"repeats\": %d, "
                 "\"calls_per_repeat\": %lld, \"states\": %lld, \"build\": \"%s\", "
                 "\"flags\": \"%s\", \"checksum\": %.17g}",
-                m ? "," : "", IMPLS[m].name, model.nv, med, v.front(), v.back(), repeats,
-                (long long)calls[m], (long long)s.N, AHC_PEER_BUILD, AHC_PEER_FLAGS, sink);
+                m ? "," : "", IMPLS[m].name, model.nv, median(ns[m]), *mm.first, *mm.second,
+                repeats, (long long)calls[m], (long long)s.N, AHC_PEER_BUILD, AHC_PEER_FLAGS,
+                sink);
   }
   std::printf("\n]\n");
   return 0;
 }
 
-static int cmd_check(Model & model, const States & s, int64_t K) {
-  Data data(model);
+static int cmd_check(const Model & model, const States & s, int64_t K) {
+  Peer p(model);
   Outputs o;
   LeWork w;
   init_outputs(model, o, w);
   std::printf("[");
   for (int64_t i = 0; i < std::min(K, s.N); ++i) {
     std::printf("%s\n {", i ? "," : "");
-    rnea_step(model, data, s, i, o);
-    print_outputs_json("rnea", o.tau, true);
-    regressor_step(model, data, s, i, o);
-    print_matrix_json("regressor", o.Y, true);
-    le_online_step(model, data, s, i, o, w);
+    rnea_step(p, s, i);
+    print_outputs_json("rnea", p.data.tau, true);
+    regressor_step(p, s, i);
+    print_matrix_json("regressor", p.data.jointTorqueRegressor, true);
+    le_online_step(p, s, i, o, w);
     print_outputs_json("le_tau", o.tau, true);
     print_outputs_json("le_dtheta", o.dtheta, true);
     print_matrix_json("slotine_li", o.Y, true);
-    le_online_regressor_step(model, data, s, i, o, w);
+    le_online_regressor_step(p, s, i, o, w);
     print_outputs_json("ler_tau", o.tau, true);
     print_outputs_json("ler_dtheta", o.dtheta, false);
     std::printf("}");

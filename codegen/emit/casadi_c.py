@@ -1,0 +1,46 @@
+"""CasADi's C export of a controller's Functions: one CodeGenerator, `casadi_int` = int and
+`casadi_real` = double set explicitly, internal symbols prefixed with the controller name.
+
+CasADi 3.8 leaves two things that clash with our conventions (STYLE 4, 8), fixed here:
+- a few math helpers (casadi_sq, casadi_fabs, ...) are emitted without `static`; they are
+  prefixed by CASADI_PREFIX, but nothing outside the file needs them, so they become static;
+- every generated function takes (arg, res, iw, w, mem) and many use none of iw, w, mem, which
+  -Wextra reports as unused parameters; one diagnostic pragma silences exactly that warning
+  in this file (GCC and clang both read it)."""
+from __future__ import annotations
+
+import re
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+_NON_STATIC_HELPER = re.compile(r"^(casadi_real|casadi_int|void|int) (casadi_\w+)\(", re.M)
+_PRAGMA = ('#if defined(__GNUC__)\n'
+           '/* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */\n'
+           '#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
+           '#endif\n')
+
+
+def options(name: str) -> dict:
+    """The CodeGenerator options: internal symbols become NAME_<id>."""
+    return {"prefix": name, "casadi_int": "int", "casadi_real": "double", "with_header": True}
+
+
+def export(name: str, functions: list[ca.Function]) -> tuple[str, str]:
+    """(NAME_casadi.c text, NAME_casadi.h text) of the Functions, post-processed."""
+    cg = ca.CodeGenerator(f"{name}_casadi", options(name))
+    for f in functions:
+        cg.add(f)
+    with tempfile.TemporaryDirectory() as tmp:
+        cg.generate(tmp + "/")
+        c = Path(tmp, f"{name}_casadi.c").read_text()
+        h = Path(tmp, f"{name}_casadi.h").read_text()
+    c = _NON_STATIC_HELPER.sub(r"static \1 \2(", c)
+    c = c.replace("#include <math.h>\n", "#include <math.h>\n\n" + _PRAGMA, 1)
+    return _tidy(c), _tidy(h)
+
+
+def _tidy(text: str) -> str:
+    """No trailing blanks, one final newline (CasADi's header ends without one)."""
+    return "\n".join(line.rstrip() for line in text.splitlines()) + "\n"

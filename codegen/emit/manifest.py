@@ -1,0 +1,107 @@
+"""manifest.json: what a generated directory holds, for users and for the ctypes loader.
+Keys per issue 4: spec (as read) and its hash, tool and CasADi versions, dimensions, joint
+names, partition, parameter order, functions {symbol, role, inputs, outputs}, operation counts,
+RAM/ROM bytes."""
+from __future__ import annotations
+
+import json
+
+import casadi as ca
+
+from .. import __version__
+from ..laws import REF_PARTS, Law
+from ..model import flops
+from .table import TableData
+
+PARAMETER_ORDER = ("m", "mc_x", "mc_y", "mc_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz", "I_zz")
+STATUS = {  # code -> (macro suffix, message); the C status_str and the Python side use these
+    0: ("OK", "ok"),
+    -1: ("ERR_NULL", "a required pointer argument is NULL"),
+    -2: ("ERR_NOT_INIT", "the state was not initialised with init"),
+    -3: ("ERR_NONFINITE_INPUT", "an input (q, dq, force, ref or theta0) is not finite"),
+    -4: ("ERR_CONSTRAINT", "|phi(q)| exceeds controller.phi_tol: the contact point is off the "
+                           "surface"),
+    -5: ("ERR_PHI1_SINGULAR", "the smallest singular value of Phi1 is below "
+                              "controller.phi1_min_sv: ill-conditioned partition"),
+    -6: ("ERR_END_OF_TABLE", "the embedded trajectory / regressor table has no further sample"),
+    -7: ("ERR_NONFINITE_OUTPUT", "the computed torque or estimate is not finite"),
+    -8: ("ERR_CASADI", "the CasADi function failed or its work sizes differ from the header"),
+}
+
+
+def _io(f: ca.Function, out: bool) -> list:
+    n = f.n_out() if out else f.n_in()
+    names = f.name_out() if out else f.name_in()
+    sps = [f.sparsity_out(i) if out else f.sparsity_in(i) for i in range(n)]
+    return [{"name": names[i], "shape": [sps[i].size1(), sps[i].size2()],
+             "nnz": sps[i].nnz()} for i in range(n)]
+
+
+def state_layout(law: Law, table: TableData) -> dict:
+    """Members of NAME_state and their counts; the C struct is emitted from this, so the byte
+    count below equals sizeof(NAME_state) on LP64 (checked against the library in the tests)."""
+    mdl, f = law.model, law.step
+    row = table.rows.shape[1] if table.rows is not None else 0
+    return {
+        "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
+                   ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("ref", 3 * mdl.m + mdl.r),
+                   ("row", max(row, 1)), ("w", max(f.sz_w(), 1))],
+        "pointer": [("arg", max(f.sz_arg(), 1)), ("res", max(f.sz_res(), 1))],
+        "long": [("sample", 1)],
+        "int": [("iw", max(f.sz_iw(), 1)), ("initialised", 1)],
+    }
+
+
+def state_bytes(layout: dict) -> int:
+    size = sum(c for _, c in layout["double"]) * 8 + sum(c for _, c in layout["pointer"]) * 8
+    size += 8 * sum(c for _, c in layout["long"]) + 4 * sum(c for _, c in layout["int"])
+    return (size + 7) // 8 * 8
+
+
+def manifest(law: Law, table: TableData, files: list[str]) -> dict:
+    mdl = law.model
+    sp = mdl.spec
+    rob, part = mdl.robot, mdl.part
+    f = law.step
+    layout = state_layout(law, table)
+    return {
+        "generated_by": f"ahc {__version__}; do not edit: regenerate instead",
+        "tool_version": __version__,
+        "casadi_version": ca.__version__,
+        "name": sp.name,
+        "spec_hash": sp.hash,
+        "spec": sp.raw,
+        "scheme": sp["controller.scheme"],
+        "estimates": sp["controller.estimates"],
+        "rate": sp["controller.rate"],
+        "dimensions": {"nq": mdl.n, "nc": mdl.r, "nm": mdl.m, "np": mdl.n_estimates,
+                       "p": mdl.p, "nref": 3 * mdl.m + mdl.r},
+        "joint_names": list(rob.joint_names),
+        "partition": {"dependent": [rob.joint_names[i] for i in part.dep],
+                      "independent": [rob.joint_names[i] for i in part.ind],
+                      "dep": list(part.dep), "ind": list(part.ind)},
+        "parameter_order": list(PARAMETER_ORDER),
+        "theta_layout": ("[theta1; theta2], each 10 n, link by link"
+                         if sp["controller.estimates"] == "split" else "theta, 10 n, link by link"),
+        "ref_layout": list(REF_PARTS),
+        "status": {str(k): {"macro": f"{sp.name}_{v[0]}", "message": v[1]}
+                   for k, v in STATUS.items()},
+        "functions": [{"symbol": fn.name(), "role": role, "inputs": _io(fn, False),
+                       "outputs": _io(fn, True), "instructions": fn.n_instructions(),
+                       "flops": flops(fn)}
+                      for role, fn in law.functions.items()],
+        "table": {"samples": table.samples, "steps": table.steps,
+                  "decimation": table.decimation,
+                  "storage": sp["table.storage"] if table.rows is not None else None,
+                  "row_length": 0 if table.rows is None else int(table.rows.shape[1]),
+                  "regressor_nnz": table.y_nnz},
+        "bytes": {"state": state_bytes(layout),
+                  "work": f.sz_w() * 8 + f.sz_iw() * 4 + (f.sz_arg() + f.sz_res()) * 8,
+                  "trajectory": table.ref_bytes, "table": table.table_bytes,
+                  "note": "state and work on LP64; work is inside the state"},
+        "files": sorted(files),
+    }
+
+
+def dumps(data: dict) -> str:
+    return json.dumps(data, indent=2, sort_keys=False) + "\n"

@@ -1,0 +1,203 @@
+"""The control step of each scheme as ONE CasADi Function (THEORY 4-7), plus the model functions
+the generated C exports by role. The Python reference controllers (harness/controllers.py)
+compute the same discrete rule from Pinocchio, never from these graphs.
+
+The step: inputs q (n), dq (n), f (r, measured normal force, N), ref = [q2d; dq2d; ddq2d; f_d]
+(3m + r), theta-hat (P = 2p split, p shared) and, for le-desired, the table row Yd (n, p; the
+regressor along the desired trajectory, dense or with its structural zeros dropped) and Ed (r, m).
+Outputs: tau (n), theta_next (P), phi(q) (r), sigma_min(Phi1) (1). The C wrapper checks phi and
+sigma_min before it commits theta_next.
+
+Signals (THEORY 4): q2~ = q2 - q2d, dq2r = dq2d - k_r q2~, ddq2r = ddq2d - k_r (dq2 - dq2d),
+s = dq2 - dq2r; (C1) dqr = X dq2r, ddqr = X ddq2r + dX dq2r; lambda = Phi1^T f,
+kappa = K_f (lambda - lambda_d) - lambda.
+Discrete rule: tau_k uses theta_k; theta_{k+1} = theta_k + dt theta_dot_k (explicit Euler,
+dt = 1 / controller.rate).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import constraint, dynamics, ne
+from .model import Model
+
+SX = ca.SX
+REF_PARTS = ("q2d", "dq2d", "ddq2d", "f_d")     # the layout of `ref`, m, m, m, r numbers
+
+
+@dataclass
+class Law:
+    """The Functions of one controller. `functions` maps role -> Function; every Function's name
+    is its C symbol (prefixed with the spec name). `table_sparsity` is the sparsity of the
+    le-desired row Yd (None for the other schemes)."""
+    model: Model
+    functions: dict
+    table_sparsity: ca.Sparsity | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def step(self) -> ca.Function:
+        return self.functions["step"]
+
+
+def _diag(model: Model, key: str, size: int) -> ca.DM:
+    return ca.diag(ca.DM(model.gain(key, size)))
+
+
+def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX) -> dict:
+    """Everything the three laws share: THEORY 4 signals, constraint quantities, kappa."""
+    sp, part = model.spec, model.part
+    m, r = model.m, model.r
+    q2d, dq2d, ddq2d, f_d = ref[:m], ref[m:2 * m], ref[2 * m:3 * m], ref[3 * m:3 * m + r]
+    q2, dq2 = q[part.ind], dq[part.ind]
+    k_r = sp["gains.k_r"]
+    q2t = q2 - q2d
+    dq2r = dq2d - k_r * q2t
+    ddq2r = ddq2d - k_r * (dq2 - dq2d)
+    s = dq2 - dq2r
+    # F = dE/dt along the actual motion X dq2 (the measured dq2; dq1 is implied by it).
+    cq = constraint.constraint_quantities(model.robot, model.surfaces, part, q, dq2)
+    E, F = cq["E"], cq["F"]
+    dqr = cq["X"] @ dq2r
+    ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, F @ dq2r, SX.zeros(m, 1))
+    lam, lam_d = cq["Phi1"].T @ f, cq["Phi1"].T @ f_d
+    kappa = _diag(model, "gains.K_f", r) @ (lam - lam_d) - lam
+    return {"q2t": q2t, "s": s, "dqr": dqr, "ddqr": ddqr, "kappa": kappa, "E": E, "X": cq["X"],
+            "phi": cq["phi"], "sv": constraint.phi1_min_sv(cq["Phi1"])}
+
+
+def _assemble(model: Model, sig: dict, top: SX, bottom: SX, E: SX) -> SX:
+    """tau in URDF order: rows dep = top + kappa, rows ind = bottom - E^T kappa - K_v s - K_p q2~."""
+    m = model.m
+    kappa, s, q2t = sig["kappa"], sig["s"], sig["q2t"]
+    tau1 = top + kappa
+    tau2 = (bottom - E.T @ kappa - _diag(model, "gains.K_v", m) @ s
+            - _diag(model, "gains.K_p", m) @ q2t)
+    return constraint.scatter_rows(model.part, tau1, tau2)
+
+
+def _le(model: Model, sig: dict, Y: SX, theta: SX, E_adapt: SX, extra_damping: SX | None):
+    """LE laws (3.6)-(3.8) and (3.9)-(3.11): tau and theta_dot from a regressor Y (n, p).
+    Split: tau1 = Y1 theta1, tau2 = Y2 theta2, theta1_dot = -Gamma^-1 Y1^T E s,
+    theta2_dot = -Gamma^-1 Y2^T s. Shared: Y theta and -Gamma^-1 Y^T X s."""
+    part, p = model.part, model.p
+    s = sig["s"]
+    ginv = ca.DM(1.0 / model.gain("gains.Gamma", p))
+    Y1, Y2 = Y[part.dep, :], Y[part.ind, :]
+    if theta.shape[0] == 2 * p:
+        th1, th2 = theta[:p], theta[p:]
+        top, bottom = Y1 @ th1, Y2 @ th2
+        dth = ca.vertcat(-ginv * (Y1.T @ (E_adapt @ s)), -ginv * (Y2.T @ s))
+    else:
+        top, bottom = Y1 @ theta, Y2 @ theta
+        dth = -ginv * (Y1.T @ (E_adapt @ s) + Y2.T @ s)     # Y^T X s with X = [E; I]
+    if extra_damping is not None:
+        bottom = bottom - extra_damping
+    return _assemble(model, sig, top, bottom, sig["E"]), dth
+
+
+def _ne(model: Model, q: SX, dq: SX, sig: dict, theta: SX):
+    """NE law (C1)-(C3): tau_r by the recursion at the estimates, per-link adaptation
+    theta_j_dot = -(1/sigma_j) W_j^T v~_j. Split: rows dep of tau_r from theta1 with e = (E s in
+    rows dep), rows ind from theta2 with e = (s in rows ind); shared: e = X s."""
+    rob, part, p, m = model.robot, model.part, model.p, model.m
+    mu = model.spec["gains.mu"]
+    dqr, ddqr, s = sig["dqr"], sig["ddqr"], sig["s"]
+    sinv = ca.DM(np.repeat(1.0 / model.gain("gains.sigma_j", model.n), 10))
+
+    def adapt(e):
+        return -sinv * ne.ne_adaptation(rob, q, dq, dqr, ddqr, mu, e)
+
+    if theta.shape[0] == 2 * p:
+        th1, th2 = theta[:p], theta[p:]
+        tr1 = ne.ne_torque(rob, q, dq, dqr, ddqr, th1, mu)
+        tr2 = ne.ne_torque(rob, q, dq, dqr, ddqr, th2, mu)
+        top, bottom = tr1[part.dep], tr2[part.ind]
+        e1 = constraint.scatter_rows(part, sig["E"] @ s, SX.zeros(m, 1))
+        e2 = constraint.scatter_rows(part, SX.zeros(model.r, 1), s)
+        dth = ca.vertcat(adapt(e1), adapt(e2))
+    else:
+        tr = ne.ne_torque(rob, q, dq, dqr, ddqr, theta, mu)
+        top, bottom = tr[part.dep], tr[part.ind]
+        dth = adapt(sig["X"] @ s)
+    # (C3): tau = tau_r + [kappa; -E^T kappa]; the PD terms of (3.7) are not part of the NE law.
+    kappa = sig["kappa"]
+    return constraint.scatter_rows(part, top + kappa, bottom - sig["E"].T @ kappa), dth
+
+
+def table_regressor(model: Model) -> ca.Function:
+    """(q_d, dq_d, ddq_d) -> (Yd = Y(q_d, dq_d, dq_d, ddq_d) (n, p), Ed = E(q_d) (r, m)): one row
+    of the le-desired table."""
+    n, m = model.n, model.m
+    qd, dqd, ddqd = (SX.sym(k, n) for k in ("q_d", "dq_d", "ddq_d"))
+    Y = dynamics.regressor(model.robot, qd, dqd, dqd, ddqd)
+    cq = constraint.constraint_quantities(model.robot, model.surfaces, model.part, qd,
+                                          SX.zeros(m))
+    return ca.Function("table_row", [qd, dqd, ddqd], [Y, cq["E"]],
+                       ["q_d", "dq_d", "ddq_d"], ["Yd", "Ed"])
+
+
+def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | None]:
+    """The one step Function of the spec's scheme; see the module docstring for its I/O."""
+    sp = model.spec
+    n, r, m, P = model.n, model.r, model.m, model.n_estimates
+    scheme = sp["controller.scheme"]
+    q, dq, f = SX.sym("q", n), SX.sym("dq", n), SX.sym("f", r)
+    ref, theta = SX.sym("ref", 3 * m + r), SX.sym("theta", P)
+    sig = _signals(model, q, dq, f, ref)
+    ins, names, table_sp = [q, dq, f, ref, theta], ["q", "dq", "f", "ref", "theta"], None
+    if scheme == "le-online":
+        Y = dynamics.regressor(model.robot, q, dq, sig["dqr"], sig["ddqr"])
+        tau, dth = _le(model, sig, Y, theta, sig["E"], None)
+    elif scheme == "le-desired":
+        table_sp = table_regressor(model).sparsity_out(0)
+        if sp["table.storage"] == "dense":
+            table_sp = ca.Sparsity.dense(n, model.p)
+        Yd, Ed = SX.sym("Yd", table_sp), SX.sym("Ed", r, m)
+        ins, names = ins + [Yd, Ed], names + ["Yd", "Ed"]
+        damping = sp["gains.sigma"] * ca.sumsqr(sig["q2t"]) * sig["s"]
+        tau, dth = _le(model, sig, ca.densify(Yd), theta, Ed, damping)
+    else:
+        tau, dth = _ne(model, q, dq, sig, theta)
+    dt = 1.0 / sp["controller.rate"]
+    outs = ca.cse([tau, theta + dt * dth, sig["phi"], sig["sv"]])
+    fn = ca.Function(name, ins, outs, names, ["tau", "theta_next", "phi", "phi1_sv"])
+    return fn, table_sp
+
+
+def role_functions(model: Model, prefix: str) -> dict:
+    """The model functions exported by role: regressor, constraint, E, ne_torque, omega."""
+    rob, n, m, r = model.robot, model.n, model.m, model.r
+    q, dq, dqr, ddqr = (SX.sym(k, n) for k in ("q", "dq", "dqr", "ddqr"))
+    theta = SX.sym("theta", model.p)
+    q2, q1g = SX.sym("q2", m), SX.sym("q1_guess", r)
+    cq = constraint.constraint_quantities(rob, model.surfaces, model.part, q, SX.zeros(m))
+    mu = model.spec["gains.mu"]
+    iters = model.spec["controller.newton_iterations"]
+    return {
+        "regressor": ca.Function(f"{prefix}regressor", [q, dq, dqr, ddqr],
+                                 [dynamics.regressor(rob, q, dq, dqr, ddqr)],
+                                 ["q", "dq", "dqr", "ddqr"], ["Y"]),
+        "constraint": ca.Function(f"{prefix}constraint", [q], [cq["phi"]], ["q"], ["phi"]),
+        "E": ca.Function(f"{prefix}E", [q], [cq["E"]], ["q"], ["E"]),
+        "ne_torque": ca.Function(f"{prefix}ne_torque", [q, dq, dqr, ddqr, theta],
+                                 [ne.ne_torque(rob, q, dq, dqr, ddqr, theta, mu)],
+                                 ["q", "dq", "dqr", "ddqr", "theta"], ["tau_r"]),
+        "omega": ca.Function(f"{prefix}omega", [q2, q1g],
+                             [constraint.omega_newton(rob, model.surfaces, model.part, q2, q1g,
+                                                      iters)],
+                             ["q2", "q1_guess"], ["q1"]),
+    }
+
+
+def build_law(model: Model) -> Law:
+    """All Functions of the spec's controller, named `NAME_<role>` (the step: `NAME_law`, since
+    `NAME_step` is the template's checked entry point)."""
+    prefix = model.spec.name + "_"
+    fns = role_functions(model, prefix)
+    step, table_sp = step_function(model, prefix + "law")
+    fns = {"step": step, **fns}
+    return Law(model=model, functions=fns, table_sparsity=table_sp)

@@ -1,0 +1,244 @@
+"""Reference controllers of the three schemes (THEORY 4-7), in numpy with Pinocchio through
+harness.reference only: never codegen's CasADi graphs, so the generated C can be tested
+against them.
+
+- `le-online`  (3.6)-(3.8): tau = Y(q, dq, dqr, ddqr) theta^ + A^T kappa + [0; -K_v s - K_p q2~]
+- `le-desired` (3.9)-(3.11): the same with Y(q_d, dq_d, dq_d, ddq_d) (a function of time only)
+  and the extra -sigma |q2~|^2 s in tau2; the adaptation uses E at q_d too.
+- `ne` (C1)-(C3): tau = tau_r + A^T kappa with tau_r = M^ (ddqr - mu X s) + C^(q, dq) dqr + G^
+  computed from Pinocchio at the estimated parameters (Lemma 4.1); the per-link adaptation
+  -(1/sigma_j) W_j^T v~_j summed over links is the LE gradient with Gamma = diag(sigma_j I_10),
+  with the regressor taken at the same (q, dq, dqr, ddqr - mu X s).
+
+A^T kappa (rows dep: kappa, rows ind: -E^T kappa) is [kappa; -E^T kappa] of the paper.
+kappa = K_f (lambda - lambda_d) - lambda with lambda = Phi1^T f (f in newtons along the normals).
+
+Estimates: `split` (the paper's theta1, theta2; 2p numbers: tau rows dep from theta1, rows ind
+from theta2) or `shared` (p numbers, omega^T = X^T Y). `theta` is stored as [theta1; theta2]
+(split) or theta (shared).
+
+THE DISCRETE RULE (the generated C follows it too): at control tick k, tau_k is computed with
+theta_k, then theta_{k+1} = theta_k + dt theta_dot_k (explicit Euler, dt = 1 / rate).
+`step` applies it; `evaluate` / `affine` are the continuous-time law with theta given, for the
+ideal-sensor simulation where theta is part of the ODE state.
+
+Shapes: n joints, r constraints, m = n - r, p = 10 n; q, dq, tau (n,); f (r,) newtons.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from codegen.errors import SpecError
+from codegen.spec import Spec
+
+from .reference import Reference
+
+
+# --- gains -----------------------------------------------------------------------------------
+
+def _vector(spec: Spec, key: str, sizes: dict[str, int]) -> np.ndarray:
+    """A scalar or list gain broadcast to one of the allowed sizes {meaning: size}; the first
+    size is the result's. Raises SpecError naming the field."""
+    v = spec[key]
+    out_size = next(iter(sizes.values()))
+    if isinstance(v, float):
+        return np.full(out_size, v)
+    v = np.asarray(v, float)
+    for meaning, size in sizes.items():
+        if v.size == size:
+            if meaning == "link" and out_size != size:
+                return np.repeat(v, out_size // size)
+            return v
+    allowed = " or ".join(f"{s} (one per {k})" for k, s in sizes.items())
+    raise SpecError(f"spec field {key}: expected a number or a list of {allowed}, "
+                    f"got {v.size} values")
+
+
+@dataclass(frozen=True)
+class Gains:
+    k_r: float
+    K_p: np.ndarray       # (m, m) diagonal
+    K_v: np.ndarray       # (m, m)
+    K_f: np.ndarray       # (r, r)
+    rate: np.ndarray      # (p,) the adaptation rate Gamma^{-1} (LE) or 1/sigma_j (NE) a parameter
+    sigma: float          # nonlinear damping of (3.10), le-desired
+    mu: float             # NE damping of (C2)
+
+
+def gains(spec: Spec, ref: Reference) -> Gains:
+    n, r, m, p = ref.n, ref.r, ref.m, ref.p
+    if spec["controller.scheme"] == "ne":
+        rate = 1.0 / _vector(spec, "gains.sigma_j", {"parameter": p, "link": n})
+    else:
+        rate = 1.0 / _vector(spec, "gains.Gamma", {"parameter": p, "link": n})
+    return Gains(
+        k_r=spec["gains.k_r"],
+        K_p=np.diag(_vector(spec, "gains.K_p", {"q2 joint": m})),
+        K_v=np.diag(_vector(spec, "gains.K_v", {"q2 joint": m})),
+        K_f=np.diag(_vector(spec, "gains.K_f", {"constraint": r})),
+        rate=rate, sigma=spec["gains.sigma"], mu=spec["gains.mu"])
+
+
+def initial_theta(spec: Spec, ref: Reference) -> np.ndarray:
+    """theta0 (p,) from controller.theta0: the URDF values, zeros, or a scale of the URDF."""
+    t0, urdf = spec["controller.theta0"], ref.robot.theta_vector()
+    if t0 == "urdf":
+        return urdf
+    if t0 == "zero":
+        return np.zeros_like(urdf)
+    return float(t0) * urdf
+
+
+# --- signals (THEORY 4) ----------------------------------------------------------------------
+
+@dataclass
+class Signals:
+    """Everything the laws share at one (t, q, dq). Reference quantities are full-length."""
+    q2e: np.ndarray       # (m,) q2~ = q2 - q2d
+    s: np.ndarray         # (m,) s = dq2 - dq2r
+    E: np.ndarray         # (r, m) at q
+    X: np.ndarray         # (n, m)
+    A: np.ndarray         # (r, n)
+    Phi1: np.ndarray      # (r, r)
+    dqr: np.ndarray       # (n,) X dq2r
+    ddqr: np.ndarray      # (n,) X ddq2r + [F dq2r; 0]
+    f_d: np.ndarray       # (r,) desired force, N
+
+
+def signals(ref: Reference, traj, k_r: float, t: float, q: np.ndarray,
+            dq: np.ndarray) -> Signals:
+    q, dq = np.asarray(q, float), np.asarray(dq, float)
+    q2, dq2 = q[ref.ind], dq[ref.ind]
+    q2d, dq2d, ddq2d = traj.derivatives(t)[:3]
+    q2e = q2 - q2d
+    dq2r = dq2d - k_r * q2e
+    ddq2r = ddq2d - k_r * (dq2 - dq2d)
+    Phi = ref.Phi(q)
+    Phi1 = Phi[:, ref.dep]
+    E = -np.linalg.solve(Phi1, Phi[:, ref.ind])
+    X = ref._embed_X(E)
+    A = np.zeros((ref.r, ref.n))
+    A[:, ref.dep], A[:, ref.ind] = np.eye(ref.r), -E
+    dqr = X @ dq2r
+    ddqr = X @ ddq2r
+    # F = dE/dt = -Phi1^{-1} dPhi/dt X along dq = X dq2 (as ref.F, reusing Phi)
+    F = -np.linalg.solve(Phi1, ref.dPhi(q, X @ dq2) @ X)
+    ddqr[ref.dep] += F @ dq2r
+    return Signals(q2e, dq2 - dq2r, E, X, A, Phi1, dqr, ddqr, np.atleast_1d(traj.force_d(t)))
+
+
+# --- the controller --------------------------------------------------------------------------
+
+class Controller:
+    """One reference controller. `theta` holds the current estimates ([theta1; theta2] or
+    theta); `step` is the sampled law with the discrete rule; `affine`/`evaluate` the
+    continuous law."""
+
+    def __init__(self, spec: Spec, ref: Reference, traj):
+        self.spec, self.ref, self.traj = spec, ref, traj
+        self.scheme = spec["controller.scheme"]
+        self.split = spec["controller.estimates"] == "split"
+        self.dt = 1.0 / spec["controller.rate"]
+        self.gains = gains(spec, ref)
+        th0 = initial_theta(spec, ref)
+        self.theta = np.concatenate([th0, th0]) if self.split else th0
+
+    # --- estimates ------------------------------------------------------------------------
+    def estimates(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(theta1, theta2), each (p,): the estimates behind rows dep and rows ind of tau."""
+        p = self.ref.p
+        return (theta[:p], theta[p:]) if self.split else (theta, theta)
+
+    # --- the regressor of each scheme -----------------------------------------------------
+    def desired_state(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q_d = [Omega(q2d); q2d], dq_d = X dq2d, ddq_d = X ddq2d + [F dq2d; 0] (all (n,))."""
+        d = self.traj.desired(t)
+        return d["q"], d["dq"], d["ddq"]
+
+    def regressor(self, t: float, q: np.ndarray, dq: np.ndarray,
+                  sig: Signals) -> tuple[np.ndarray, np.ndarray]:
+        """(Y (n, p), E (r, m)) that the scheme uses in tau and in the adaptation."""
+        if self.scheme == "le-desired":
+            qd, dqd, ddqd = self.desired_state(t)
+            return self.ref.regressor(qd, dqd, dqd, ddqd), self.ref.E(qd)
+        ddqr = sig.ddqr - self.gains.mu * (sig.X @ sig.s) if self.scheme == "ne" else sig.ddqr
+        return self.ref.regressor(q, dq, sig.dqr, ddqr), sig.E
+
+    def _tau_ne(self, q, dq, sig: Signals, theta: np.ndarray) -> np.ndarray:
+        """Lemma 4.1 from Pinocchio at the estimates: M^ (ddqr - mu X s) + C^(q, dq) dqr + G^,
+        rows dep at theta1 and rows ind at theta2."""
+        a = sig.ddqr - self.gains.mu * (sig.X @ sig.s)
+        tau = np.zeros(self.ref.n)
+        th1, th2 = self.estimates(theta)
+        for th, rows in ((th1, self.ref.dep), (th2, self.ref.ind)) if self.split else \
+                ((th1, slice(None)),):
+            est = self.ref.with_theta(th)
+            tau[rows] = (est.M(q) @ a + est.C(q, dq) @ sig.dqr + est.G(q))[rows]
+        return tau
+
+    # --- the law --------------------------------------------------------------------------
+    def affine(self, t: float, q: np.ndarray, dq: np.ndarray,
+               theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """tau = tau0 + B f_meas, and theta_dot. tau0 (n,), B (n, r), theta_dot like theta.
+        The force enters only through kappa = (K_f - I) Phi1^T f - K_f Phi1^T f_d."""
+        ref, g = self.ref, self.gains
+        q, dq = np.asarray(q, float), np.asarray(dq, float)
+        sig = signals(ref, self.traj, g.k_r, t, q, dq)
+        Y, Ea = self.regressor(t, q, dq, sig)
+        th1, th2 = self.estimates(theta)
+        if self.scheme == "ne":
+            tau = self._tau_ne(q, dq, sig, theta)
+        else:
+            tau = np.empty(ref.n)
+            tau[ref.dep] = Y[ref.dep] @ th1
+            tau[ref.ind] = Y[ref.ind] @ th2
+            tau[ref.ind] -= g.K_v @ sig.s + g.K_p @ sig.q2e
+            if self.scheme == "le-desired":
+                tau[ref.ind] -= g.sigma * float(sig.q2e @ sig.q2e) * sig.s
+        # theta_dot = -Gamma^{-1} omega s, omega s = [Y1^T E s; Y2^T s] (split) or Y^T X s
+        v1 = Y[ref.dep].T @ (Ea @ sig.s)
+        v2 = Y[ref.ind].T @ sig.s
+        theta_dot = (-np.concatenate([g.rate * v1, g.rate * v2]) if self.split
+                     else -g.rate * (v1 + v2))
+        lam_d = sig.Phi1.T @ sig.f_d
+        tau0 = tau - sig.A.T @ (g.K_f @ lam_d)
+        B = sig.A.T @ (g.K_f - np.eye(ref.r)) @ sig.Phi1.T
+        return tau0, B, theta_dot
+
+    def evaluate(self, t: float, q: np.ndarray, dq: np.ndarray, f_meas: np.ndarray,
+                 theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tau (n,), theta_dot) of the continuous law at the given estimates."""
+        tau0, B, theta_dot = self.affine(t, q, dq, theta)
+        return tau0 + B @ np.atleast_1d(np.asarray(f_meas, float)), theta_dot
+
+    def theta_dot(self, t: float, q: np.ndarray, dq: np.ndarray,
+                  theta: np.ndarray | None = None) -> np.ndarray:
+        """The adaptation law at the given (default: current) estimates."""
+        return self.affine(t, q, dq, self.theta if theta is None else theta)[2]
+
+    def step(self, t: float, q: np.ndarray, dq: np.ndarray, f_meas: np.ndarray) -> np.ndarray:
+        """One control tick: tau_k with theta_k, then theta_{k+1} = theta_k + dt theta_dot_k."""
+        tau, theta_dot = self.evaluate(t, q, dq, f_meas, self.theta)
+        self.theta = self.theta + self.dt * theta_dot
+        return tau
+
+    # --- diagnostics ----------------------------------------------------------------------
+    def prediction_error(self, t: float, q: np.ndarray, dq: np.ndarray, theta: np.ndarray,
+                         theta_true: np.ndarray) -> np.ndarray:
+        """(m,) omega^T theta~ = E^T Y1 (theta1^ - theta) + Y2 (theta2^ - theta), with the
+        scheme's regressor and E (Thm 3.1 (2b))."""
+        sig = signals(self.ref, self.traj, self.gains.k_r, t, q, dq)
+        Y, Ea = self.regressor(t, q, dq, sig)
+        th1, th2 = self.estimates(theta)
+        return (Ea.T @ (Y[self.ref.dep] @ (th1 - theta_true))
+                + Y[self.ref.ind] @ (th2 - theta_true))
+
+
+def make_controller(spec: Spec, ref: Reference, traj) -> Controller:
+    """The reference controller of spec's controller.scheme and controller.estimates."""
+    if spec["controller.scheme"] not in ("le-online", "le-desired", "ne"):
+        raise SpecError(f"spec field controller.scheme: {spec['controller.scheme']!r} is not "
+                        f"one of le-online, le-desired, ne")
+    return Controller(spec, ref, traj)

@@ -1,0 +1,127 @@
+"""The force loop of a sampled controller: which K_f keep it stable (THEORY 9).
+
+Derivation. Rows dep of the motion equation (2.9) give, at any instant,
+    lambda = w - tau1,    w = rows dep of (M ddq + C dq + G)   (true parameters)
+and the laws put tau1 = omega1^T theta1^ + kappa, kappa = K_f (lambda_m - lambda_d) - lambda_m,
+lambda_m the measured multiplier. kappa enters tau as A^T kappa and X^T A^T = 0, so it never
+reaches the reduced motion (2.12): ddq, hence w, does not depend on kappa. Hence
+    lambda = w - omega1^T theta1^ - (K_f - I) lambda_m + K_f lambda_d.
+Ideal sensor (lambda_m = lambda, the algebraic loop solved exactly):
+    K_f (lambda - lambda_d) = w - omega1^T theta1^         (Thm 3.1 (1b): error ~ K_f^{-1}).
+Sampled sensor, zero-order hold: the force at the sample instant t_k is the one produced by the
+torque held from tick k-1, so lambda_m,k = lambda_k (plus noise b_k) and, with
+e = lambda - lambda_d and the slowly varying u = w - omega1^T theta1^,
+    e_{k+1} = (I - K_f) e_k + u_k - (K_f - I) b_k.
+With d extra samples of delay the controller uses lambda_{k-d}:
+    e_{k+1} = (I - K_f) e_{k-d} + u_k - (K_f - I) b_{k-d},
+characteristic polynomial det(z^{d+1} I - (I - K_f)) = 0: each eigenvalue a of I - K_f gives
+d + 1 roots of modulus |a|^{1/(d+1)}. So the loop is stable iff every eigenvalue of I - K_f
+lies inside the unit circle - for a diagonal K_f, 0 < K_f,i < 2 - whatever the delay; the
+delay does not move the boundary but slows the decay (spectral radius |1 - K_f|^{1/(d+1)}) and
+makes it oscillate at 1/(d+1) of the sample rate. K_f = 1 is deadbeat: kappa = -lambda_d then
+does not use the measurement at all (the force is pure feedforward; bias and noise do not
+enter). The fixed point is e = K_f^{-1} u - (I - K_f^{-1}) b: the ideal-mode error plus a bias
+term that vanishes at K_f = 1. Noise of variance s^2 gives a stationary error variance
+(1 - K_f)^2 s^2 / (1 - (1 - K_f)^2) (scalar, d = 0), which grows without bound as K_f -> 2.
+
+The analysis uses a rigid contact and torque held exactly over the period; `bisect_boundary`
+checks it by closed-loop simulation (harness.simulate, sampled sensor).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from codegen.spec import Spec
+
+STABLE_RANGE = (0.0, 2.0)       # scalar K_f, any extra delay
+
+
+def K_f_matrix(spec: Spec, r: int | None = None) -> np.ndarray:
+    """(r, r) diagonal K_f of the spec (r from the number of constraints by default)."""
+    r = len(spec.surfaces) if r is None else r
+    v = spec["gains.K_f"]
+    return np.diag(np.full(r, v) if isinstance(v, float) else np.asarray(v, float))
+
+
+def loop_matrix(K_f: np.ndarray, delay: int = 0) -> np.ndarray:
+    """((d+1) r, (d+1) r) the companion matrix of e_{k+1} = (I - K_f) e_{k-d} acting on
+    (e_k, e_{k-1}, ..., e_{k-d})."""
+    K_f = np.atleast_2d(np.asarray(K_f, float))
+    r, d = K_f.shape[0], int(delay)
+    T = np.zeros(((d + 1) * r, (d + 1) * r))
+    T[:r, d * r:] = np.eye(r) - K_f
+    T[r:, :d * r] = np.eye(d * r)
+    return T
+
+
+def spectral_radius(K_f, delay: int = 0) -> float:
+    """Largest |eigenvalue| of the sampled force loop; < 1 means stable."""
+    return float(np.max(np.abs(np.linalg.eigvals(loop_matrix(K_f, delay)))))
+
+
+def predicted_error_sequence(K_f: float, e0: float, steps: int, delay: int = 0) -> np.ndarray:
+    """(steps,) e_k of the scalar loop with u = 0 from e_0 = ... = e_{-d} = e0."""
+    hist = [float(e0)] * (delay + 1)
+    out = []
+    for _ in range(steps):
+        e = (1.0 - K_f) * hist[-(delay + 1)]
+        hist.append(e)
+        out.append(e)
+    return np.array(out)
+
+
+def check_gains(spec: Spec) -> str | None:
+    """A warning when the spec's K_f makes the sampled force loop unstable or nearly so."""
+    K = K_f_matrix(spec)
+    d = int(spec["sim.delay"])
+    rho = spectral_radius(K, d)
+    if rho >= 1.0:
+        return (f"gains.K_f = {spec['gains.K_f']} makes the sampled force loop unstable "
+                f"(spectral radius {rho:.3f} >= 1): it needs every eigenvalue of I - K_f inside "
+                f"the unit circle, i.e. 0 < K_f < 2 per constraint (docs/paper-claims.md)")
+    if rho > 0.95:
+        return (f"gains.K_f = {spec['gains.K_f']} leaves the sampled force loop barely stable "
+                f"(spectral radius {rho:.3f}; the force error decays by only "
+                f"{100 * (1 - rho):.1f}% a sample and sensor noise is amplified "
+                f"{np.sqrt(1 / (1 - rho ** 2)):.1f}x)")
+    return None
+
+
+# --- the check by simulation -----------------------------------------------------------------
+
+def loop_grows(res, window: float = 0.1) -> bool:
+    """Whether a sampled run's force loop is unstable: it diverged, or the sample-to-sample
+    change of the force error (the fast loop mode; the slow motion barely contributes) is
+    larger at the end of the run than in the window after the start."""
+    if res.summary["diverged"]:
+        return True
+    e = np.linalg.norm(res.f - res.f_d, axis=1)
+    de = np.abs(np.diff(e))
+    k = max(2, int(round(window * res.meta["rate"])))
+    early, late = de[k:2 * k], de[-k:]
+    return bool(np.max(late) > 2.0 * np.max(early) + 1e-9)
+
+
+def bisect_boundary(spec: Spec, lo: float = 1.0, hi: float = 3.0, tol: float = 0.01,
+                    duration: float = 0.6, **run_kw) -> dict:
+    """The largest stable scalar K_f in sampled mode, by bisection on closed-loop runs.
+    Returns {"K_f_stable": lo, "K_f_unstable": hi, "runs": [(K_f, grows), ...]}."""
+    from .simulate import run
+    runs = []
+
+    def grows(K):
+        s = spec.with_overrides([f"gains.K_f={K!r}", 'sim.sensor="sampled"'])
+        res = run(s, duration=duration, progress=False, diagnostics=False, **run_kw)
+        g = loop_grows(res)
+        runs.append((K, g))
+        return g
+
+    if grows(lo) or not grows(hi):
+        return {"K_f_stable": None, "K_f_unstable": None, "runs": runs}
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if grows(mid):
+            hi = mid
+        else:
+            lo = mid
+    return {"K_f_stable": lo, "K_f_unstable": hi, "runs": runs}

@@ -1,0 +1,74 @@
+"""`ahc generate-c SPEC [-o DIR]` and `ahc regen`: the harness side of C generation. It samples
+the desired trajectory (harness.trajectory, with q1d = Omega(q2d) from the reference) and hands
+the arrays to codegen.emit, which never imports the harness."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from codegen import spec as spec_mod
+from codegen.emit import Desired, generate_all, generate_c
+from codegen.emit.generate import desired_steps, renamed
+from codegen.model import Model, build
+
+from .reference import Reference
+from .trajectory import Trajectory
+
+GENERATED = Path(__file__).resolve().parents[1] / "generated"
+
+
+def reference_of(model: Model) -> Reference:
+    return Reference(model.robot, model.surfaces, model.part.dep, model.part.ind)
+
+
+def sample_desired(model: Model, duration: float | None = None) -> Desired:
+    """Desired samples at t_k = k / rate over [0, duration] (default trajectory.duration)."""
+    sp = model.spec
+    traj = Trajectory(sp, reference_of(model))
+    T = sp["trajectory.duration"] if duration is None else duration
+    N = desired_steps(T, sp["controller.rate"])
+    rows = [traj.desired(k / sp["controller.rate"]) for k in range(N)]
+
+    def stack(key):
+        return np.array([r[key] for r in rows], dtype=float).reshape(N, -1)
+
+    return Desired(q2d=stack("q2"), dq2d=stack("dq2"), ddq2d=stack("ddq2"), f_d=stack("force"),
+                   q_d=stack("q"), dq_d=stack("dq"), ddq_d=stack("ddq"))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help="a spec file or a built-in example name")
+    p.add_argument("-o", "--output", default=None,
+                   help="output directory (default generated/NAME); must stay inside the "
+                        "current directory")
+    p.add_argument("--name", default=None, help="override the spec's name (a C identifier)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one spec field, e.g. controller.scheme=\"le-online\"")
+
+
+def command(args) -> int:
+    sp = spec_mod.load(args.spec).with_overrides(args.set)
+    if args.name:
+        sp = renamed(sp, args.name)
+    model = build(sp)
+    out = args.output or str(Path("generated") / sp.name)
+    path = generate_c(model, out, sample_desired(model), root=Path.cwd())
+    print(f"wrote {path}")
+    return 0
+
+
+def add_regen_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--root", default=str(GENERATED), help="the generated/ directory")
+
+
+def regen(root: str | Path = GENERATED) -> list[Path]:
+    """Regenerate every committed example (codegen.emit.EXAMPLES) under root."""
+    return generate_all(root, sample_desired)
+
+
+def regen_command(args) -> int:
+    for path in regen(args.root):
+        print(f"wrote {path}")
+    return 0

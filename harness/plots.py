@@ -1,0 +1,65 @@
+"""One PNG page of a simulation: joint position errors, force against desired, parameter
+estimates, torques (matplotlib, Agg backend: no display needed)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
+import numpy as np  # noqa: E402
+
+
+def plot(result, path: str | Path, title: str | None = None) -> Path:
+    """Write the four-panel page of a simulate.Result to path (PNG); returns the path."""
+    t = result.t
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
+    names = result.meta["joint_names"]
+    ind = result.meta["ind"]
+
+    a = ax[0, 0]
+    err = np.abs(result.q[:, ind] - result.q2d)
+    for j, i in enumerate(ind):
+        a.semilogy(t, np.maximum(err[:, j], 1e-16), lw=0.8, label=names[i])
+    a.set_ylabel("|q2 - q2d| (rad)")
+    a.set_title("joint position errors (independent joints)")
+    a.legend(fontsize=7, ncol=2)
+
+    a = ax[0, 1]
+    for k in range(result.f.shape[1]):
+        a.plot(t, result.f[:, k], lw=0.8, label=f"f[{k}]")
+        a.plot(t, result.f_d[:, k], "k--", lw=0.8, label=f"desired f[{k}]")
+    a.set_ylabel("normal force (N)")
+    a.set_title("contact force against desired")
+    a.legend(fontsize=7)
+
+    a = ax[1, 0]
+    p = result.theta_true.size
+    th = result.theta
+    masses = th[:, 0:p:10] if th.shape[1] == p else th[:, 0:p:10]   # theta1's masses if split
+    for j in range(masses.shape[1]):
+        line, = a.plot(t, masses[:, j], lw=0.8, label=f"m{j + 1}^")
+        a.axhline(result.theta_true[10 * j], color=line.get_color(), ls=":", lw=0.8)
+    a.set_ylabel("mass estimates (kg)")
+    a.set_title("parameter estimates (link masses; dotted: true)")
+    a.legend(fontsize=7, ncol=2)
+    a.set_xlabel("t (s)")
+
+    a = ax[1, 1]
+    for i in range(result.tau.shape[1]):
+        a.plot(t, result.tau[:, i], lw=0.8, label=names[i])
+    a.set_ylabel("tau (N m)")
+    a.set_title("joint torques")
+    a.legend(fontsize=7, ncol=2)
+    a.set_xlabel("t (s)")
+
+    fig.suptitle(title or f"{result.meta['name']}: {result.meta['scheme']} "
+                 f"({result.meta['estimates']}), {result.meta['sensor']} sensor"
+                 + (f" - diverged at {result.summary['diverged_at']:.3f} s"
+                    if result.summary["diverged"] else ""))
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

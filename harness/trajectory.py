@@ -1,0 +1,268 @@
+"""Desired motion q2d(t) (and q1d = Omega(q2d)) and desired normal force f_d(t), with analytic
+derivatives up to the third.
+
+sinusoids: q2d_j(t) = c_j + s(t) sum_k a_jk sin(2 pi f_jk t + ph_jk), k < trajectory.harmonics,
+f_jk = f_j * golden^k. With a scalar (or the default 0.3 Hz) frequency, joint j's base
+frequency is f * rho_j, rho = (1, sqrt 2, sqrt 3, sqrt 5, sqrt 7, sqrt 11, ...): the square roots
+of distinct primes are linearly independent over the rationals and no ratio of two of them is a
+power of the golden ratio, so every f_jk is distinct and no two joints are phase-locked. Why that
+makes the regressor persistently exciting: the motion is quasi-periodic on an incommensurate
+torus, so over a long enough window it comes arbitrarily close to every phase combination of
+the joints; the regressor's rows are smooth functions of (q, dq, ddq) on that set, and the
+identifiable combinations of theta (the base parameters) are exactly those no fixed linear
+combination of rows can miss everywhere on it. Commensurate or equal frequencies would confine
+the motion to a closed curve and may leave directions unexcited. Harmonic amplitudes fall as
+golden^-k and sum to the requested amplitude, so |q2d - c| <= amplitude.
+
+s(t) is the septic smoothstep over trajectory.ramp seconds (zero 1st..3rd derivatives at both
+ends), so the motion starts at rest at c and dddq2d stays finite. c defaults to q2 of nominal_q.
+
+surface-path: a straight stroke p(u) = p0 + u d, d the trajectory.path direction (default x)
+projected on the tangent plane at p0 = h(nominal_q); on a curved surface each point is projected
+back on it along the normal (a great-circle arc on a sphere),
+u(t) = s(t) * amplitude * sin(2 pi f t) with amplitude a half-length in metres and f in Hz.
+The stroke is mapped to joints by a damped inverse kinematics at Chebyshev nodes in u (the
+redundancy resolved towards nominal_q) and q2(u) fitted by a Chebyshev polynomial; q2d(t) is
+that polynomial of u(t), so its derivatives are analytic (chain rule) and the contact point
+follows the line to the fit error (checked in the tests).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.polynomial import chebyshev as cheb
+
+from codegen.errors import SpecError
+from codegen.spec import Spec
+
+from .reference import Reference, surface_pi
+
+GOLDEN = (1.0 + 5.0 ** 0.5) / 2.0
+DEFAULT_FREQUENCY = 0.3                 # Hz, when the spec gives none
+_PRIMES = (1, 2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47)
+
+
+def smoothstep(t: float, T: float) -> np.ndarray:
+    """(4,) s, s', s'', s''' of the septic smoothstep 35x^4 - 84x^5 + 70x^6 - 20x^7, x = t/T."""
+    if T <= 0.0 or t >= T:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    if t <= 0.0:
+        return np.zeros(4)
+    x = t / T
+    s = x**4 * (35 - 84 * x + 70 * x**2 - 20 * x**3)
+    d1 = 140 * x**3 * (1 - x) ** 3
+    d2 = 420 * x**2 * (1 - x) ** 2 * (1 - 2 * x)
+    d3 = 840 * x * (1 - x) * (1 - 5 * x + 5 * x**2)
+    return np.array([s, d1 / T, d2 / T**2, d3 / T**3])
+
+
+def _product_derivs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Derivatives 0..3 of a product from those of its factors (Leibniz), along axis 0."""
+    return np.array([a[0] * b[0],
+                     a[1] * b[0] + a[0] * b[1],
+                     a[2] * b[0] + 2 * a[1] * b[1] + a[0] * b[2],
+                     a[3] * b[0] + 3 * a[2] * b[1] + 3 * a[1] * b[2] + a[0] * b[3]])
+
+
+def _per_joint(value, m: int, key: str) -> np.ndarray:
+    if np.isscalar(value):
+        return np.full(m, float(value))
+    v = np.asarray(value, float)
+    if v.shape != (m,):
+        raise SpecError(f"spec field {key}: expected a number or {m} values (one per q2 joint), "
+                        f"got {v.size}")
+    return v
+
+
+class Trajectory:
+    """q2d(t) and f_d(t) of a spec; q1d = Omega(q2d) through the Reference."""
+
+    def __init__(self, spec: Spec, ref: Reference):
+        self.spec, self.ref = spec, ref
+        m = ref.m
+        self.duration = float(spec["trajectory.duration"])
+        self.ramp = float(spec["trajectory.ramp"])
+        self.kind = spec["trajectory.kind"]
+        self.q_nominal = np.asarray(spec["robot.nominal_q"], float)
+        self._q1_guess = self.q_nominal[ref.dep].copy()
+        self.force_spec = spec["force.desired"]
+        if self.kind == "sinusoids":
+            c = spec["trajectory.center"]
+            self.center = (self.q_nominal[ref.ind].copy() if c is None
+                           else _per_joint(c, m, "trajectory.center"))
+            amp = _per_joint(spec["trajectory.amplitude"], m, "trajectory.amplitude")
+            freq = spec["trajectory.frequency"]
+            if freq is None or np.isscalar(freq):
+                base = DEFAULT_FREQUENCY if freq is None else float(freq)
+                if m > len(_PRIMES):
+                    raise SpecError(f"spec field trajectory.frequency: give one value per q2 "
+                                    f"joint for m = {m} > {len(_PRIMES)}")
+                f0 = base * np.sqrt(np.array(_PRIMES[:m], float))
+            else:
+                f0 = _per_joint(freq, m, "trajectory.frequency")
+            H = int(spec["trajectory.harmonics"])
+            w = GOLDEN ** -np.arange(H, dtype=float)
+            self.amp = amp[:, None] * (w / w.sum())[None, :]            # (m, H)
+            self.omega_ = 2 * np.pi * f0[:, None] * GOLDEN ** np.arange(H)[None, :]   # rad/s
+            # Deterministic, well-spread phases (golden-angle sequence over all (j, k)).
+            idx = np.arange(m * H, dtype=float).reshape(m, H)
+            self.phase = 2 * np.pi * ((idx * (GOLDEN - 1)) % 1.0)
+        else:
+            self._build_surface_path(spec)
+
+    # --- surface path -----------------------------------------------------------------------
+    def _build_surface_path(self, spec: Spec, nodes: int = 17, degree: int = 12) -> None:
+        ref, q0 = self.ref, self.q_nominal
+        amp = spec["trajectory.amplitude"]
+        freq = spec["trajectory.frequency"]
+        self.half_length = float(amp if np.isscalar(amp) else amp[0])
+        self.stroke_frequency = float(DEFAULT_FREQUENCY if freq is None
+                                      else freq if np.isscalar(freq) else freq[0])
+        q0 = ref.complete(q0[ref.ind], np.zeros(ref.m), None, q0[ref.dep])[0]
+        p0, N = ref.h(q0), ref.normals(q0)
+        d = np.asarray(spec["trajectory.path"] if spec["trajectory.path"] is not None
+                       else [1.0, 0.0, 0.0], float)
+        Q, _ = np.linalg.qr(N.T, mode="complete")           # columns r.. span the tangent space
+        T = Q[:, ref.r:]
+        d = T @ (T.T @ d)
+        if np.linalg.norm(d) < 1e-9:
+            raise SpecError("spec field trajectory.path: the direction is normal to the surface "
+                            "at the nominal contact point; give a tangent direction")
+        self.path_point, self.path_dir = p0, d / np.linalg.norm(d)
+        a = self.half_length
+        u = a * np.cos(np.pi * (np.arange(nodes) + 0.5) / nodes)        # Chebyshev nodes
+        order = np.argsort(np.abs(u))
+        q2s = np.zeros((nodes, ref.m))
+        last = {1: q0, -1: q0}
+        for i in order:                                   # continuation outwards from u = 0
+            side = 1 if u[i] >= 0 else -1
+            q = self._ik(self.on_surface(self.path_point + u[i] * self.path_dir), last[side], q0)
+            last[side] = q
+            q2s[i] = q[ref.ind]
+        self.path_coef = cheb.chebfit(u / a, q2s, min(degree, nodes - 1))      # (deg+1, m)
+        self.center = cheb.chebval(0.0, self.path_coef)
+
+    def on_surface(self, p: np.ndarray) -> np.ndarray:
+        """(3,) p projected on the surfaces along their normals (Gauss-Newton; exact in one step
+        for one normalised plane, sphere or cylinder)."""
+        p = np.array(p, float)
+        for _ in range(50):
+            surf = [surface_pi(s, p) for s in self.ref.surfaces]
+            v, N = np.array([x for x, _, _ in surf]), np.array([g for _, g, _ in surf])
+            if np.max(np.abs(v)) < 1e-14:
+                break
+            p = p - N.T @ np.linalg.solve(N @ N.T, v)
+        return p
+
+    def _ik(self, target: np.ndarray, q: np.ndarray, q_rest: np.ndarray) -> np.ndarray:
+        """q on the constraint with h(q) = target, redundancy resolved towards q_rest
+        (Gauss-Newton on the task, null-space step to q_rest; the task residual is only in the
+        directions the arm can move, so a planar arm's out-of-plane row does no harm)."""
+        ref = self.ref
+        q = np.array(q, float)
+        for _ in range(100):
+            J = ref.Jh(q)
+            err = target - ref.h(q)
+            Jp = np.linalg.pinv(J, rcond=1e-8)
+            step = Jp @ err + 0.5 * (np.eye(ref.n) - Jp @ J) @ (q_rest - q)
+            q = q + step
+            if np.linalg.norm(step) < 1e-13:
+                break
+        q = ref.complete(q[ref.ind], np.zeros(ref.m), None, q[ref.dep])[0]
+        if np.linalg.norm(np.linalg.pinv(ref.Jh(q), rcond=1e-8) @ (target - ref.h(q))) > 1e-6:
+            raise SpecError(f"spec field trajectory.amplitude: the surface-path stroke of "
+                            f"half-length {self.half_length} m leaves the arm's reach; shorten it")
+        return q
+
+    def _u(self, t: float) -> np.ndarray:
+        """(4,) stroke coordinate u(t) and its 3 derivatives, metres."""
+        w = 2 * np.pi * self.stroke_frequency
+        sn, cs = np.sin(w * t), np.cos(w * t)
+        base = self.half_length * np.array([sn, w * cs, -w**2 * sn, -w**3 * cs])
+        return _product_derivs(smoothstep(t, self.ramp), base)
+
+    # --- q2d and derivatives ----------------------------------------------------------------
+    def derivatives(self, t: float) -> np.ndarray:
+        """(4, m) q2d, dq2d, ddq2d, dddq2d at time t."""
+        if self.kind == "sinusoids":
+            arg = self.omega_ * t + self.phase
+            sn, cs, w = np.sin(arg), np.cos(arg), self.omega_
+            S = np.array([(self.amp * sn).sum(1), (self.amp * w * cs).sum(1),
+                          -(self.amp * w**2 * sn).sum(1), -(self.amp * w**3 * cs).sum(1)])
+            out = _product_derivs(smoothstep(t, self.ramp)[:, None], S)
+            out[0] += self.center
+            return out
+        u = self._u(t)
+        a, c = self.half_length, self.path_coef
+        g = [cheb.chebval(u[0] / a, cheb.chebder(c, k) if k else c) / a**k for k in range(4)]
+        return np.array([g[0],
+                         g[1] * u[1],
+                         g[2] * u[1] ** 2 + g[1] * u[2],
+                         g[3] * u[1] ** 3 + 3 * g[2] * u[1] * u[2] + g[1] * u[3]])
+
+    def q2d(self, t: float) -> np.ndarray:
+        return self.derivatives(t)[0]
+
+    def dq2d(self, t: float) -> np.ndarray:
+        return self.derivatives(t)[1]
+
+    def ddq2d(self, t: float) -> np.ndarray:
+        return self.derivatives(t)[2]
+
+    def dddq2d(self, t: float) -> np.ndarray:
+        return self.derivatives(t)[3]
+
+    def force_d(self, t: float) -> np.ndarray:
+        """(r,) desired normal force, N (pressing positive), the same for every constraint."""
+        f = self.force_spec
+        if f["kind"] == "constant":
+            v = f["value"]
+        elif f["kind"] == "ramp":
+            v = f["start"] + (f["end"] - f["start"]) * min(max(t / f["time"], 0.0), 1.0)
+        else:
+            v = f["mean"] + f["amplitude"] * np.sin(2 * np.pi * f["frequency"] * t)
+        return np.full(self.ref.r, float(v))
+
+    def desired(self, t: float) -> dict:
+        """Full desired state: q, dq, ddq (n,) with q1d = Omega(q2d), their q2 parts (m,),
+        dddq2 (m,) and force (r,) in newtons."""
+        d = self.derivatives(t)
+        q, dq, ddq = self.ref.complete(d[0], d[1], d[2], self._q1_guess)
+        self._q1_guess = q[self.ref.dep]
+        return dict(q=q, dq=dq, ddq=ddq, q2=d[0], dq2=d[1], ddq2=d[2], dddq2=d[3],
+                    force=self.force_d(t))
+
+
+def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | None = None) -> None:
+    """SpecError before the run if q_d leaves the joint limits, or sigma_min(Phi1) falls below
+    10 x controller.phi1_min_sv, anywhere on [0, duration]. Sampled every dt (default: 1/40 of
+    the shortest period, at most 5 ms), with Omega warm-started along the way."""
+    if dt is None:
+        if traj.kind == "sinusoids":
+            fmax = float(np.max(traj.omega_)) / (2 * np.pi)
+        else:
+            fmax = traj.stroke_frequency
+        dt = min(5e-3, 1.0 / (40.0 * max(fmax, 1e-9)))
+    sv_min = 10.0 * float(spec["controller.phi1_min_sv"])
+    lo, hi = ref.robot.lower, ref.robot.upper
+    guess = traj.q_nominal[ref.dep].copy()
+    for t in np.arange(0.0, traj.duration + 0.5 * dt, dt):
+        q2 = traj.q2d(t)
+        try:
+            q1 = ref.omega(q2, guess)
+        except SpecError:
+            raise SpecError(f"spec field trajectory: at t = {t:.3f} s the desired q2 has no point "
+                            f"on the surface (Omega fails); reduce trajectory.amplitude") from None
+        guess = q1
+        q = ref.join(q1, q2)
+        bad = np.nonzero((q < lo) | (q > hi))[0]
+        if bad.size:
+            j = int(bad[0])
+            raise SpecError(f"spec field trajectory.amplitude: at t = {t:.3f} s joint "
+                            f"{ref.robot.joint_names[j]} reaches {q[j]:.4f}, outside its limits "
+                            f"[{lo[j]:.4f}, {hi[j]:.4f}]; reduce the amplitude or move the centre")
+        sv = np.linalg.svd(ref.Phi1(q), compute_uv=False)[-1]
+        if sv < sv_min:
+            raise SpecError(f"spec field trajectory: at t = {t:.3f} s the smallest singular value "
+                            f"of Phi1 is {sv:.2e} < 10 x controller.phi1_min_sv = {sv_min:.2e} "
+                            f"(near-singular partition); reduce the amplitude or choose "
+                            f"partition.dependent")

@@ -1,0 +1,134 @@
+"""harness.peer_build and the C++ Pinocchio peer.
+
+The fast tests (always run) check the states file and the build command lines. The peer tests
+compile the peer (about a minute, cached by hash under $AHC_PEER_DIR, default
+<tmp>/ahc-peer) and so run only with AHC_PEER_TEST=1; AHC_PEER_MODES=linked,header-only picks
+the builds (default linked). They compare the C++ outputs on 3 random states with
+pinocchio-python, to 1e-9 relative: rnea and the joint-torque regressor one to one; the
+le-online route's torque with M ddqr + C dqr + G at theta^; its Slotine-Li regressor (two
+regressor calls by polarisation in C++) with the one built column by column from
+M, C, G at unit parameter steps (linear in theta); and its adaptation product Y^T (dq - dqr).
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import example_robot, pin_MCG, random_theta, relerr
+from harness import chains, peer_build
+from harness.peer_build import STATE_KEYS
+
+TOL = 1e-9
+LOCKED = {"panda": {"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0}, "ur5": {}}
+IMPLS = ["pinocchio-rnea", "pinocchio-regressor", "pinocchio-le-online",
+         "pinocchio-le-online-regressor"]
+RUN = os.environ.get("AHC_PEER_TEST") == "1"
+MODES = os.environ.get("AHC_PEER_MODES", "linked").split(",")
+needs_peer = pytest.mark.skipif(not RUN, reason="builds C++ for a minute; set AHC_PEER_TEST=1")
+
+
+def random_states(robot, n_states: int, seed: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    n = robot.n
+    out = {"q": rng.uniform(-np.pi, np.pi, (n_states, n))}
+    for key in ("dq", "dqr", "ddqr"):
+        out[key] = rng.standard_normal((n_states, n))
+    out["theta"] = np.array([random_theta(rng, robot) for _ in range(n_states)])
+    return out
+
+
+def test_states_file_layout(tmp_path):
+    rng = np.random.default_rng(1)
+    st = {k: rng.standard_normal((5, 30 if k == "theta" else 3)) for k in STATE_KEYS}
+    peer_build.write_states(tmp_path / "s.bin", st)
+    raw = (tmp_path / "s.bin").read_bytes()
+    head = np.frombuffer(raw[:32], dtype=np.int64)
+    assert list(head) == [peer_build.STATES_MAGIC, 5, 3, 30]
+    body = np.frombuffer(raw[32:], dtype=np.float64)
+    np.testing.assert_array_equal(body, np.concatenate([st[k].ravel() for k in STATE_KEYS]))
+    st["theta"] = st["theta"][:, :29]
+    with pytest.raises(ValueError, match="theta"):
+        peer_build.write_states(tmp_path / "t.bin", st)
+
+
+def test_compile_commands():
+    if not peer_build.have_toolchain():
+        pytest.skip("no C++ compiler or peer headers")
+    linked = peer_build.compile_command("linked", Path("x"))
+    header = peer_build.compile_command("header-only", Path("x"))
+    assert "-lpinocchio_default" in linked and "-march=native" not in linked
+    assert "-march=native" in header and "-lpinocchio_default" not in header
+    with pytest.raises(ValueError, match="mode"):
+        peer_build.compile_command("fast", Path("x"))
+
+
+@pytest.fixture(scope="module", params=MODES)
+def binary(request):
+    out = Path(os.environ.get("AHC_PEER_DIR", Path(tempfile.gettempdir()) / "ahc-peer"))
+    return peer_build.build_peer(out, request.param)
+
+
+def slotine_li_oracle(robot, q, dq, dqr, ddqr) -> np.ndarray:
+    """(n, 10 n): column k is tau(theta0 + e_k) - tau(theta0), tau = M ddqr + C dqr + G linear in
+    theta (theta0 the URDF values: Pinocchio's inertia needs a nonzero mass)."""
+    theta0 = robot.theta_vector()
+
+    def tau(theta):
+        M, C, G = pin_MCG(robot, q, dq, theta)
+        return M @ ddqr + C @ dqr + G
+
+    base = tau(theta0)
+    return np.array([tau(theta0 + e) - base for e in np.eye(theta0.size)]).T
+
+
+def peer_cases(tmp_dir: Path):
+    yield "panda", example_robot("panda"), LOCKED["panda"]
+    yield "ur5", example_robot("ur5"), LOCKED["ur5"]
+    s = chains.write_chain(tmp_dir, 5, 0)
+    from codegen import spec
+    from codegen.robot import load_robot
+    sp = spec.load(s)
+    yield "chain5", load_robot(sp["robot.urdf"], {}, "tip", [0, 0, 0], sp.extra["base_dir"]), {}
+
+
+@needs_peer
+def test_peer_matches_pinocchio_python(binary, tmp_path):
+    import pinocchio as pin
+    for name, robot, locked in peer_cases(tmp_path):
+        st = random_states(robot, 4, seed=7)
+        out = peer_build.check_peer(binary, robot.urdf, locked, st, k=3)
+        assert len(out) == 3, name
+        model = robot.pin_model
+        data = model.createData()
+        for i, rec in enumerate(out):
+            q, dq, dqr, ddqr, th = (st[k][i] for k in STATE_KEYS)
+            pq = robot.pin_q(q)
+            assert relerr(rec["rnea"], pin.rnea(model, data, pq, dq, ddqr)) < TOL, name
+            Yp = pin.computeJointTorqueRegressor(model, data, pq, dq, ddqr)
+            assert relerr(rec["regressor"], Yp) < TOL, name
+            M, C, G = pin_MCG(robot, q, dq, th)
+            assert relerr(rec["le_tau"], M @ ddqr + C @ dqr + G) < TOL, name
+            Y = slotine_li_oracle(robot, q, dq, dqr, ddqr)
+            assert relerr(rec["slotine_li"], Y) < TOL, name
+            assert relerr(rec["le_dtheta"], Y.T @ (dq - dqr)) < TOL, name
+            assert relerr(rec["ler_tau"], Y @ th) < TOL, name
+            assert relerr(rec["ler_dtheta"], rec["le_dtheta"]) < TOL, name
+
+
+@needs_peer
+def test_peer_timing_records(binary):
+    robot = example_robot("panda")
+    recs = peer_build.run_peer(binary, robot.urdf, LOCKED["panda"], random_states(robot, 16, 3),
+                               repeats=3, target_ms=2.0)
+    assert [r["impl"] for r in recs] == IMPLS
+    info = peer_build.peer_info(binary)
+    for r in recs:
+        assert r["n"] == 7 and r["repeats"] == 3 and r["build"] == info["build"]
+        assert 0 < r["ns_per_call_min"] <= r["ns_per_call_median"] <= r["ns_per_call_max"]
+        assert np.isfinite(r["checksum"])
+    with pytest.raises(RuntimeError, match="no joint"):
+        peer_build.run_peer(binary, robot.urdf, {"nope": 0.0}, random_states(robot, 2, 3))
