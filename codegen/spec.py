@@ -69,8 +69,8 @@ FIELDS: tuple[Field, ...] = (
     Field("controller.phi1_min_sv", "pos", 1e-3,
           "smallest singular value of Phi1 the step accepts"),
     Field("controller.newton_iterations", "int", 8,
-          "fixed Newton iterations of Omega(q2) (quadratic convergence: 8 reach 1e-12 from "
-          "a guess within 0.1 rad)"),
+          "fixed Newton iterations of Omega(q2): 4 reach 1e-12 from a guess within 0.1 rad "
+          "on the built-in examples (measured); 8 leave a margin"),
     Field("gains.k_r", "pos", 5.0, "reference velocity gain of (3.4), 1/s"),
     Field("gains.K_p", "num_or_nums", 100.0, "position gain, scalar or one per q2 joint"),
     Field("gains.K_v", "num_or_nums", 20.0, "sliding-variable gain, scalar or one per q2 joint"),

@@ -45,6 +45,7 @@ DIVERGENCE_BOUNDS = {"q": 1e2, "dq": 1e3, "tau": 1e5, "force": 1e6, "theta": 1e8
                      "constraint": 1e-1}
 IDEAL_RECORD_RATE = 200.0       # Hz, samples kept from an ideal-mode run
 IDEAL_CHUNK = 0.25              # s, the ideal mode integrates (and checks) chunk by chunk
+MAX_STEP = 0.01                 # s, keeps trial stages near the solution (Omega's warm start)
 
 
 @dataclass
@@ -231,10 +232,10 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
         return q, dq, x[ns:]
 
     def rhs(t, x):
+        # No bound checks here: trial stages of a rejected step may be wild; the recorded
+        # samples are checked.
         q, dq, theta = parts(x)
-        check_bounds(t, q=q, dq=dq, theta=theta)
         tau, f, ddq, theta_dot = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta)
-        check_bounds(t, tau=tau, force=f)
         xd = (np.concatenate([dq[plant.ind], ddq[plant.ind]]) if plant.formulation == "reduced"
               else np.concatenate([dq, ddq]))
         return np.concatenate([xd, theta_dot])
@@ -254,7 +255,8 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
     while t0 < T - 1e-12:
         t1 = min(T, t0 + IDEAL_CHUNK)
         ev = t_rec[(t_rec > t0 + 1e-12) & (t_rec <= t1 + 1e-12)]
-        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", t_eval=ev, rtol=rtol, atol=atol)
+        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", t_eval=ev, rtol=rtol, atol=atol,
+                        first_step=1e-4, max_step=MAX_STEP)
         if sol.status != 0:
             raise Diverged(float(sol.t[-1]) if sol.t.size else t0,
                            f"integration ({sol.message})", float("nan"))

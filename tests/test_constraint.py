@@ -255,7 +255,7 @@ def test_automatic_partition_maximises_min_singular_value(name):
     svs = {c: np.linalg.svd(Phi[:, list(c)], compute_uv=False)[-1]
            for c in itertools.combinations(range(R.n), r)}
     best = max(svs.values())
-    assert svs[tuple(part.dep)] == pytest.approx(best, rel=1e-12)
+    assert svs[tuple(part.dep)] == pytest.approx(best, rel=1e-9)   # ties: first in URDF order
     assert sorted(part.dep + part.ind) == list(range(R.n))
     names = [R.joint_names[i] for i in part.dep]
     print(f"{name}: dependent {names}, min sv of Phi1 {best:.4g}")
