@@ -153,9 +153,9 @@ def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | N
         Y = dynamics.regressor(model.robot, q, dq, sig["dqr"], sig["ddqr"])
         tau, dth = _le(model, sig, Y, theta, sig["E"], None)
     elif scheme == "le-desired":
-        table_sp = table_regressor(model).sparsity_out(0)
-        if sp["table.storage"] == "dense":
-            table_sp = ca.Sparsity.dense(n, model.p)
+        # sparse storage keeps only Y's structural nonzeros; dense and float32 keep all n p
+        table_sp = (table_regressor(model).sparsity_out(0) if sp["table.storage"] == "sparse"
+                    else ca.Sparsity.dense(n, model.p))
         Yd, Ed = SX.sym("Yd", table_sp), SX.sym("Ed", r, m)
         ins, names = ins + [Yd, Ed], names + ["Yd", "Ed"]
         damping = sp["gains.sigma"] * ca.sumsqr(sig["q2t"]) * sig["s"]

@@ -84,9 +84,11 @@ FIELDS: tuple[Field, ...] = (
     Field("trajectory.kind", "choice", "sinusoids", "sinusoids | surface-path",
           ("sinusoids", "surface-path")),
     Field("trajectory.center", "nums", None, "q2 centre, rad; default: q2 of nominal_q"),
-    Field("trajectory.amplitude", "num_or_nums", 0.2, "rad; scalar or one per q2 joint"),
+    Field("trajectory.amplitude", "num_or_nums", 0.2,
+          "rad; scalar or one per q2 joint (surface-path: stroke half-length, m)"),
     Field("trajectory.frequency", "num_or_nums", None,
-          "Hz; scalar or one per q2 joint; default: 0.3 Hz times distinct irrational ratios"),
+          "Hz; scalar or one per q2 joint; a scalar f becomes f sqrt(1, 2, 3, 5, ...) so "
+          "every joint moves at its own frequency; default 0.3 (surface-path: stroke frequency)"),
     Field("trajectory.harmonics", "int", 2,
           "sinusoids per joint (frequency, 1.618 x frequency, ...): more excitation"),
     Field("trajectory.duration", "pos", 10.0, "seconds"),

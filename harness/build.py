@@ -74,3 +74,34 @@ def command(args) -> int:
     b = build(args.directory, args.build_dir, args.cc)
     print(f"built {b.shared}\n      {b.static}\n      {b.loop}")
     return 0
+
+
+def source_hash(directory: str | Path) -> str:
+    """sha256 over the generated files (names and contents), for build caching."""
+    import hashlib
+    h = hashlib.sha256()
+    for p in sorted(Path(directory).iterdir()):
+        if p.is_file():
+            h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:20]
+
+
+def cached_build(directory: str | Path, cache_root: str | Path, cc: str = "gcc",
+                 sanitize: bool = False) -> Built:
+    """build() into cache_root/<name>-<hash>-<flavour>, reusing a finished earlier build of the
+    same sources (parallel test workers share it; the finished build is renamed into place)."""
+    import os
+    import tempfile
+    name = read_manifest(directory)["name"]
+    key = f"{name}-{source_hash(directory)}-{cc}{'-san' if sanitize else ''}"
+    final = Path(cache_root) / key
+    if not (final / f"lib{name}.so").is_file():
+        Path(cache_root).mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache_root))
+        build(directory, tmp, cc, sanitize)
+        try:
+            os.rename(tmp, final)
+        except OSError:         # another worker finished first
+            shutil.rmtree(tmp, ignore_errors=True)
+    src = Path(directory).resolve()
+    return Built(name, src, final / f"lib{name}.so", final / f"lib{name}.a", final / f"{name}_loop")

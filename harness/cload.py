@@ -31,6 +31,7 @@ API = {
     "init": (C.c_int, [C.c_void_p, _D]),
     "step": (C.c_int, [C.c_void_p, _D, _D, _D, _D, _D]),
     "theta": (None, [C.c_void_p, _D]),
+    "set_theta": (C.c_int, [C.c_void_p, _D]),
     "seek": (C.c_int, [C.c_void_p, C.c_long]),
     "reset": (C.c_int, [C.c_void_p]),
     "status_str": (C.c_char_p, [C.c_int]),
@@ -67,8 +68,11 @@ def _ptr(x: np.ndarray):
 
 
 def _sparsity(p) -> ca.Sparsity:
-    """CasADi's compressed-column sparsity array [nrow, ncol, colind (ncol+1), row (nnz)]."""
+    """CasADi's compressed-column sparsity array [nrow, ncol, colind (ncol+1), row (nnz)],
+    or [nrow, ncol, 1] for a dense matrix (colind[0] of a sparse one is 0)."""
     nrow, ncol = p[0], p[1]
+    if p[2] == 1:
+        return ca.Sparsity.dense(nrow, ncol)
     colind = [p[2 + j] for j in range(ncol + 1)]
     row = [p[3 + ncol + k] for k in range(colind[-1])]
     return ca.Sparsity(nrow, ncol, colind, row)
@@ -195,14 +199,13 @@ class CController:
 
     @theta.setter
     def theta(self, value) -> None:
-        """Replace the estimates (keeps the trajectory clock)."""
-        k = C.c_long.from_buffer(self._state, self._sample_offset()).value
-        self.init(value)
-        self.seek(k)
-
-    def _sample_offset(self) -> int:
-        lay = self.clib.manifest["bytes"]
-        return lay["sample_offset"]
+        """Replace the estimates (NAME_set_theta: the trajectory clock is kept)."""
+        th = np.ascontiguousarray(value, float).reshape(-1)
+        if th.shape != (self.clib.np,):
+            raise ValueError(f"theta: expected ({self.clib.np},), got {th.shape}")
+        st = self.clib.api["set_theta"](self._state, _ptr(th))
+        if st != 0:
+            raise ControllerError(st, self.clib.status_str(st))
 
     def seek(self, k: int) -> int:
         return self.clib.api["seek"](self._state, int(k))

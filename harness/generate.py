@@ -41,8 +41,8 @@ def sample_desired(model: Model, duration: float | None = None) -> Desired:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("spec", help="a spec file or a built-in example name")
     p.add_argument("-o", "--output", default=None,
-                   help="output directory (default generated/NAME); must stay inside the "
-                        "current directory")
+                   help="output directory (default generated/NAME); a relative path must "
+                        "stay inside the current directory")
     p.add_argument("--name", default=None, help="override the spec's name (a C identifier)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one spec field, e.g. controller.scheme=\"le-online\"")
@@ -54,7 +54,10 @@ def command(args) -> int:
         sp = renamed(sp, args.name)
     model = build(sp)
     out = args.output or str(Path("generated") / sp.name)
-    path = generate_c(model, out, sample_desired(model), root=Path.cwd())
+    # A relative -o must stay inside the current directory (no ../ escapes); an absolute one
+    # is the user's explicit choice.
+    root = None if Path(out).is_absolute() else Path.cwd()
+    path = generate_c(model, out, sample_desired(model), root=root)
     print(f"wrote {path}")
     return 0
 
@@ -72,3 +75,16 @@ def regen_command(args) -> int:
     for path in regen(args.root):
         print(f"wrote {path}")
     return 0
+
+
+def example_dir(dirname: str, tmp_root: str | Path) -> Path:
+    """generated/<dirname> when it is committed, else a fresh generation under tmp_root."""
+    committed = GENERATED / dirname
+    if (committed / "manifest.json").is_file():
+        return committed
+    out = Path(tmp_root) / dirname
+    if not (out / "manifest.json").is_file():
+        from codegen.emit import example_spec
+        model = build(example_spec(dirname))
+        generate_c(model, out, sample_desired(model))
+    return out

@@ -83,6 +83,7 @@ class Plant:
         self.formulation = formulation
         self.ref_true = Reference(robot, surfaces, dep, ind, true_theta(spec, robot))
         ref = self.ref_true
+        ref.q_nominal = np.asarray(spec["robot.nominal_q"], float)
         self.n, self.r, self.m = ref.n, ref.r, ref.m
         self.dep, self.ind = ref.dep, ref.ind
         self.D = _per(spec["plant.friction"], self.n, "plant.friction")

@@ -16,6 +16,7 @@ Shapes: n joints, r constraints, m = n - r, p = 10 n parameters.
 """
 from __future__ import annotations
 
+import copy
 import itertools
 
 import numpy as np
@@ -28,6 +29,7 @@ from codegen.spec import Spec, Surface
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 OMEGA_TOL = 1e-12       # |phi| at which the Newton solve of Omega stops
 OMEGA_MAX_ITER = 50
+PHYSICAL_MASS = 1e-9    # kg; below it a link's mass is handled through the regressor
 
 
 # --- surfaces: pi(p), its gradient (the unit outward normal) and its Hessian --------------------
@@ -67,9 +69,11 @@ def solve_small(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 # --- partition --------------------------------------------------------------------------------
 
 def choose_partition(Phi: np.ndarray, names: list[str] | None = None,
-                     dependent: list[str] | None = None) -> tuple[list[int], list[int]]:
+                     dependent: list[str] | None = None,
+                     min_sv: float = 1e-3) -> tuple[list[int], list[int]]:
     """dep, ind index lists. Given `dependent` joint names, use them; otherwise the r columns of
-    Phi (r, n) that maximise the smallest singular value of Phi1 (the issue-2 rule)."""
+    Phi (r, n) that maximise the smallest singular value of Phi1 (the issue-2 rule). SpecError
+    if that value is below min_sv (controller.phi1_min_sv)."""
     r, n = Phi.shape
     if dependent is not None:
         names = list(names or [])
@@ -81,6 +85,12 @@ def choose_partition(Phi: np.ndarray, names: list[str] | None = None,
     else:
         dep = list(max(itertools.combinations(range(n), r),
                        key=lambda c: np.linalg.svd(Phi[:, list(c)], compute_uv=False)[-1]))
+    sv = np.linalg.svd(Phi[:, dep], compute_uv=False)[-1]
+    if sv < min_sv:
+        raise SpecError(f"spec field partition.dependent: Phi1 is singular at nominal_q "
+                        f"(smallest singular value {sv:.2e} < {min_sv:.0e}) for dependent joints "
+                        f"{[names[i] for i in dep] if names else dep}; choose other joints or "
+                        f"move nominal_q")
     ind = [i for i in range(n) if i not in dep]
     return dep, ind
 
@@ -107,24 +117,32 @@ class Reference:
         place = pin.SE3(np.asarray(robot.contact_R), np.asarray(robot.contact_p))
         self.frame_id = self.model.addFrame(
             pin.Frame("ahc_contact_point", robot.contact_joint + 1, place, pin.FrameType.OP_FRAME))
-        self.theta = robot.theta_vector() if theta is None else np.asarray(theta, float).copy()
-        if self.theta.shape != (self.p,):
-            raise ValueError(f"theta: expected shape ({self.p},), got {self.theta.shape}")
-        # Pinocchio needs a positive mass to build an Inertia; other theta (estimates that went
-        # non-physical, "zero") are handled exactly through the regressor, linear in theta.
-        self.physical = bool(np.all(self.theta[0::10] > 0))
-        if self.physical:
-            for j in range(self.n):
-                self.model.inertias[j + 1] = pin.Inertia.FromDynamicParameters(
-                    self.theta[10 * j:10 * j + 10])
         self.data = self.model.createData()
-        self._cache_key, self._cache = None, None
+        self.q_nominal: np.ndarray | None = None      # (n,) spec's nominal_q, set by from_spec
         jm = list(self.model.joints)[1:]
         cont = np.asarray(robot.continuous, bool)
         self._plain = not cont.any()
         self._plain_j, self._cont_j = np.nonzero(~cont)[0], np.nonzero(cont)[0]
         self._iq = np.array([jm[int(j)].idx_q for j in self._plain_j], dtype=int)
         self._ic = np.array([jm[int(j)].idx_q for j in self._cont_j], dtype=int)
+        self._lower = np.tril_indices(self.n, -1)
+        self._set_theta(theta)
+
+    def _set_theta(self, theta: np.ndarray | None) -> None:
+        self._cache_key, self._cache = None, None
+        self.theta = (self.robot.theta_vector() if theta is None
+                      else np.asarray(theta, float).copy())
+        if self.theta.shape != (self.p,):
+            raise ValueError(f"theta: expected shape ({self.p},), got {self.theta.shape}")
+        # Pinocchio needs a positive mass to build an Inertia; other theta (estimates that went
+        # non-physical, "zero") are handled exactly through the regressor, linear in theta.
+        # Non-positive-definite inertias with positive masses are fine: CRBA, RNEA and the
+        # Coriolis matrix are linear in the inertia entries.
+        self.physical = bool(np.all(self.theta[0::10] > PHYSICAL_MASS))
+        if self.physical:
+            for j in range(self.n):
+                self.model.inertias[j + 1] = pin.Inertia.FromDynamicParameters(
+                    self.theta[10 * j:10 * j + 10])
 
     @classmethod
     def from_spec(cls, spec: Spec, theta: np.ndarray | None = None) -> "Reference":
@@ -137,12 +155,20 @@ class Reference:
                             f"({', '.join(robot.joint_names)}), got {q0.size}")
         probe = cls(robot, spec.surfaces, list(range(len(spec.surfaces))),
                     list(range(len(spec.surfaces), robot.n)))
-        dep, ind = choose_partition(probe.Phi(q0), robot.joint_names, spec["partition.dependent"])
-        return cls(robot, spec.surfaces, dep, ind, theta)
+        dep, ind = choose_partition(probe.Phi(q0), robot.joint_names, spec["partition.dependent"],
+                                    spec["controller.phi1_min_sv"])
+        out = cls(robot, spec.surfaces, dep, ind, theta)
+        out.q_nominal = q0
+        return out
 
     def with_theta(self, theta: np.ndarray) -> "Reference":
-        """Same robot, surfaces and partition; other inertial parameters (10 n,)."""
-        return Reference(self.robot, self.surfaces, self.dep, self.ind, theta)
+        """Same robot, surfaces and partition; other inertial parameters (10 n,). Cheap (about
+        40 us: a Model copy), so a controller may call it every step; the copy shares this
+        object's pinocchio.Data, which holds no state between calls."""
+        out = copy.copy(self)              # shares robot, frame and Data (a workspace only)
+        out.model = pin.Model(self.model)  # its own inertias
+        out._set_theta(theta)
+        return out
 
     def _pq(self, q: np.ndarray) -> np.ndarray:
         """Our q -> Pinocchio's configuration (continuous joints as cos, sin), vectorised."""
@@ -190,7 +216,8 @@ class Reference:
             z, G = np.zeros(self.n), self.G(q)
             return np.column_stack([self.Yp(q, z, e) @ self.theta - G for e in np.eye(self.n)])
         Mq = np.array(pin.crba(self.model, self.data, self._pq(q)))
-        return np.triu(Mq) + np.triu(Mq, 1).T
+        Mq[self._lower] = Mq.T[self._lower]           # crba fills the upper triangle only
+        return Mq
 
     def C(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """(n, n) Christoffel Coriolis matrix (dM/dt - 2 C skew)."""
@@ -308,7 +335,10 @@ class Reference:
             res = self.phi(q)
             if np.max(np.abs(res)) <= OMEGA_TOL:
                 return q1
-            q1 = q1 - solve_small(self.Phi1(q), res)
+            step = solve_small(self.Phi1(q), res)
+            q1 = q1 - step
+            if np.max(np.abs(step)) < 1e-15 and np.max(np.abs(res)) < 1e-10:
+                return q1                      # rounding floor above the tolerance: converged
         raise SpecError(f"constraint: Omega(q2) did not converge (|phi| = "
                         f"{np.max(np.abs(res)):.2e} m at q2 = {np.round(q2, 4).tolist()}); the "
                         f"surface is out of reach there, or Phi1 is singular")
@@ -316,8 +346,10 @@ class Reference:
     def complete(self, q2: np.ndarray, dq2: np.ndarray, ddq2: np.ndarray | None = None,
                  q1_guess: np.ndarray | None = None):
         """Full state on the constraint: q (n,), dq = X dq2, ddq = X ddq2 + [F dq2; 0]
-        (ddq is None when ddq2 is). q1_guess defaults to the URDF order nominal: zeros."""
-        guess = np.zeros(self.r) if q1_guess is None else q1_guess
+        (ddq is None when ddq2 is). q1_guess defaults to q1 of q_nominal (zeros without it)."""
+        if q1_guess is None:
+            q1_guess = np.zeros(self.r) if self.q_nominal is None else self.q_nominal[self.dep]
+        guess = q1_guess
         q = self.join(self.omega(q2, guess), q2)
         Ph = self.Phi(q)
         E = -solve_small(Ph[:, self.dep], Ph[:, self.ind])
@@ -326,7 +358,7 @@ class Reference:
         dq = X @ dq2
         if ddq2 is None:
             return q, dq, None
-        Fdq2 = -solve_small(Ph[:, self.dep], self.dPhi(q, dq) @ dq)
+        Fdq2 = -solve_small(Ph[:, self.dep], self.dPhi_dq_times(q, dq))
         ddq = X @ np.asarray(ddq2, float)
         ddq[self.dep] += Fdq2
         return q, dq, ddq

@@ -3,7 +3,7 @@ plant: `ahc simulate SPEC`.
 
 Two sensor modes (harness.plant.Sensor):
 - ideal: continuous time. The state [plant state; theta] is integrated by scipy's solve_ivp
-  (DOP853, rtol = atol = 1e-10 by default); the controller is evaluated continuously and the
+  (BDF: the K_v / Mbar mode is stiff; rtol = atol = 1e-8 by default); the controller is evaluated continuously and the
   algebraic loop between the measured force in kappa and the force it produces is solved
   exactly: tau = tau0 + B f (controller), f = f0 + B_f tau (plant), so
   (I - B_f B) f = f0 + B_f tau0.
@@ -22,6 +22,7 @@ stops the run; the summary says when and in which quantity, and what was recorde
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import math
 import sys
@@ -44,8 +45,30 @@ from .trajectory import Trajectory, check_trajectory
 DIVERGENCE_BOUNDS = {"q": 1e2, "dq": 1e3, "tau": 1e5, "force": 1e6, "theta": 1e8,
                      "constraint": 1e-1}
 IDEAL_RECORD_RATE = 200.0       # Hz, samples kept from an ideal-mode run
-IDEAL_CHUNK = 0.25              # s, the ideal mode integrates (and checks) chunk by chunk
+IDEAL_CHUNK = 1.0               # s, the ideal mode integrates (and checks) chunk by chunk
 MAX_STEP = 0.01                 # s, keeps trial stages near the solution (Omega's warm start)
+METHOD = "BDF"
+
+
+def single_thread_blas() -> None:
+    """Make the bundled OpenBLAS libraries single-threaded. The loop solves many small systems
+    (BDF's LU of ~150 x 150); with threads on a busy machine one LU took 300 ms instead of
+    0.2 ms. Same effect as OPENBLAS_NUM_THREADS=1 before numpy is imported."""
+    try:
+        with open("/proc/self/maps") as fh:
+            libs = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()})
+    except OSError:
+        return
+    for lib in libs:
+        try:
+            h = ctypes.CDLL(lib)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                     "openblas_set_num_threads"):
+            if hasattr(h, name):
+                getattr(h, name)(1)
+                break
 
 
 @dataclass
@@ -149,9 +172,10 @@ class _Recorder:
 def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         duration: float | None = None, controller: str = "python", progress: bool = True,
         formulation: str = "reduced", q2_offset=None, record_rate: float = IDEAL_RECORD_RATE,
-        rtol: float = 1e-10, atol: float = 1e-10, diagnostics: bool = True) -> Result:
+        rtol: float = 1e-8, atol: float = 1e-8, diagnostics: bool = True) -> Result:
     """Simulate spec (with the given overrides) and summarise. `diagnostics` False skips the
     per-sample prediction error (faster sampled runs, e.g. the K_f bisection)."""
+    single_thread_blas()
     spec = prepare(spec, scheme, sensor, duration)
     T = float(spec["trajectory.duration"])
     ref = Reference.from_spec(spec)
@@ -255,7 +279,7 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
     while t0 < T - 1e-12:
         t1 = min(T, t0 + IDEAL_CHUNK)
         ev = t_rec[(t_rec > t0 + 1e-12) & (t_rec <= t1 + 1e-12)]
-        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", t_eval=ev, rtol=rtol, atol=atol,
+        sol = solve_ivp(rhs, (t0, t1), x, method=METHOD, t_eval=ev, rtol=rtol, atol=atol,
                         first_step=1e-4, max_step=MAX_STEP)
         if sol.status != 0:
             raise Diverged(float(sol.t[-1]) if sol.t.size else t0,

@@ -5,14 +5,18 @@ sinusoids: q2d_j(t) = c_j + s(t) sum_k a_jk sin(2 pi f_jk t + ph_jk), k < trajec
 f_jk = f_j * golden^k. With a scalar (or the default 0.3 Hz) frequency, joint j's base
 frequency is f * rho_j, rho = (1, sqrt 2, sqrt 3, sqrt 5, sqrt 7, sqrt 11, ...): the square roots
 of distinct primes are linearly independent over the rationals and no ratio of two of them is a
-power of the golden ratio, so every f_jk is distinct and no two joints are phase-locked. Why that
-makes the regressor persistently exciting: the motion is quasi-periodic on an incommensurate
-torus, so over a long enough window it comes arbitrarily close to every phase combination of
-the joints; the regressor's rows are smooth functions of (q, dq, ddq) on that set, and the
-identifiable combinations of theta (the base parameters) are exactly those no fixed linear
-combination of rows can miss everywhere on it. Commensurate or equal frequencies would confine
-the motion to a closed curve and may leave directions unexcited. Harmonic amplitudes fall as
-golden^-k and sum to the requested amplitude, so |q2d - c| <= amplitude.
+power of the golden ratio, so every f_jk is distinct and no two joints are phase-locked.
+Why that makes the regressor persistently exciting: the motion is quasi-periodic on an
+incommensurate torus, so over a long enough window it comes arbitrarily close to every phase
+combination of the joints and keeps re-sampling (q, dq, ddq) in new combinations; a fixed linear
+combination of theta that the stacked reduced regressor X^T Y missed would have to vanish on that
+whole set, which only the unidentifiable ones do. Phase-locked (equal or commensurate)
+frequencies confine the motion to a closed curve: the rank stays generic (the regressor is
+nonlinear), but the weakest direction becomes poorly excited. Measured on planar3-line
+(tests/test_trajectory.py): the default trajectory excites all 9 identifiable combinations with
+a smallest singular value 5e-3 of the largest; one harmonic at equal frequencies, 6e-5.
+Harmonic amplitudes fall as golden^-k and sum to the requested amplitude, so
+|q2d - c| <= amplitude.
 
 s(t) is the septic smoothstep over trajectory.ramp seconds (zero 1st..3rd derivatives at both
 ends), so the motion starts at rest at c and dddq2d stays finite. c defaults to q2 of nominal_q.
@@ -21,7 +25,7 @@ surface-path: a straight stroke p(u) = p0 + u d, d the trajectory.path direction
 projected on the tangent plane at p0 = h(nominal_q); on a curved surface each point is projected
 back on it along the normal (a great-circle arc on a sphere),
 u(t) = s(t) * amplitude * sin(2 pi f t) with amplitude a half-length in metres and f in Hz.
-The stroke is mapped to joints by a damped inverse kinematics at Chebyshev nodes in u (the
+The stroke is mapped to joints by Gauss-Newton inverse kinematics at Chebyshev nodes in u (the
 redundancy resolved towards nominal_q) and q2(u) fitted by a Chebyshev polynomial; q2d(t) is
 that polynomial of u(t), so its derivatives are analytic (chain rule) and the contact point
 follows the line to the fit error (checked in the tests).
@@ -123,10 +127,11 @@ class Trajectory:
                        else [1.0, 0.0, 0.0], float)
         Q, _ = np.linalg.qr(N.T, mode="complete")           # columns r.. span the tangent space
         T = Q[:, ref.r:]
+        d_norm = np.linalg.norm(d)
         d = T @ (T.T @ d)
-        if np.linalg.norm(d) < 1e-9:
-            raise SpecError("spec field trajectory.path: the direction is normal to the surface "
-                            "at the nominal contact point; give a tangent direction")
+        if d_norm == 0.0 or np.linalg.norm(d) < 0.1 * d_norm:
+            raise SpecError("spec field trajectory.path: the direction is (nearly) normal to the "
+                            "surface at the nominal contact point; give a tangent direction")
         self.path_point, self.path_dir = p0, d / np.linalg.norm(d)
         a = self.half_length
         u = a * np.cos(np.pi * (np.arange(nodes) + 0.5) / nodes)        # Chebyshev nodes

@@ -5,7 +5,6 @@ the physics (energy conservation, static equilibrium) and the two plant formulat
 other."""
 from __future__ import annotations
 
-import dataclasses
 import functools
 
 import numpy as np
@@ -27,16 +26,14 @@ def ref_of(name: str) -> Reference:
 
 def state_on_constraint(ref: Reference, rng, spread=0.1):
     """A random (q, dq, ddq) on the constraint near the spec's nominal configuration."""
-    q0 = ref._nominal
+    q0 = ref.q_nominal
     q2 = q0[ref.ind] + spread * rng.uniform(-1, 1, ref.m)
     return ref.complete(q2, rng.standard_normal(ref.m), rng.standard_normal(ref.m), q0[ref.dep])
 
 
 @pytest.fixture(params=SPECS)
 def ref(request) -> Reference:
-    r = ref_of(request.param)
-    r._nominal = np.asarray(spec.load(request.param)["robot.nominal_q"], float)
-    return r
+    return ref_of(request.param)
 
 
 # --- Reference: dynamics -----------------------------------------------------------------------
@@ -186,7 +183,6 @@ def test_reduced_force_equation_equals_kkt_multiplier(name):
     s = _spec(name, friction=0.2)
     red, kkt = Plant.from_spec(s, "reduced"), Plant.from_spec(s, "kkt")
     ref = red.ref_true
-    ref._nominal = np.asarray(s["robot.nominal_q"], float)
     rng = np.random.default_rng(7)
     for _ in range(4):
         q, dq, _ = state_on_constraint(ref, rng)
@@ -217,7 +213,6 @@ def test_response_is_affine_and_AT_kappa_moves_only_the_force():
     -kappa and leaves the motion unchanged (what the force loop of (3.6) relies on)."""
     pl = Plant.from_spec(_spec("panda-plane", friction=0.1))
     ref = pl.ref_true
-    ref._nominal = np.asarray(spec.load("panda-plane")["robot.nominal_q"], float)
     rng = np.random.default_rng(8)
     q, dq, _ = state_on_constraint(ref, rng)
     resp = pl.response(q, dq)
@@ -230,25 +225,31 @@ def test_response_is_affine_and_AT_kappa_moves_only_the_force():
     assert np.max(np.abs(Phi1.T @ f2 - (Phi1.T @ f - kappa))) < 1e-10
 
 
-def test_energy_is_conserved_without_torque_and_friction():
-    """No torque, no friction: the constraint does no work, so Pinocchio's kinetic + potential
-    energy stays constant along the reduced RK4 solution (1 s, 0.5 ms steps)."""
+def test_energy_is_conserved_under_gravity_compensation():
+    """tau = G(q), no friction: gravity is cancelled and the constraint does no work, so
+    Pinocchio's kinetic energy stays constant along an RK4 solution of
+    Plant.derivative (1 s, 0.5 ms)."""
     pl = Plant.from_spec(_spec("planar3-line"))
     ref = pl.ref_true
-    q0 = np.asarray(spec.load("planar3-line")["robot.nominal_q"], float)
-    q, dq, _ = ref.complete(q0[ref.ind], np.array([1.0, -0.5]), None, q0[ref.dep])
+    q0 = ref.q_nominal
+    q, dq, _ = ref.complete(q0[ref.ind], np.array([0.6, -0.4]), None, q0[ref.dep])
     model, data = ref.model, ref.data
 
-    def energy(q, dq):
-        pq = ref.robot.pin_q(q)
-        return pin.computeKineticEnergy(model, data, pq, dq) + pin.computePotentialEnergy(model, data, pq)
+    def kinetic(q, dq):
+        return pin.computeKineticEnergy(model, data, ref.robot.pin_q(q), dq)
 
-    x, e0 = pl.initial_state(q, dq), energy(q, dq)
+    def rhs(x):      # the torque follows the state inside the step (not held)
+        return pl.derivative(x, ref.G(pl.full(x)[0]))
+
+    x, e0, h = pl.initial_state(q, dq), kinetic(q, dq), 5e-4
     for _ in range(2000):
-        x = pl.step_rk4(x, np.zeros(ref.n), 5e-4, 1)
+        k1 = rhs(x)
+        k2 = rhs(x + 0.5 * h * k1)
+        k3 = rhs(x + 0.5 * h * k2)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + rhs(x + h * k3))
     q1, dq1 = pl.full(x)
-    assert abs(energy(q1, dq1) - e0) < 1e-8 * max(1.0, abs(e0))
-    assert np.max(np.abs(q1 - q)) > 0.05
+    assert abs(kinetic(q1, dq1) - e0) < 1e-9 * e0
+    assert np.max(np.abs(q1 - q)) > 0.1
 
 
 def test_baumgarte_pulls_an_off_surface_state_back():
@@ -287,3 +288,27 @@ def test_sensor_ideal_and_sampled():
     assert abs(fm.mean() - 5.0) < 0.15 and abs(fm.std() - 2.0) < 0.1
     noisy.reset()
     assert noisy.measure(q, dq, f)[2][0] == pytest.approx(fm[0])          # seeded, reproducible
+
+
+# --- Reference: partition and Omega failure ----------------------------------------------------
+
+def test_partition_automatic_given_and_singular():
+    from harness.reference import choose_partition
+    ref = ref_of("ur5-plane")                    # automatic: the max smallest singular value
+    Phi = ref.Phi(ref.q_nominal)
+    assert ref.dep == [int(np.argmax(np.abs(Phi[0])))]
+    assert ref_of("panda-plane").dep == [3]      # the spec's panda_joint4
+    names = ["a", "b", "c"]
+    assert choose_partition(np.array([[1.0, 0.0, 2.0]]), names) == ([2], [0, 1])
+    with pytest.raises(spec.SpecError, match="partition.dependent.*singular"):
+        choose_partition(np.array([[1.0, 0.0, 2.0]]), names, ["b"])
+    with pytest.raises(spec.SpecError, match="partition.dependent"):
+        choose_partition(np.array([[1.0, 0.0, 2.0]]), names, ["z"])
+
+
+def test_omega_out_of_reach_is_a_spec_error():
+    base = ref_of("planar3-line")
+    far = Reference(base.robot, [spec.Surface("plane", (0.0, 0.0, 5.0), (0.0, 0.0, 1.0))],
+                    base.dep, base.ind)          # 5 m up: the 1.2 m arm cannot reach it
+    with pytest.raises(spec.SpecError, match="constraint: Omega"):
+        far.omega(base.q_nominal[base.ind], base.q_nominal[base.dep])

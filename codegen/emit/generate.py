@@ -123,7 +123,7 @@ EXAMPLES = {
     "planar3_line_le_desired": ("planar3-line", "le-desired", 1.0),
     "panda_plane_ne": ("panda-plane", "ne", 1.0),
     "panda_plane_le_online": ("panda-plane", "le-online", 1.0),
-    "panda_plane_le_desired": ("panda-plane", "le-desired", 0.4),
+    "panda_plane_le_desired": ("panda-plane", "le-desired", 0.25),
 }
 
 

@@ -338,12 +338,16 @@ static int cmd_time(const Model & model, const States & s, int repeats, double t
   LeWork w;
   init_outputs(model, o, w);
   double sink = 0.0;
-  // Warm up each implementation, then size its block to about target_ms.
+  // Warm up each implementation, then size its block to about target_ms (from the fastest of
+  // three probes: a probe slowed by another process must not shrink the block).
   const int64_t probe = std::max<int64_t>(s.N, 200);
   int64_t calls[N_IMPLS];
   for (int m = 0; m < N_IMPLS; ++m) {
-    timed_block(IMPLS[m].kind, p, s, probe, o, w, sink);
-    const double ns = timed_block(IMPLS[m].kind, p, s, probe, o, w, sink);
+    double ns = 1e300;
+    for (int k = 0; k < 4; ++k) {
+      const double t = timed_block(IMPLS[m].kind, p, s, probe, o, w, sink);
+      if (k > 0) ns = std::min(ns, t);  // the first is the warm-up
+    }
     calls[m] = std::max<int64_t>(int64_t(target_ms * 1e6 / std::max(ns, 1.0)), 100);
   }
   std::vector<std::vector<double>> ns(N_IMPLS);

@@ -1,0 +1,235 @@
+"""`ahc verify DIR`: the compiled C of a generated directory against the Python reference.
+
+1. every exported CasADi function on random inputs against Pinocchio/numpy (harness.reference):
+   regressor (Slotine-Li Y), constraint (phi), E, ne_torque (M^ (ddqr - mu (dq - dqr)) +
+   C^(q, dq) dqr + G^ at the given theta), omega (Newton's q1 = Omega(q2));
+2. NAME_step on random states on the constraint (harness.controllers' step, the same discrete
+   rule), torques and estimates to 1e-9 relative;
+3. a short sampled closed loop: the C controller and the Python one each in the reference plant
+   from the same start, trajectories (q, dq, tau, theta) to 1e-6 relative.
+Prints the max errors; exit status 1 when a check fails. Errors are relative:
+|a - b| / max(|b|, floor), the floor (in the quantity's unit) keeping near-zero values absolute.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from codegen import spec as spec_mod
+from codegen.errors import SpecError
+from codegen.model import build as build_model
+
+from .build import build, read_manifest
+from .cload import CLibrary, ControllerError
+from .controllers import make_controller
+from .plant import Plant, Sensor
+from .reference import Reference
+from .simulate import _ideal_solve
+from .trajectory import Trajectory
+
+TOL_FUNCTION = 1e-9
+TOL_STEP = 1e-9
+TOL_LOOP = 1e-6
+DIVERGED_TORQUE = 1e6     # N m: a run past this has left any workspace
+
+
+@dataclass
+class Check:
+    name: str
+    error: float
+    tol: float
+    samples: int
+
+    @property
+    def ok(self) -> bool:
+        return bool(np.isfinite(self.error) and self.error <= self.tol)
+
+    def line(self) -> str:
+        return (f"  {'ok  ' if self.ok else 'FAIL'} {self.name:<28} max error {self.error:9.2e}"
+                f"  (tol {self.tol:.0e}, {self.samples} samples)")
+
+
+def rel(a, b, floor: float = 1e-6) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), floor))
+
+
+class Setup:
+    """The spec of a generated directory, its reference model, trajectory and library."""
+
+    def __init__(self, directory: str | Path, build_dir: str | Path | None = None):
+        directory = Path(directory)
+        man = read_manifest(directory)
+        shared = Path(build_dir or directory / "build") / f"lib{man['name']}.so"
+        if not shared.is_file():
+            build(directory, build_dir)
+        self.lib = CLibrary(directory, shared)
+        self.spec = spec_mod.parse(man["spec"], text="", source=str(directory / "manifest.json"))
+        self.model = build_model(self.spec)
+        part = self.model.part
+        if list(part.dep) != man["partition"]["dep"]:
+            raise RuntimeError("the manifest's partition differs from the spec's")
+        self.ref = Reference(self.model.robot, self.model.surfaces, part.dep, part.ind)
+        self.traj = Trajectory(self.spec, self.ref)
+        self.man = man
+        self.dt = 1.0 / self.spec["controller.rate"]
+        self.steps = man["table"]["steps"]
+
+    def random_theta(self, rng) -> np.ndarray:
+        """(10 n,) physical: each link's URDF parameters scaled by one factor in [0.5, 1.5]."""
+        th = self.model.robot.theta * rng.uniform(0.5, 1.5, (self.model.n, 1))
+        return th.reshape(-1)
+
+    def random_config(self, rng, spread: float = 0.3) -> np.ndarray:
+        return self.model.nominal_q + spread * rng.standard_normal(self.model.n)
+
+
+def check_functions(s: Setup, rng, samples: int) -> list[Check]:
+    lib, ref, mdl = s.lib, s.ref, s.model
+    n, r, m = mdl.n, mdl.r, mdl.m
+    mu = s.spec["gains.mu"]
+    errs = {k: 0.0 for k in ("regressor", "constraint", "E", "ne_torque", "omega")}
+    for _ in range(samples):
+        q = s.random_config(rng)
+        dq, dqr, ddqr = rng.standard_normal((3, n))
+        Y = lib.call("regressor", q, dq, dqr, ddqr)[0]
+        errs["regressor"] = max(errs["regressor"], rel(Y, ref.regressor(q, dq, dqr, ddqr)))
+        errs["constraint"] = max(errs["constraint"],
+                                 rel(lib.call("constraint", q)[0].reshape(-1), ref.phi(q), 1.0))
+        errs["E"] = max(errs["E"], rel(lib.call("E", q)[0], ref.E(q)))
+        th = s.random_theta(rng)
+        est = ref.with_theta(th)
+        tau_ref = est.M(q) @ (ddqr - mu * (dq - dqr)) + est.C(q, dq) @ dqr + est.G(q)
+        tau_c = lib.call("ne_torque", q, dq, dqr, ddqr, th)[0].reshape(-1)
+        errs["ne_torque"] = max(errs["ne_torque"], rel(tau_c, tau_ref))
+        q2 = mdl.nominal_q[mdl.part.ind] + 0.05 * rng.standard_normal(m)
+        guess = mdl.nominal_q[mdl.part.dep] + 0.02 * rng.standard_normal(r)
+        q1 = lib.call("omega", q2, guess)[0].reshape(-1)
+        errs["omega"] = max(errs["omega"], rel(q1, ref.omega(q2, guess), 1.0))
+    return [Check(f"function {k}", v, TOL_FUNCTION, samples) for k, v in errs.items()]
+
+
+def random_state(s: Setup, rng, k: int):
+    """(t, q, dq, f) near the desired state at sample k, on the constraint (dq = X dq2)."""
+    t = k * s.dt
+    d = s.traj.desired(t)
+    q2 = d["q2"] + 0.05 * rng.standard_normal(s.model.m)
+    q1 = s.ref.omega(q2, d["q"][s.model.part.dep])
+    q = s.ref.join(q1, q2)
+    dq = s.ref.X(q) @ (d["dq2"] + 0.2 * rng.standard_normal(s.model.m))
+    f = d["force"] + 2.0 * rng.standard_normal(s.model.r)
+    return t, q, dq, f
+
+
+def check_step(s: Setup, rng, samples: int) -> list[Check]:
+    """NAME_step against the reference controller's step from the same estimates. Half the
+    samples pass ref explicitly, half take the embedded trajectory (when there is one)."""
+    py = make_controller(s.spec, s.ref, s.traj)
+    c = s.lib.controller(ref=s.ref, traj=s.traj)
+    e_tau = e_theta = e_dtheta = 0.0
+    for i in range(samples):
+        k = int(rng.integers(0, max(s.steps, 1))) if s.steps else int(rng.integers(0, 1000))
+        t, q, dq, f = random_state(s, rng, k)
+        theta = np.tile(s.random_theta(rng), py.theta.size // s.model.p)
+        py.theta = theta.copy()
+        tau_py = py.step(t, q, dq, f)
+        c.theta = theta
+        ref = c.reference(t) if (i % 2 == 0 or not s.steps) else None
+        if s.steps:
+            c.seek(k)
+        st, tau_c = c.step_raw(q, dq, f, ref)
+        if st != 0:
+            raise RuntimeError(f"step returned {st} ({s.lib.status_str(st)}) on a valid state")
+        e_tau = max(e_tau, rel(tau_c, tau_py))
+        e_theta = max(e_theta, rel(c.theta, py.theta))
+        e_dtheta = max(e_dtheta, rel(c.theta - theta, py.theta - theta, 1e-12))
+    return [Check("step tau", e_tau, TOL_STEP, samples),
+            Check("step theta_next", e_theta, TOL_STEP, samples),
+            Check("step theta increment", e_dtheta, 1e-6, samples)]
+
+
+def closed_loop(s: Setup, controller, steps: int) -> dict:
+    """A sampled run in the reference plant, torque held over each period (RK4 substeps);
+    starts on the desired trajectory at rest, with the Python law's ideal-mode torque held before
+    the first sample (as harness.simulate does), the same for both controllers."""
+    spec = s.spec
+    plant = Plant(spec, s.ref.robot, s.ref.surfaces, s.ref.dep, s.ref.ind)
+    sens = Sensor(spec, "sampled")
+    d0 = s.traj.desired(0.0)
+    q0, dq0, _ = s.ref.complete(d0["q2"], np.zeros(s.model.m), None, d0["q"][s.ref.dep])
+    x = plant.initial_state(q0, dq0)
+    twin = make_controller(spec, s.ref, s.traj)
+    tau_prev = _ideal_solve(twin, plant.response(q0, dq0), 0.0, q0, dq0, twin.theta)[0]
+    out = {"q": [], "dq": [], "tau": [], "theta": []}
+    try:
+        for k in range(steps):
+            t = k * s.dt
+            q, dq = plant.full(x)
+            _, f = plant.accel_and_force(q, dq, tau_prev)
+            qm, dqm, fm = sens.measure(q, dq, f)
+            tau = np.asarray(controller.step(t, qm, dqm, fm), float)
+            if not np.all(np.abs(tau) < DIVERGED_TORQUE):
+                break
+            for key, v in (("q", q), ("dq", dq), ("tau", tau), ("theta", controller.theta)):
+                out[key].append(np.array(v, float))
+            x = plant.step_rk4(x, tau, s.dt, int(spec["sim.substeps"]))
+            tau_prev = tau
+    except (SpecError, ControllerError, np.linalg.LinAlgError):
+        pass    # the run left the workspace: compare what both runs have
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def check_closed_loop(s: Setup, duration: float) -> list[Check]:
+    steps = int(round(duration / s.dt))
+    if s.steps:
+        steps = min(steps, s.steps)
+    py = closed_loop(s, make_controller(s.spec, s.ref, s.traj), steps)
+    c = closed_loop(s, s.lib.controller(ref=s.ref, traj=s.traj), steps)
+    n_py, n_c = len(py["q"]), len(c["q"])
+    # A run that diverges (the law and gains, not the C, are then at fault) is compared over
+    # the samples before it left the workspace; both runs must last equally long.
+    n = min(n_py, n_c)
+    checks = [Check(f"closed loop {k}", max((rel(c[k][i], py[k][i]) for i in range(n)),
+                                            default=np.inf), TOL_LOOP, n)
+              for k in ("q", "dq", "tau", "theta")]
+    checks.append(Check("closed loop length (steps)", float(abs(n_py - n_c)), 0.0,
+                        max(n_py, n_c)))
+    if n_py < steps:
+        print(f"  note: the Python {s.spec['controller.scheme']} run diverged after {n_py} of "
+              f"{steps} samples; compared over those")
+    return checks
+
+
+def verify(directory: str | Path, samples: int = 1000, step_samples: int = 200,
+           loop_duration: float = 0.2, seed: int = 0, build_dir=None,
+           closed: bool = True) -> list[Check]:
+    s = Setup(directory, build_dir)
+    rng = np.random.default_rng(seed)
+    checks = check_functions(s, rng, samples) + check_step(s, rng, step_samples)
+    if closed:
+        checks += check_closed_loop(s, loop_duration)
+    return checks
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("directory", help="a generated directory (built with `ahc build` if needed)")
+    p.add_argument("--samples", type=int, default=1000, help="random inputs per function")
+    p.add_argument("--steps", type=int, default=200, help="random states for NAME_step")
+    p.add_argument("--duration", type=float, default=0.2, help="closed-loop run, s")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--build-dir", default=None, help="where the library was built "
+                   "(default DIR/build; built there if missing)")
+
+
+def command(args) -> int:
+    checks = verify(args.directory, args.samples, args.steps, args.duration, args.seed,
+                    args.build_dir)
+    print(f"verify {args.directory}")
+    for c in checks:
+        print(c.line())
+    bad = [c for c in checks if not c.ok]
+    print("all checks passed" if not bad else f"{len(bad)} check(s) FAILED")
+    return 0 if not bad else 1

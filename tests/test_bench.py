@@ -1,0 +1,113 @@
+"""`ahc bench` smoke test: one small robot (planar2, all three schemes), no C++ peer, about 20 s.
+
+Checks the JSON schema of the records, that the timing driver ran every state through NAME_step
+with status 0 (and that it does count a bad status: the same states moved off the constraint
+must all fail), and that the Markdown writer keeps the prose around its generated block.
+No timed assertions: the machines are noisy.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from harness import bench
+
+TIMING_KEYS = {"robot": str, "n": int, "impl": str, "ns_per_call_median": float,
+               "ns_per_call_min": float, "ns_per_call_max": float, "repeats": int}
+C_IMPLS = {"c-ne", "c-le-online", "c-le-desired"}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bench")
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    args = p.parse_args(["--quick", "--robots", "planar2", "--peer", "none", "--repeats", "1",
+                         "--work", str(tmp / "work"), "--json", str(tmp / "b.json")])
+    assert bench.command(args) == 0
+    return tmp, json.loads((tmp / "b.json").read_text())
+
+
+def test_json_schema(run):
+    _, recs = run
+    assert all("kind" in r for r in recs)
+    machine = [r for r in recs if r["kind"] == "machine"]
+    assert len(machine) == 1
+    assert machine[0]["cpu"] and "gcc" in machine[0]["compiler"].lower()
+    assert "-O2" in machine[0]["c_flags"]
+    timing = [r for r in recs if r["kind"] == "timing"]
+    impls = {r["impl"] for r in timing}
+    assert impls == C_IMPLS | {"c-ne-ctypes", "python-ne", "python-le-online",
+                               "python-le-desired"}
+    for r in timing:
+        for key, typ in TIMING_KEYS.items():
+            assert isinstance(r[key], typ), (r["impl"], key)
+        assert r["robot"] == "planar2" and r["n"] == 2
+        assert 0 < r["ns_per_call_min"] <= r["ns_per_call_median"] <= r["ns_per_call_max"]
+        # 2 rounds x 1 block
+        assert r["repeats"] == bench.QUICK.rounds
+    gens = [r for r in recs if r["kind"] == "generation"]
+    assert {g["scheme"] for g in gens} == set(bench.SCHEMES) and all(g["ok"] for g in gens)
+    for g in gens:
+        assert g["generate_cpu_s"] > 0 and g["build_cpu_s"] > 0 and g["source_bytes"] > 0
+        assert g["step_flops"] > 0 and g["ram_bytes"] > 0
+    led = next(g for g in gens if g["scheme"] == "le-desired")
+    assert led["table"]["storage"] == bench.DESIRED_STORAGE and led["table_bytes_per_sample"] > 0
+    assert {t["target"] for t in recs if t["kind"] == "target"} >= {
+        "ne-vs-rnea", "le-online-vs-regressor", "le-desired-ns", "python-vs-c"}
+    bw = next(r for r in recs if r["kind"] == "bandwidth")
+    assert bw["copy_gb_per_s_median"] > 0
+
+
+def test_every_step_returned_zero(run):
+    _, recs = run
+    checks = {r["impl"]: r for r in recs if r["kind"] == "check"}
+    assert set(checks) == C_IMPLS
+    for c in checks.values():
+        assert c["nonzero"] == 0 and c["statuses"]["0"] == c["steps"] == bench.QUICK.states
+    for r in recs:
+        if r["kind"] == "timing":
+            assert r["nonzero_status"] == 0, r["impl"]
+
+
+def test_driver_counts_bad_statuses(run):
+    """The check is not vacuous: states 0.05 rad off the constraint (|phi| above phi_tol for
+    planar2) make every step fail with the constraint status."""
+    tmp, _ = run
+    case = bench.load_case("planar2", tmp / "work")
+    states = bench.make_states(case, 32, seed=3)
+    states["q"] = states["q"] + 0.05
+    path = tmp / "off.bin"
+    bench.write_states(path, states, walk=False)
+    driver = tmp / "work" / "gen" / f"{case.spec.name}_ne" / "build" / "bench_driver"
+    out = json.loads(subprocess.run([str(driver), "check", str(path)], capture_output=True,
+                                    text=True, check=True).stdout)
+    assert out["nonzero"] == 32 and out["statuses"]["-4"] == 32
+    timed = json.loads(subprocess.run([str(driver), "time", str(path), "2", "1"],
+                                      capture_output=True, text=True, check=True).stdout)
+    assert timed["nonzero"] > 0 and len(timed["blocks"]) == 2
+
+
+def test_states_on_constraint(run):
+    tmp, _ = run
+    case = bench.load_case("planar2", tmp / "work")
+    states = bench.make_states(case, 16, seed=1)
+    ref = bench.reference_of(case.model)
+    assert max(abs(ref.phi(q)).max() for q in states["q"]) < 1e-10
+    # dq tangent: Phi(q) dq = 0
+    assert max(abs(ref.Phi(q) @ dq).max() for q, dq in zip(states["q"], states["dq"])) < 1e-10
+    assert np.all(np.isfinite(states["ddqr"]))
+
+
+def test_markdown_keeps_prose(run, tmp_path):
+    _, recs = run
+    md = tmp_path / "b.md"
+    md.write_text(f"# B\n\nprose before\n\n{bench.BEGIN}\nold\n{bench.END}\n\nprose after\n")
+    bench.write_markdown(recs, md)
+    text = md.read_text()
+    assert "prose before" in text and "prose after" in text and "old" not in text
+    assert "| planar2 | 2 |" in text and "### Targets" in text

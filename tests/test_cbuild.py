@@ -1,0 +1,227 @@
+"""The generated C builds warning-free, exports only prefixed symbols, links twice into one
+program, runs its loop against the host HAL, and NAME_step survives a sanitized fuzz
+(issue 4). Each example is built once per session (harness.build.cached_build)."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from codegen.emit import EXAMPLES
+from harness.build import CFLAGS, SANITIZE, cached_build, read_manifest
+from harness.cload import CLibrary
+from harness.generate import example_dir
+from harness.reference import Reference
+from harness.trajectory import Trajectory
+from codegen.model import build as build_model
+from codegen.spec import parse
+
+DOCUMENTED = {0, -3, -4, -5, -6, -7}     # what NAME_step may return for an initialised state
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.getbasetemp().parent / "ahc-builds"
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory) -> dict:
+    root = tmp_path_factory.mktemp("gen")
+    return {d: example_dir(d, root) for d in EXAMPLES}
+
+
+@pytest.fixture(scope="module")
+def built(sources, cache) -> dict:
+    return {d: cached_build(src, cache) for d, src in sources.items()}
+
+
+def _run(cmd, **kw):
+    return subprocess.run(cmd, capture_output=True, text=True, **kw)
+
+
+@pytest.mark.parametrize("dirname", list(EXAMPLES))
+def test_every_exported_symbol_is_prefixed(built, dirname):
+    b = built[dirname]
+    out = _run(["nm", "-g", "--defined-only", str(b.static)]).stdout
+    syms = [line.split()[-1] for line in out.splitlines() if len(line.split()) == 3]
+    assert syms and all(s.startswith(dirname + "_") for s in syms), \
+        [s for s in syms if not s.startswith(dirname + "_")]
+    for api in ("state_size", "init", "step", "theta", "status_str", "reset", "version",
+                "law", "regressor", "constraint", "E", "ne_torque"):
+        assert f"{dirname}_{api}" in syms
+    lib = CLibrary(b.directory, b.shared)       # checks sizes, versions, sizeof(state)
+    assert lib.controller().theta.shape == (lib.np,)
+
+
+def _desired_lines(directory: Path, ticks: int) -> str:
+    """Input of the host HAL: the desired state itself (on the surface), f = f_d."""
+    man = read_manifest(directory)
+    sp = parse(man["spec"])
+    mdl = build_model(sp)
+    traj = Trajectory(sp, Reference(mdl.robot, mdl.surfaces, mdl.part.dep, mdl.part.ind))
+    lines = []
+    for k in range(ticks):
+        d = traj.desired(k / sp["controller.rate"])
+        lines.append(" ".join(repr(float(x)) for x in np.concatenate([d["q"], d["dq"],
+                                                                       d["force"]])))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("dirname", ["planar3_line_ne", "planar3_line_le_desired"])
+def test_loop_runs_1000_ticks_against_the_host_hal(built, dirname, tmp_path):
+    b = built[dirname]
+    text = _desired_lines(b.directory, 1000)
+    res = _run([str(b.loop), "-n", "1000"], input=text, timeout=60)
+    assert res.returncode == 0, res.stderr
+    rows = [line.split() for line in res.stdout.splitlines()]
+    assert len(rows) == 1000 and all(r[-1] == "0" for r in rows)
+    tau = np.array([[float(x) for x in r[:-1]] for r in rows])
+    assert np.all(np.isfinite(tau)) and np.abs(tau).max() > 0
+    # files instead of pipes; a NaN sample: safe torque (zeros), fault reported, exit 1
+    bad = text.splitlines()[:3]
+    bad[2] = "nan " + bad[2].split(" ", 1)[1]
+    (tmp_path / "in.txt").write_text("\n".join(bad) + "\n")
+    res = _run([str(b.loop), "-i", str(tmp_path / "in.txt"), "-o", str(tmp_path / "out.txt")])
+    assert res.returncode == 1 and "fault -3" in res.stderr
+    last = (tmp_path / "out.txt").read_text().splitlines()[-1].split()
+    assert last[-1] == "-3" and all(float(x) == 0.0 for x in last[:-1])
+
+
+_TWO = r"""
+#include <stdio.h>
+#include <string.h>
+#include "planar3_line_ne.h"
+#include "planar3_line_le_online.h"
+int main(void)
+{
+    planar3_line_ne_state a, b;
+    planar3_line_le_online_state c;
+    double q[3] = {0.5, -1.0, -0.6}, dq[3] = {0.0, 0.0, 0.0}, f[1] = {10.0};
+    double ta[3], tb[3], tc[3];
+    int k;
+    if (planar3_line_ne_init(&a, NULL) || planar3_line_ne_init(&b, NULL)
+        || planar3_line_le_online_init(&c, NULL)) return 1;
+    for (k = 0; k < 50; ++k) {
+        int sa = planar3_line_ne_step(&a, q, dq, f, NULL, ta);
+        int sc = planar3_line_le_online_step(&c, q, dq, f, NULL, tc);
+        if (sa || sc) { printf("status %d %d\n", sa, sc); return 2; }
+    }
+    for (k = 0; k < 50; ++k) {
+        if (planar3_line_ne_step(&b, q, dq, f, NULL, tb)) return 3;
+    }
+    /* interleaving with another state and another controller changed nothing */
+    if (memcmp(ta, tb, sizeof ta) != 0 || memcmp(a.theta, b.theta, sizeof a.theta) != 0) return 4;
+    printf("%.17g %.17g\n", ta[0], tc[0]);
+    return 0;
+}
+"""
+
+
+def test_two_controllers_link_into_one_program(built, tmp_path):
+    a, c = built["planar3_line_ne"], built["planar3_line_le_online"]
+    (tmp_path / "two.c").write_text(_TWO)
+    exe = tmp_path / "two"
+    res = _run(["gcc", *CFLAGS, "-I", str(a.directory), "-I", str(c.directory),
+                str(tmp_path / "two.c"), str(a.static), str(c.static), "-lm", "-o", str(exe)])
+    assert res.returncode == 0 and not res.stderr, res.stderr
+    res = _run([str(exe)])
+    assert res.returncode == 0, res.stdout
+    ta, tc = (float(x) for x in res.stdout.split())
+    assert ta != tc
+
+
+@pytest.mark.skipif(shutil.which("clang") is None, reason="clang is not installed")
+def test_clang_compiles_warning_free(sources, cache):
+    for d in ("planar3_line_ne", "planar3_line_le_desired"):
+        cached_build(sources[d], cache, cc="clang")
+
+
+_FUZZ = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "NAME.h"
+/* records on stdin: q dq f (NQ, NQ, NC) use_ref ref (NREF); prints each status; exits 3 if an
+ * error status left tau non-zero or changed theta, or a status is undocumented. */
+static int rd(double *x, int n)
+{
+    int i; char w[64];
+    for (i = 0; i < n; ++i) { if (scanf("%63s", w) != 1) return 0; x[i] = strtod(w, NULL); }
+    return 1;
+}
+int main(void)
+{
+    static NAME_state s;
+    static double before[NAME_NP], after[NAME_NP];
+    double q[NAME_NQ], dq[NAME_NQ], f[NAME_NC], ref[NAME_NREF], flag, tau[NAME_NQ];
+    int i;
+    if (NAME_init(&s, NULL) != 0) return 2;
+    while (rd(q, NAME_NQ) && rd(dq, NAME_NQ) && rd(f, NAME_NC) && rd(&flag, 1) && rd(ref, NAME_NREF)) {
+        int st;
+        NAME_theta(&s, before);
+        st = NAME_step(&s, q, dq, f, flag > 0.5 ? ref : NULL, tau);
+        NAME_theta(&s, after);
+        printf("%d\n", st);
+        if (st != 0 && st != -3 && st != -4 && st != -5 && st != -6 && st != -7) return 3;
+        if (st != 0) {
+            for (i = 0; i < NAME_NQ; ++i) if (tau[i] != 0.0) return 3;
+            if (memcmp(before, after, sizeof before) != 0) return 3;
+        }
+        if (NAME_status_str(st) == NULL) return 3;
+    }
+    return 0;
+}
+"""
+
+_NUMBER = st.one_of(st.floats(-3, 3), st.floats(allow_nan=True, allow_infinity=True),
+                    st.sampled_from([0.0, 1e300, -1e300, 1e-300, float("nan"), float("inf")]))
+
+
+@pytest.fixture(scope="module")
+def fuzzers(sources, cache, tmp_path_factory) -> dict:
+    out = {}
+    tmp = tmp_path_factory.mktemp("fuzz")
+    for d in ("planar3_line_ne", "planar3_line_le_desired"):
+        b = cached_build(sources[d], cache, sanitize=True)
+        (tmp / f"{d}.c").write_text(_FUZZ.replace("NAME", d))
+        exe = tmp / f"fuzz_{d}"
+        res = _run(["gcc", *CFLAGS, *SANITIZE, "-I", str(b.directory), str(tmp / f"{d}.c"),
+                    str(b.static), "-lm", "-o", str(exe)])
+        assert res.returncode == 0 and not res.stderr, res.stderr
+        out[d] = (exe, read_manifest(b.directory)["dimensions"])
+    return out
+
+
+@pytest.mark.parametrize("dirname", ["planar3_line_ne", "planar3_line_le_desired"])
+def test_fuzz_step_under_sanitizers(fuzzers, dirname):
+    exe, dims = fuzzers[dirname]
+    width = 2 * dims["nq"] + dims["nc"] + 1 + dims["nref"]
+    nominal = [0.5, -1.0, -0.6]      # on the line to 1e-5 m: such records pass the checks
+    seen = set()
+
+    @settings(max_examples=150, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(st.lists(st.tuples(st.lists(_NUMBER, min_size=width, max_size=width),
+                              st.booleans()), min_size=1, max_size=8))
+    def run(records):
+        lines = []
+        for nums, near in records:
+            if near:   # near the working point, so that some steps pass the checks
+                nums = [x if abs(x) < 10 else 0.0 for x in nums]
+                nums[:3] = nominal
+            lines.append(" ".join(repr(float(x)) for x in nums))
+        res = subprocess.run([str(exe)], input="\n".join(lines) + "\n", capture_output=True,
+                             text=True, timeout=30)
+        assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
+        assert "runtime error" not in res.stderr and "Sanitizer" not in res.stderr
+        statuses = [int(x) for x in res.stdout.split()]
+        assert len(statuses) == len(records) and set(statuses) <= DOCUMENTED
+        seen.update(statuses)
+
+    run()
+    assert {0, -3, -4} <= seen, seen      # the fuzz reached both the law and the guards

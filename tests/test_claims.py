@@ -1,0 +1,99 @@
+"""The paper's claims as measured checks on short closed-loop runs (harness/simulate.py).
+Fixed seeds, planar3-line for speed, one short Panda run; the long versions with plots are in
+docs/paper-claims.md (docs/paper_claims.py).
+
+Gains here: the built-in specs' values (k_r = 5, K_p = 100, K_v = 20, mu = 10) except the
+adaptation, Gamma = sigma_j = 0.1 (rate 10; the specs' 10 adapts too slowly to show anything in
+a few seconds), initial estimates 50 % of the URDF, true masses x 1.2 and a 0.5 kg payload.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from codegen import spec as specmod
+from harness import force_loop, simulate
+
+FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1"]
+
+
+def planar3(*sets: str):
+    return specmod.load("planar3-line").with_overrides([*FAST, *sets])
+
+
+@pytest.mark.parametrize("scheme", ["le-online", "ne"])
+def test_position_and_velocity_errors_decay_100x(scheme):
+    """Thm 3.1 (1a), (2a) / Thm 4.2: from 0.1 rad off in every q2 joint, the last-second RMS of
+    |q - q_d| and |dq - dq_d| is >= 100x below the first-second RMS (3 s, ideal sensor)."""
+    res = simulate.run(planar3(), scheme=scheme, duration=3.0, progress=False,
+                       q2_offset=0.1)
+    s = res.summary
+    assert not s["diverged"]
+    assert s["position_decay"] >= 100.0, s
+    assert s["velocity_decay"] >= 100.0, s
+    assert s["prediction_error_rms_last_s"] < 0.05 * s["prediction_error_rms_first_s"]
+    assert s["constraint_residual_max"] < 1e-9
+
+
+def test_force_error_halves_when_K_f_doubles():
+    """Thm 3.1 (1b), ideal sensor: K_f 1 -> 2 halves the RMS force error over the run (within
+    5 %) and leaves the joint trajectories the same (1e-8)."""
+    runs = [simulate.run(planar3(f"gains.K_f={k}"), scheme="le-online", duration=1.5,
+                         progress=False) for k in (1.0, 2.0)]
+    ratio = runs[0].summary["force_error_rms"] / runs[1].summary["force_error_rms"]
+    assert abs(ratio - 2.0) < 0.05 * 2.0, ratio
+    assert runs[0].summary["force_error_rms"] > 1.0       # the estimates are off: not trivial
+    np.testing.assert_allclose(runs[1].q, runs[0].q, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(runs[1].dq, runs[0].dq, rtol=0, atol=1e-8)
+
+
+def test_force_error_halves_panda_ne():
+    """The same on Panda with the NE law (short: 0.3 s)."""
+    s = specmod.load("panda-plane").with_overrides(FAST)
+    runs = [simulate.run(s.with_overrides([f"gains.K_f={k}"]), duration=0.3, progress=False)
+            for k in (1.0, 2.0)]
+    ratio = runs[0].summary["force_error_rms"] / runs[1].summary["force_error_rms"]
+    assert abs(ratio - 2.0) < 0.1, ratio
+    np.testing.assert_allclose(runs[1].q, runs[0].q, rtol=0, atol=1e-8)
+
+
+def test_force_loop_analysis():
+    """The sampled loop e_{k+1} = (I - K_f) e_{k-d}: radius |1 - K_f|^(1/(d+1))."""
+    assert force_loop.spectral_radius(np.array([[1.5]])) == pytest.approx(0.5)
+    assert force_loop.spectral_radius(np.array([[2.5]])) == pytest.approx(1.5)
+    assert force_loop.spectral_radius(np.array([[1.5]]), 2) == pytest.approx(0.5 ** (1 / 3))
+    assert force_loop.spectral_radius(np.diag([0.5, 2.1])) == pytest.approx(1.1)
+    seq = force_loop.predicted_error_sequence(1.5, 1.0, 4, delay=1)
+    np.testing.assert_allclose(seq, [-0.5, -0.5, 0.25, 0.25])
+    assert force_loop.check_gains(planar3("gains.K_f=2.5")) is not None
+    assert force_loop.check_gains(planar3("gains.K_f=1.0")) is None
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_sampled_K_f_boundary_by_simulation(delay):
+    """Sampled sensor: bisection on K_f with closed-loop runs finds the analysed boundary
+    K_f = 2 (0.5 s runs, 1 RK4 substep), with or without extra delay."""
+    s = planar3("sim.substeps=1", f"sim.delay={delay}")
+    out = force_loop.bisect_boundary(s, lo=1.5, hi=2.5, tol=0.02, duration=0.5)
+    assert out["K_f_stable"] is not None, out
+    assert 1.96 <= out["K_f_stable"] < out["K_f_unstable"] <= 2.04 + 0.02 * delay, out
+
+
+def test_divergence_is_detected_and_reported(tmp_path):
+    """An unstable force loop (sampled, K_f = 3) stops the run, says when and in which
+    quantity, and the JSON still holds what was simulated."""
+    res = simulate.run(planar3("gains.K_f=3.0", "sim.substeps=1"), sensor="sampled",
+                       duration=1.0, progress=False, diagnostics=False)
+    s = res.summary
+    assert s["diverged"] and 0.0 < s["diverged_at"] < 1.0
+    assert s["diverged_quantity"] in ("force", "tau")
+    assert res.t.size > 10 and res.t[-1] <= s["diverged_at"]
+    path = simulate.write_json(res, tmp_path / "run.json")
+    doc = json.loads(path.read_text())
+    assert doc["summary"]["diverged"] is True
+    assert len(doc["series"]["t"]) == res.t.size
+    ok = simulate.run(planar3("gains.K_f=1.5", "sim.substeps=1"), sensor="sampled",
+                      duration=0.3, progress=False, diagnostics=False)
+    assert not ok.summary["diverged"] and ok.summary["diverged_at"] is None

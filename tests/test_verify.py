@@ -1,0 +1,88 @@
+"""`ahc verify` on every committed example: the compiled C against the Python reference
+(Pinocchio/numpy): exported functions on random inputs (1e-9), NAME_step on random states (1e-9
+relative), a short sampled closed loop (1e-6). Plus the loader's checks and the CLI exit code."""
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+import pytest
+
+from codegen.emit import EXAMPLES
+from harness import verify
+from harness.build import cached_build
+from harness.cload import API, CLibrary, ControllerError
+from harness.generate import example_dir
+
+# (function samples, step samples, closed-loop seconds): the panda runs are slower in Python.
+BUDGET = {"planar3": (1000, 200, 0.2), "panda": (300, 60, 0.1)}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> dict:
+    root = tmp_path_factory.mktemp("gen")
+    cache = tmp_path_factory.getbasetemp().parent / "ahc-builds"
+    return {d: cached_build(example_dir(d, root), cache) for d in EXAMPLES}
+
+
+@pytest.mark.parametrize("dirname", list(EXAMPLES))
+def test_verify_example(built, dirname, capsys):
+    b = built[dirname]
+    n_fun, n_step, loop = BUDGET[dirname.split("_")[0]]
+    checks = verify.verify(b.directory, n_fun, n_step, loop, seed=1, build_dir=b.shared.parent)
+    for c in checks:
+        print(c.line())
+    names = {c.name for c in checks}
+    assert {"function regressor", "function ne_torque", "step tau", "step theta_next",
+            "closed loop q", "closed loop theta"} <= names
+    assert all(c.ok for c in checks), "\n".join(c.line() for c in checks if not c.ok)
+    assert next(c for c in checks if c.name == "closed loop q").samples >= 20
+
+
+def test_verify_detects_a_wrong_controller(built):
+    """The oracle is independent: the C of one spec fails against a changed gain."""
+    b = built["planar3_line_ne"]
+    s = verify.Setup(b.directory, b.shared.parent)
+    s.spec = s.spec.with_overrides(["gains.mu=11.0"])
+    rng = np.random.default_rng(0)
+    funcs = {c.name: c for c in verify.check_functions(s, rng, 20)}
+    assert not funcs["function ne_torque"].ok and funcs["function regressor"].ok
+    assert not all(c.ok for c in verify.check_step(s, rng, 5))
+
+
+def test_loader_checks_and_status_codes(built):
+    b = built["planar3_line_le_desired"]
+    lib = CLibrary(b.directory, b.shared)
+    assert set(API) <= {k for k in lib.api}
+    assert lib.status_str(-4).startswith("|phi(q)|") and lib.status_str(99) == "unknown status"
+    c = lib.controller()
+    theta0 = c.theta.copy()
+    st, tau = c.step_raw(np.array([0.5, -1.0, -0.6]) + 0.1, np.zeros(3), [10.0])
+    assert st == -4 and np.all(tau == 0) and np.array_equal(c.theta, theta0)   # off the surface
+    assert c.seek(10**9) == -6
+    with pytest.raises(ControllerError):
+        c.init(np.full(lib.np, np.nan))
+    assert c.seek(0) == -2                           # a failed init leaves it uninitialised
+    c.init()
+    steps = lib.manifest["table"]["steps"]
+    assert c.seek(steps - 1) == 0
+    q = np.array(lib.manifest["spec"]["robot"]["nominal_q"])
+    st1, _ = c.step_raw(q, np.zeros(3), [10.0])
+    st2, tau = c.step_raw(q, np.zeros(3), [10.0])
+    assert st2 == -6 and np.all(tau == 0)            # past the end of the table
+    bad = dict(lib.manifest, casadi_version="0.0.0")
+    lib.manifest = bad
+    with pytest.raises(RuntimeError, match="CasADi"):
+        lib._check()
+    assert ctypes.sizeof(ctypes.c_int) == lib.api["casadi_int_size"]()
+
+
+def test_cli_exit_code(built, capsys):
+    import argparse
+    p = argparse.ArgumentParser()
+    verify.add_arguments(p)
+    b = built["planar3_line_ne"]
+    args = p.parse_args([str(b.directory), "--samples", "20", "--steps", "5",
+                         "--duration", "0.02", "--build-dir", str(b.shared.parent)])
+    assert verify.command(args) == 0
+    assert "all checks passed" in capsys.readouterr().out
