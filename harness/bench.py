@@ -74,8 +74,8 @@ class Settings:
     sim_duration: float     # s, the tracking simulations of the storage study
 
 
-FULL = Settings(repeats=5, rounds=3, target_ms=20.0, states=1000, python_calls=40,
-                gen_timeout=90.0, desired_duration=1.0, ne_only_above=10 ** 6, storage=True,
+FULL = Settings(repeats=3, rounds=3, target_ms=10.0, states=500, python_calls=30,
+                gen_timeout=60.0, desired_duration=1.0, ne_only_above=10 ** 6, storage=True,
                 sim_duration=1.0)
 QUICK = Settings(repeats=3, rounds=2, target_ms=5.0, states=256, python_calls=10,
                  gen_timeout=60.0, desired_duration=0.3, ne_only_above=8, storage=False,
@@ -501,7 +501,9 @@ def storage_study(case: Case, work: Path, st: Settings, bw: dict | None) -> list
                "bytes_per_stored_sample": tab.table_bytes / tab.samples,
                "lossless": storage != "float32" and k == 1}
         if bw is not None:
-            rec["bandwidth_bound_ns"] = rec["bytes_per_stored_sample"] / bw["copy_gb_per_s_median"]
+            # decimated: consecutive steps share their two stored samples, so a step streams
+            # bytes_per_control_step on average
+            rec["bandwidth_bound_ns"] = rec["bytes_per_control_step"] / bw["copy_gb_per_s_median"]
         _log(f"storage {storage} k={k}: generate + build + time")
         got = generate_and_build(case, "le-desired", work, st, tuple(sets),
                                  tag=f"{storage}_k{k}")
@@ -642,7 +644,8 @@ def crossover(records: list[dict]) -> dict:
 # --- the whole run --------------------------------------------------------------------------------
 
 def run(robots: list[str], st: Settings, work: Path, peer_mode: str | None,
-        peer_dir: Path, schemes: tuple[str, ...] = SCHEMES) -> list[dict]:
+        peer_dir: Path, schemes: tuple[str, ...] = SCHEMES, progress=None) -> list[dict]:
+    """Every robot in turn; `progress(records)` (if given) after each, e.g. to save them."""
     work.mkdir(parents=True, exist_ok=True)
     peer = None
     if peer_mode is not None:
@@ -652,12 +655,19 @@ def run(robots: list[str], st: Settings, work: Path, peer_mode: str | None,
     bw = None
     for robot in robots:
         case = load_case(robot, work)
-        records += time_case(case, work, st, peer, schemes)
+        try:
+            records += time_case(case, work, st, peer, schemes)
+        except (RuntimeError, OSError, ValueError) as e:     # reported; the run goes on
+            _log(f"{robot}: failed: {e}")
+            records.append({"kind": "error", "robot": robot, "error": str(e)[:2000]})
+            continue
         if bw is None and case.built:
             bw = bandwidth_record(next(iter(case.built.values())))
             records.append(bw)
         if robot == "panda" and st.storage and "le-desired" in schemes:
             records += storage_study(case, work, st, bw)
+        if progress is not None:
+            progress(records)
     if bw is not None:
         for r in records:
             if r.get("kind") == "generation" and r.get("table_bytes_per_sample"):
@@ -855,9 +865,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--work", default=None, help="working directory (default: a temporary one)")
     p.add_argument("--repeats", type=int, default=None, help="timed blocks a round")
     p.add_argument("--no-storage", action="store_true", help="skip the le-desired storage study")
+    p.add_argument("--from-json", default=None, metavar="FILE",
+                   help="time nothing: redo the derived records, plots and Markdown from a "
+                        "saved run")
+
+
+def rederive(records: list[dict]) -> list[dict]:
+    """The measured records of a saved run with growth, crossover and targets recomputed."""
+    kept = [r for r in records if r.get("kind") not in ("growth", "crossover", "target")]
+    return kept + growth(kept) + [crossover(kept)] + targets(kept)
+
+
+def _outputs(args, records: list[dict]) -> None:
+    if args.plot:
+        plot(records, args.plot)
+    if args.markdown:
+        write_markdown(records, args.markdown)
+    print(markdown_tables(records))
 
 
 def command(args) -> int:
+    if args.from_json:
+        records = rederive(json.loads(Path(args.from_json).read_text()))
+        if args.json:
+            Path(args.json).write_text(json.dumps(records, indent=1, default=float) + "\n")
+        _outputs(args, records)
+        return 0
     st = QUICK if args.quick else FULL
     if args.repeats is not None:
         if args.repeats < 1:
@@ -873,13 +906,13 @@ def command(args) -> int:
         raise SpecError(f"--schemes: {', '.join(bad)} not among {', '.join(SCHEMES)}")
     work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="ahc-bench-"))
     peer_mode = None if args.peer == "none" else args.peer
-    records = run(robots, st, work.resolve(), peer_mode, Path(args.peer_dir), schemes)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(records, indent=1, default=float) + "\n")
-    if args.plot:
-        plot(records, args.plot)
-    if args.markdown:
-        write_markdown(records, args.markdown)
-    print(markdown_tables(records))
+
+    def save(records: list[dict]) -> None:
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(records, indent=1, default=float) + "\n")
+
+    records = run(robots, st, work.resolve(), peer_mode, Path(args.peer_dir), schemes, save)
+    save(records)
+    _outputs(args, records)
     return 0

@@ -225,3 +225,28 @@ def test_fuzz_step_under_sanitizers(fuzzers, dirname):
 
     run()
     assert {0, -3, -4} <= seen, seen      # the fuzz reached both the law and the guards
+
+
+def test_decimated_table_interpolates_linearly(tmp_path, cache):
+    """table.decimation = 4: sample k between stored samples is their linear interpolation;
+    the step with ref = NULL equals the step given that interpolated ref explicitly."""
+    from codegen import spec
+    from codegen.emit import generate_c
+    from harness.generate import sample_desired
+    sp = spec.load("planar3-line").with_overrides(["table.decimation=4"])
+    mdl = build_model(sp)
+    des = sample_desired(mdl, 0.05)
+    b = cached_build(generate_c(mdl, tmp_path / "dec", des), cache)
+    lib = CLibrary(b.directory, b.shared)
+    assert lib.manifest["table"]["steps"] == 49
+    ref_all = np.hstack([des.q2d, des.dq2d, des.ddq2d, des.f_d])
+    k = 6                                   # between stored samples 4 and 8, halfway
+    want = ref_all[4] + 0.5 * (ref_all[8] - ref_all[4])
+    q, dq, f = mdl.nominal_q, np.zeros(3), np.array([10.0])
+    a, c = lib.controller(), lib.controller()
+    a.seek(k)
+    st_a, tau_a = a.step_raw(q, dq, f, None)
+    st_c, tau_c = c.step_raw(q, dq, f, want)
+    assert st_a == st_c == 0
+    np.testing.assert_allclose(tau_a, tau_c, rtol=1e-14, atol=1e-12)
+    assert not np.allclose(want, ref_all[k], rtol=0, atol=1e-9)   # it is an interpolation

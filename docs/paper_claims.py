@@ -1,0 +1,295 @@
+"""Regenerate docs/paper-claims.md and its plots (docs/img/claims-*.png): the claims of Jean &
+Fu (THEORY 8) measured with the reference controllers on the reference plant, and the sampled
+force loop (THEORY 9). Run: `make paper-claims` (or .venv/bin/python docs/paper_claims.py).
+Takes several minutes on one core."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from codegen import spec as specmod  # noqa: E402
+from harness import force_loop, simulate  # noqa: E402
+from harness.controllers import make_controller, signals  # noqa: E402
+from harness.plots import plot  # noqa: E402
+from harness.reference import Reference  # noqa: E402
+from harness.trajectory import Trajectory  # noqa: E402
+
+DOCS = ROOT / "docs"
+IMG = DOCS / "img"
+SCHEMES = ("le-online", "le-desired", "ne")
+# The runs' choices (stated in the document): LE adaptation rate 10 (Gamma = 0.1), NE rate 50
+# (sigma_j = 0.02), everything else from the built-in specs; start 0.1 rad off in every q2 joint.
+GAINS = ["gains.Gamma=0.1", "gains.sigma_j=0.02"]
+OFFSET = 0.1
+ROBOTS = {"planar3-line": 10.0, "panda-plane": 5.0}       # spec -> duration, s
+RANK_TOL = (1e-6, 1e-3)
+
+
+def fmt(x, digits=3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    return f"{x:.{digits}g}"
+
+
+def identifiable(spec, res, every: int = 5) -> dict:
+    """Project theta~ on the row space of the adaptation's regressor omega^T ((m, P) a sample:
+    [E^T Y1, Y2] split, E^T Y1 + Y2 shared) stacked along the run: the combinations of theta
+    the motion can identify. Returns ranks and |projection| at the start and the end."""
+    s = spec.with_overrides([f'controller.scheme="{res.meta["scheme"]}"'])
+    ref = Reference.from_spec(s)
+    traj = Trajectory(s, ref)
+    ctrl = make_controller(s, ref, traj)
+    rows = []
+    for k in range(0, res.t.size, every):
+        t, q, dq = float(res.t[k]), res.q[k], res.dq[k]
+        sig = signals(ref, traj, ctrl.gains.k_r, t, q, dq)
+        Y, Ea = ctrl.regressor(t, q, dq, sig)
+        W1, W2 = Ea.T @ Y[ref.dep], Y[ref.ind]
+        rows.append(np.hstack([W1, W2]) if ctrl.split else W1 + W2)
+    W = np.vstack(rows)
+    _, sv, Vt = np.linalg.svd(W, full_matrices=False)
+    true = np.concatenate([res.theta_true] * (2 if ctrl.split else 1))
+    e0, e1 = res.theta[0] - true, res.theta[-1] - true
+    out = {"P": W.shape[1], "full": (float(np.linalg.norm(e0)), float(np.linalg.norm(e1)))}
+    for tol in RANK_TOL:
+        k = int(np.sum(sv > tol * sv[0]))
+        V = Vt[:k]
+        out[tol] = (k, float(np.linalg.norm(V @ e0)), float(np.linalg.norm(V @ e1)))
+    return out
+
+
+def case(name: str, scheme: str, duration: float) -> dict:
+    spec = specmod.load(name).with_overrides(GAINS)
+    t0 = time.perf_counter()
+    res = simulate.run(spec, scheme=scheme, duration=duration, progress=True, q2_offset=OFFSET)
+    png = IMG / f"claims-{name}-{scheme}.png"
+    plot(res, png)
+    ident = identifiable(spec, res)
+    print(f"{name} {scheme}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return {"name": name, "scheme": scheme, "res": res, "png": png.name, "ident": ident}
+
+
+def kf_doubling(name: str, scheme: str, duration: float) -> dict:
+    spec = specmod.load(name).with_overrides(GAINS)
+    runs = [simulate.run(spec.with_overrides([f"gains.K_f={k}"]), scheme=scheme,
+                         duration=duration, progress=False) for k in (1.0, 2.0)]
+    return {"name": name, "scheme": scheme, "duration": duration,
+            "e1": runs[0].summary["force_error_rms"], "e2": runs[1].summary["force_error_rms"],
+            "dq": float(np.max(np.abs(runs[0].q - runs[1].q))),
+            "ddq": float(np.max(np.abs(runs[0].dq - runs[1].dq)))}
+
+
+def sampled_section() -> tuple[list, list, Path]:
+    rows = []
+    for name, extra in (("planar3-line", ["sim.substeps=1"]),
+                        ("planar3-line", ["sim.substeps=1", "sim.delay=2"]),
+                        ("panda-plane", ["sim.substeps=1"])):
+        spec = specmod.load(name).with_overrides(GAINS + extra)
+        out = force_loop.bisect_boundary(spec, lo=1.5, hi=2.5, tol=0.01, duration=0.5)
+        rows.append((name, int(spec["sim.delay"]), out))
+    # force error time series at a few gains, planar3, sampled
+    fig, ax = plt.subplots(1, 1, figsize=(9, 4))
+    series = []
+    for K in (0.5, 1.0, 1.9, 1.98, 2.02):
+        spec = specmod.load("planar3-line").with_overrides(GAINS + ["sim.substeps=1",
+                                                                   f"gains.K_f={K}"])
+        res = simulate.run(spec, sensor="sampled", duration=0.5, progress=False,
+                           diagnostics=False)
+        e = np.linalg.norm(res.f - res.f_d, axis=1)
+        ax.semilogy(res.t, np.maximum(e, 1e-6), lw=0.8, label=f"K_f = {K}")
+        series.append((K, res.summary))
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("|f - f_d| (N)")
+    ax.set_title("planar3-line, sampled sensor at 1 kHz: force error against K_f")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    png = IMG / "claims-sampled-force-loop.png"
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    return rows, series, png
+
+
+def main() -> int:
+    IMG.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    cases = [case(name, scheme, dur) for name, dur in ROBOTS.items() for scheme in SCHEMES]
+    doubling = [kf_doubling("planar3-line", s, 2.0) for s in SCHEMES]
+    doubling.append(kf_doubling("panda-plane", "ne", 0.5))
+    bis, sampled, sampled_png = sampled_section()
+    write(cases, doubling, bis, sampled, sampled_png, time.perf_counter() - t_start)
+    return 0
+
+
+def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
+    L = []
+    add = L.append
+    add("# The paper's claims, measured")
+    add("")
+    add("Generated by `docs/paper_claims.py` (`make paper-claims`); do not edit by hand. "
+        f"Wall time of the generation: {wall / 60:.1f} min.")
+    add("")
+    add("Every number below is measured with the reference controllers "
+        "(`harness/controllers.py`) on the reference plant (`harness/plant.py`, reduced "
+        "formulation) in the ideal sensor mode (continuous time, the force loop solved "
+        "exactly) unless the section says *sampled*.")
+    add("")
+    add("## Set-up")
+    add("")
+    add("- Specs: the built-in `planar3-line` (n = 3, m = 2) and `panda-plane` (n = 7, m = 6), "
+        "split estimates (the paper's theta1, theta2).")
+    add("- Wrong model: initial estimates 50 % of the URDF values (`controller.theta0 = 0.5`); "
+        "true link masses and inertias x 1.2 (`plant.mass_scale`) plus a payload at the "
+        "contact point (0.5 kg planar3, 1 kg Panda).")
+    add(f"- Start: {OFFSET} rad off the desired trajectory in every q2 joint, at rest.")
+    add("- Gains: the specs' k_r = 5, K_p = 100, K_v = 20, K_f = 1, sigma = 1, except "
+        "`" + "`, `".join(GAINS) + "` (adaptation rates 10 and 50; the specs' Gamma = "
+        "sigma_j = 10 adapt too slowly to show convergence within seconds; NE gets the faster "
+        "rate because its s-dynamics Mbar (ds/dt + mu s) = omega^T theta~ have no K_v, so the "
+        "same prediction error leaves a larger tracking error). mu = 10.")
+    add("- Durations: " + ", ".join(f"{k} {v:g} s" for k, v in ROBOTS.items()) + ".")
+    add("- RMS values are over the first and the last second of the run, of the Euclidean "
+        "norm over joints of q - q_d (rad, all n joints, q1d = Omega(q2d)), dq - dq_d, "
+        "f - f_d (N) and the prediction error omega^T theta~ (N m).")
+    add("")
+    add("## Thm 3.1 (1a), (2a), (2b), (3b); Cor 3.2 (le-desired); Thm 4.2 (ne)")
+    add("")
+    add("| spec | scheme | pos. RMS first s | last s | decay | vel. decay | "
+        "pred. RMS first s | last s | force RMS first s | last s | max torque | "
+        "max abs(phi) |")
+    add("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for c in cases:
+        s = c["res"].summary
+        add(f"| {c['name']} | {c['scheme']} | {fmt(s['position_error_rms_first_s'])} | "
+            f"{fmt(s['position_error_rms_last_s'])} | {fmt(s['position_decay'])}x | "
+            f"{fmt(s['velocity_decay'])}x | {fmt(s['prediction_error_rms_first_s'])} | "
+            f"{fmt(s['prediction_error_rms_last_s'])} | {fmt(s['force_error_rms_first_s'])} | "
+            f"{fmt(s['force_error_rms_last_s'])} | {fmt(s['torque_max'])} | "
+            f"{fmt(s['constraint_residual_max'])} |")
+    add("")
+    ok = [c for c in cases if (c["res"].summary["position_decay"] or 0) >= 100]
+    add(f"The 100x decay of the position error holds in {len(ok)} of {len(cases)} runs "
+        "(the decay column). What limits it: after the first second the tracking error sits "
+        "at a floor set by the parameter directions the trajectory excites only weakly "
+        "(the prediction error stops falling); the floor moves with the trajectory's "
+        "content, so a longer run does not push it down much.")
+    add("")
+    add("**Force error (1b), (3b).** The force error hardly moves during the runs. "
+        "The reason is structural, not numerical: the adaptation laws (3.8), (3.11), (C2) are "
+        "driven by the motion error s only, and K_f (lambda - lambda_d) = omega1^T theta1~ "
+        "(the rows dep of the model error). Parameter directions whose effect is carried by "
+        "the surface (the weight of the links and of the payload along the normal) do not "
+        "reach the reduced motion, so s never sees them, and with split estimates any error "
+        "in E^T omega1^T theta1~ can be compensated by theta2 in the motion without fixing "
+        "omega1^T theta1~. (3b) therefore needs persistent excitation of the full 2p-dimensional "
+        "omega, which a joint-space sinusoid trajectory on a constraint gives only weakly; "
+        "in these runs the force error converges to K_f^{-1} omega1^T theta1~, bounded as (1b) "
+        "says, not to zero.")
+    add("")
+    add("### Identifiable parameter errors (3a)")
+    add("")
+    add("theta~ = theta^ - theta (2p numbers, split) projected on the row space of the "
+        "adaptation regressor omega^T (m x 2p a sample: [E^T omega1^T, omega2^T]) stacked over "
+        "the run (every 5th recorded sample): those are the combinations the motion can "
+        "identify. Ranks at two thresholds on the singular values (relative to the largest).")
+    add("")
+    add("| spec | scheme | P | abs(theta~) start | end | rank (1e-6) | proj. start | end | "
+        "rank (1e-3) | proj. start | end |")
+    add("|---|---|---|---|---|---|---|---|---|---|---|")
+    for c in cases:
+        i = c["ident"]
+        a, b = i[RANK_TOL[0]], i[RANK_TOL[1]]
+        add(f"| {c['name']} | {c['scheme']} | {i['P']} | {fmt(i['full'][0])} | "
+            f"{fmt(i['full'][1])} | {a[0]} | {fmt(a[1])} | {fmt(a[2])} | {b[0]} | "
+            f"{fmt(b[1])} | {fmt(b[2])} |")
+    add("")
+    add("The well-excited combinations (rank at 1e-3) shrink; the full error and the "
+        "weakly excited ones barely move: the parameters do not converge to the true ones, "
+        "which the theory never promised without persistent excitation.")
+    add("")
+    add("### Plots")
+    add("")
+    for c in cases:
+        add(f"![{c['name']} {c['scheme']}](img/{c['png']})")
+        add("")
+    add("## Thm 3.1 (1b): the force error scales with 1/K_f, the motion does not change")
+    add("")
+    add("Ideal sensor, K_f = 1 and K_f = 2, no initial offset, everything else as above.")
+    add("")
+    add("| spec | scheme | duration | RMS force error K_f = 1 | K_f = 2 | ratio | "
+        "max abs(q diff) | max abs(dq diff) |")
+    add("|---|---|---|---|---|---|---|---|")
+    for d in doubling:
+        add(f"| {d['name']} | {d['scheme']} | {d['duration']:g} s | {fmt(d['e1'], 5)} | "
+            f"{fmt(d['e2'], 5)} | {fmt(d['e1'] / d['e2'], 5)} | {fmt(d['dq'])} | "
+            f"{fmt(d['ddq'])} |")
+    add("")
+    add("Why it is exact: kappa enters the torque as A^T kappa and X^T A^T = 0, so the reduced "
+        "motion (2.12) never sees it; the force equation (2.9) then gives K_f (lambda - "
+        "lambda_d) = omega1^T theta1~ with a right-hand side that does not depend on K_f.")
+    add("")
+    add("## Beyond the paper: the sampled force loop")
+    add("")
+    add("**Analysis** (harness/force_loop.py). With the force measured at the sample instant, "
+        "the force produced during period k is the one the torque tau_k makes, and kappa does "
+        "not move the motion, so with e = lambda - lambda_d and the slowly varying "
+        "u = omega1^T theta1~:")
+    add("")
+    add("    e_{k+1} = (I - K_f) e_k + u_k                  (no extra delay)")
+    add("    e_{k+1} = (I - K_f) e_{k-d} + u_k              (d samples of extra delay)")
+    add("")
+    add("The loop is stable iff every eigenvalue of I - K_f is inside the unit circle: "
+        "**0 < K_f < 2** for a scalar (or per constraint, diagonal) gain. The roots of "
+        "z^{d+1} = 1 - K_f have modulus abs(1 - K_f)^{1/(d+1)}, so extra delay does not move "
+        "the boundary; it slows the decay. K_f = 1 is deadbeat (kappa = -lambda_d does not use "
+        "the measurement: bias and noise do not enter). The fixed point is "
+        "e = K_f^{-1} u - (I - K_f^{-1}) b for a sensor bias b. Noise of std s gives a "
+        "stationary error std abs(1 - K_f) s / sqrt(1 - (1 - K_f)^2), unbounded as K_f -> 2.")
+    add("")
+    add("| K_f | spectral radius d = 0 | d = 1 | d = 2 |")
+    add("|---|---|---|---|")
+    for K in (0.5, 1.0, 1.5, 1.9, 2.0, 2.1):
+        add(f"| {K} | " + " | ".join(fmt(force_loop.spectral_radius(np.array([[K]]), d), 4)
+                                     for d in (0, 1, 2)) + " |")
+    add("")
+    add("**Simulation.** Bisection on K_f with 0.5 s closed-loop runs, sampled sensor at 1 kHz "
+        "(one RK4 substep), ne law; a run counts as unstable when it diverges or the "
+        "sample-to-sample change of the force error grows from the start to the end of the run "
+        "(`force_loop.loop_grows`).")
+    add("")
+    add("| spec | extra delay | largest stable K_f found | smallest unstable | runs |")
+    add("|---|---|---|---|---|")
+    for name, d, out in bis:
+        add(f"| {name} | {d} | {fmt(out['K_f_stable'], 4)} | {fmt(out['K_f_unstable'], 4)} | "
+            f"{len(out['runs'])} |")
+    add("")
+    add("| K_f (planar3, sampled, 0.5 s) | force RMS last 0.5 s | diverged |")
+    add("|---|---|---|")
+    for K, s in sampled:
+        add(f"| {K} | {fmt(s['force_error_rms_last_s'])} | {fmt(s['diverged'])}"
+            + (f" at {s['diverged_at']:.3f} s ({s['diverged_quantity']})" if s["diverged"]
+               else "") + " |")
+    add("")
+    add(f"![sampled force loop](img/{sampled_png.name})")
+    add("")
+    add("`ahc simulate --sensor sampled` warns when the spec's K_f is outside (0, 2) or its "
+        "spectral radius exceeds 0.95 (`force_loop.check_gains`).")
+    add("")
+    (DOCS / "paper-claims.md").write_text("\n".join(L))
+    print(f"wrote {DOCS / 'paper-claims.md'}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
