@@ -67,7 +67,8 @@ def test_geometry(chain):
     assert lengths.min() >= chains.LENGTH[0] - 1e-12 and lengths.max() <= chains.LENGTH[1] + 1e-12
     np.testing.assert_allclose(robot.p[0], [0, 0, 0.1])
     # axes are unit x/y/z, never the same twice in a row
-    assert np.all(np.isin(np.abs(robot.axes), [0.0, 1.0])) and np.all(np.abs(robot.axes).sum(1) == 1)
+    assert np.all(np.isin(np.abs(robot.axes), [0.0, 1.0]))
+    assert np.all(np.abs(robot.axes).sum(1) == 1)
     assert np.all(np.abs(np.sum(robot.axes[1:] * robot.axes[:-1], axis=1)) < 0.5)
 
 

@@ -7,7 +7,7 @@
 //   pinocchio-le-online            the Slotine-Li part of the le-online step, route of the brief:
 //                                  see le_online() below
 //   pinocchio-le-online-regressor  the same outputs from the Slotine-Li regressor alone
-//                                  (tau = Y_SL theta^): the cheaper route, so the comparison is fair
+//                                  (tau = Y_SL theta^): the cheaper route, for a fair comparison
 //
 // Build (harness/peer_build.py does it): linked against the pin wheel's libpinocchio_default
 // (-DAHC_PEER_LINKED, -O2, no -march=native: the wheel's Eigen alignment must match), or
@@ -218,7 +218,8 @@ static void le_online_step(Peer & p, const States & s, int64_t i, Outputs & o, L
   const CRef q(s.q[i]), dq(s.dq[i]);
   Data & d = p.data_est;
   pinocchio::crba(p.est, d, q);
-  d.M.triangularView<Eigen::StrictlyLower>() = d.M.transpose().triangularView<Eigen::StrictlyLower>();
+  d.M.triangularView<Eigen::StrictlyLower>() =
+      d.M.transpose().triangularView<Eigen::StrictlyLower>();
   pinocchio::computeCoriolisMatrix(p.est, d, q, dq);
   pinocchio::computeGeneralizedGravity(p.est, d, q);
   o.tau.noalias() = d.M * s.ddqr[i];
