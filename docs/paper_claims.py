@@ -33,7 +33,7 @@ SCHEMES = ("le-online", "le-desired", "ne")
 GAINS = ["gains.Gamma=0.1", "gains.sigma_j=0.02"]
 OFFSET = 0.1
 ROBOTS = {"planar3-line": 10.0, "panda-plane": 5.0}       # spec -> duration, s
-RANK_TOL = (1e-6, 1e-3)
+RANK_TOL = (1e-1, 1e-2)         # singular value / largest: strongly, moderately excited
 
 
 def fmt(x, digits=3) -> str:
@@ -85,7 +85,8 @@ def case(name: str, scheme: str, duration: float) -> dict:
 def kf_doubling(name: str, scheme: str, duration: float) -> dict:
     spec = specmod.load(name).with_overrides(GAINS)
     runs = [simulate.run(spec.with_overrides([f"gains.K_f={k}"]), scheme=scheme,
-                         duration=duration, progress=False) for k in (1.0, 2.0)]
+                         duration=duration, progress=False, rtol=1e-10, atol=1e-10)
+            for k in (1.0, 2.0)]
     return {"name": name, "scheme": scheme, "duration": duration,
             "e1": runs[0].summary["force_error_rms"], "e2": runs[1].summary["force_error_rms"],
             "dq": float(np.max(np.abs(runs[0].q - runs[1].q))),
@@ -97,15 +98,15 @@ def sampled_section() -> tuple[list, list, Path]:
     for name, extra in (("planar3-line", ["sim.substeps=1"]),
                         ("planar3-line", ["sim.substeps=1", "sim.delay=2"]),
                         ("panda-plane", ["sim.substeps=1"])):
-        spec = specmod.load(name).with_overrides(GAINS + extra)
+        spec = specmod.load(name).with_overrides(extra)       # the specs' own gains
         out = force_loop.bisect_boundary(spec, lo=1.5, hi=2.5, tol=0.01, duration=0.5)
         rows.append((name, int(spec["sim.delay"]), out))
     # force error time series at a few gains, planar3, sampled
     fig, ax = plt.subplots(1, 1, figsize=(9, 4))
     series = []
     for K in (0.5, 1.0, 1.9, 1.98, 2.02):
-        spec = specmod.load("planar3-line").with_overrides(GAINS + ["sim.substeps=1",
-                                                                   f"gains.K_f={K}"])
+        spec = specmod.load("planar3-line").with_overrides(["sim.substeps=1",
+                                                            f"gains.K_f={K}"])
         res = simulate.run(spec, sensor="sampled", duration=0.5, progress=False,
                            diagnostics=False)
         e = np.linalg.norm(res.f - res.f_d, axis=1)
@@ -205,8 +206,8 @@ def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
         "the run (every 5th recorded sample): those are the combinations the motion can "
         "identify. Ranks at two thresholds on the singular values (relative to the largest).")
     add("")
-    add("| spec | scheme | P | abs(theta~) start | end | rank (1e-6) | proj. start | end | "
-        "rank (1e-3) | proj. start | end |")
+    add(f"| spec | scheme | P | abs(theta~) start | end | rank ({RANK_TOL[0]:g}) | proj. start "
+        f"| end | rank ({RANK_TOL[1]:g}) | proj. start | end |")
     add("|---|---|---|---|---|---|---|---|---|---|---|")
     for c in cases:
         i = c["ident"]
@@ -215,9 +216,19 @@ def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
             f"{fmt(i['full'][1])} | {a[0]} | {fmt(a[1])} | {fmt(a[2])} | {b[0]} | "
             f"{fmt(b[1])} | {fmt(b[2])} |")
     add("")
-    add("The well-excited combinations (rank at 1e-3) shrink; the full error and the "
-        "weakly excited ones barely move: the parameters do not converge to the true ones, "
-        "which the theory never promised without persistent excitation.")
+    falls = [c["res"].summary["prediction_error_rms_first_s"]
+             / c["res"].summary["prediction_error_rms_last_s"] for c in cases]
+    shrink = [f"{c['name']} {c['scheme']}" for c in cases
+              if c["ident"][RANK_TOL[0]][2] < 0.5 * c["ident"][RANK_TOL[0]][1]]
+    add("Measured: the strongly excited combinations (singular value above "
+        f"{RANK_TOL[0]:g} of the largest) shrink by at least half in "
+        f"{len(shrink)} of {len(cases)} runs" + (f" ({', '.join(shrink)})" if shrink else "")
+        + ". The prediction error (the table above) falls by far more than these projections "
+        f"(by {min(falls):.0f}x to {max(falls):.0f}x): what the adaptation removes is the error along the directions the "
+        "trajectory excites at each instant, which the time-averaged subspace of the stacked "
+        "regressor does not single out. The full parameter error does not go to "
+        "zero (and under the NE law's faster rate it grows in unexcited directions): without "
+        "persistent excitation of all 2p directions the theory promises only omega^T theta~ -> 0.")
     add("")
     add("### Plots")
     add("")
@@ -265,7 +276,9 @@ def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
                                      for d in (0, 1, 2)) + " |")
     add("")
     add("**Simulation.** Bisection on K_f with 0.5 s closed-loop runs, sampled sensor at 1 kHz "
-        "(one RK4 substep), ne law; a run counts as unstable when it diverges or the "
+        "(one RK4 substep), the specs' own gains (ne law, sigma_j = 10; with the fast "
+        "adaptation of the sections above, sigma_j = 0.02, the *motion* loop of planar3 "
+        "already diverges at 1 kHz under the discrete rule, whatever K_f); a run counts as unstable when it diverges or the "
         "sample-to-sample change of the force error grows from the start to the end of the run "
         "(`force_loop.loop_grows`).")
     add("")
@@ -275,7 +288,7 @@ def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
         add(f"| {name} | {d} | {fmt(out['K_f_stable'], 4)} | {fmt(out['K_f_unstable'], 4)} | "
             f"{len(out['runs'])} |")
     add("")
-    add("| K_f (planar3, sampled, 0.5 s) | force RMS last 0.5 s | diverged |")
+    add("| K_f (planar3, sampled) | force RMS over the 0.5 s run | diverged |")
     add("|---|---|---|")
     for K, s in sampled:
         add(f"| {K} | {fmt(s['force_error_rms_last_s'])} | {fmt(s['diverged'])}"

@@ -4,7 +4,8 @@ against them.
 
 - `le-online`  (3.6)-(3.8): tau = Y(q, dq, dqr, ddqr) theta^ + A^T kappa + [0; -K_v s - K_p q2~]
 - `le-desired` (3.9)-(3.11): the same with Y(q_d, dq_d, dq_d, ddq_d) (a function of time only)
-  and the extra -sigma |q2~|^2 s in tau2; the adaptation uses E at q_d too.
+  and the extra -sigma |q2~|^2 s in tau2; the adaptation uses E at q_d too. The oracle
+  evaluates it at the asked time (no stored table, no decimation/interpolation).
 - `ne` (C1)-(C3): tau = tau_r + A^T kappa with tau_r = M^ (ddqr - mu X s) + C^(q, dq) dqr + G^
   computed from Pinocchio at the estimated parameters (Lemma 4.1); the per-link adaptation
   -(1/sigma_j) W_j^T v~_j summed over links is the LE gradient with Gamma = diag(sigma_j I_10),
@@ -118,7 +119,8 @@ def signals(ref: Reference, traj, k_r: float, t: float, q: np.ndarray,
     Phi = ref.Phi(q)
     Phi1 = Phi[:, ref.dep]
     E = -np.linalg.solve(Phi1, Phi[:, ref.ind])
-    X = ref._embed_X(E)
+    X = np.zeros((ref.n, ref.m))
+    X[ref.dep], X[ref.ind] = E, np.eye(ref.m)
     A = np.zeros((ref.r, ref.n))
     A[:, ref.dep], A[:, ref.ind] = np.eye(ref.r), -E
     dqr = X @ dq2r

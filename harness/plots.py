@@ -37,12 +37,16 @@ def plot(result, path: str | Path, title: str | None = None) -> Path:
     a = ax[1, 0]
     p = result.theta_true.size
     th = result.theta
-    masses = th[:, 0:p:10] if th.shape[1] == p else th[:, 0:p:10]   # theta1's masses if split
-    for j in range(masses.shape[1]):
-        line, = a.plot(t, masses[:, j], lw=0.8, label=f"m{j + 1}^")
+    split = th.shape[1] == 2 * p
+    for j in range(p // 10):
+        line, = a.plot(t, th[:, 10 * j], lw=0.8,
+                       label=f"m{j + 1}^ (theta1)" if split else f"m{j + 1}^")
+        if split:
+            a.plot(t, th[:, p + 10 * j], "--", color=line.get_color(), lw=0.8,
+                   label=f"m{j + 1}^ (theta2)")
         a.axhline(result.theta_true[10 * j], color=line.get_color(), ls=":", lw=0.8)
     a.set_ylabel("mass estimates (kg)")
-    a.set_title("parameter estimates (link masses; dotted: true)")
+    a.set_title("parameter estimates: link masses (dotted: true)")
     a.legend(fontsize=7, ncol=2)
     a.set_xlabel("t (s)")
 

@@ -144,7 +144,16 @@ def prepare(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         sets.append(f'sim.sensor="{sensor}"')
     if duration is not None:
         sets.append(f"trajectory.duration={float(duration)!r}")
-    return spec.with_overrides(sets) if sets else spec
+    return with_overrides(spec, sets)
+
+
+def with_overrides(spec: Spec, sets: list[str]) -> Spec:
+    """spec.with_overrides keeping spec.extra (base_dir: a relative URDF path still resolves)."""
+    if not sets:
+        return spec
+    out = spec.with_overrides(sets)
+    out.extra.update({k: v for k, v in spec.extra.items() if k not in out.extra})
+    return out
 
 
 def _ideal_solve(ctrl, resp, t, q, dq, theta):
@@ -418,14 +427,34 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def motion_loop_warning(spec: Spec) -> str | None:
+    """Sampled LE laws: the sliding-variable loop s_{k+1} ~ (I - dt Mbar^{-1} K_v) s_k (tau held
+    over the period) needs dt * eig(Mbar^{-1} K_v) < 2; checked at nominal_q with the URDF
+    parameters (a wrist joint's small inertia makes a scalar K_v too stiff)."""
+    if spec["controller.scheme"] == "ne":
+        return None
+    from .controllers import gains
+    ref = Reference.from_spec(spec)
+    q0 = np.asarray(spec["robot.nominal_q"], float)
+    X = ref.X(q0)
+    Mbar = X.T @ ref.M(q0) @ X
+    lam = np.linalg.eigvals(np.linalg.solve(Mbar, gains(spec, ref).K_v)).real
+    worst = float(np.max(lam)) / float(spec["controller.rate"])
+    if worst < 1.0:
+        return None
+    return (f"gains.K_v: dt * eig(Mbar^-1 K_v) reaches {worst:.2f} at nominal_q (the sampled "
+            f"motion loop needs < 2, and is poorly damped above 1); lower K_v for the "
+            f"light joints or raise controller.rate")
+
+
 def command(args) -> int:
     from . import force_loop
-    spec = prepare(load(args.spec).with_overrides(args.set), args.scheme, args.sensor,
+    spec = prepare(with_overrides(load(args.spec), args.set), args.scheme, args.sensor,
                    args.duration)
     if spec["sim.sensor"] == "sampled":
-        warning = force_loop.check_gains(spec)
-        if warning:
-            print(f"ahc simulate: warning: {warning}", file=sys.stderr)
+        for warning in (force_loop.check_gains(spec), motion_loop_warning(spec)):
+            if warning:
+                print(f"ahc simulate: warning: {warning}", file=sys.stderr)
     res = run(spec, controller=args.controller, progress=not args.quiet,
               formulation=args.formulation)
     print(summary_table(res))

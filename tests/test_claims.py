@@ -101,3 +101,32 @@ def test_divergence_is_detected_and_reported(tmp_path):
     ok = simulate.run(planar3("gains.K_f=1.5", "sim.substeps=1"), sensor="sampled",
                       duration=0.3, progress=False, diagnostics=False)
     assert not ok.summary["diverged"] and ok.summary["diverged_at"] is None
+
+
+def test_cli_warns_about_K_f_and_reports_divergence(tmp_path, capsys):
+    """`ahc simulate --sensor sampled` with K_f outside (0, 2): a warning before the run, exit
+    status 1 after the divergence, the summary table and the JSON written anyway."""
+    from harness.cli import main
+    out = tmp_path / "run.json"
+    rc = main(["simulate", "planar3-line", "--sensor", "sampled", "--duration", "0.3",
+               "--set", "gains.K_f=2.5", "--set", "sim.substeps=1", "--json", str(out),
+               "--quiet"])
+    err = capsys.readouterr()
+    assert rc == 1
+    assert "warning: gains.K_f = 2.5" in err.err and "diverged at" in err.err
+    assert "diverged_at" in err.out
+    assert json.loads(out.read_text())["summary"]["diverged"] is True
+    with pytest.raises(SystemExit):
+        main(["simulate", "planar3-line", "--sensor", "nonsense"])
+    assert main(["simulate", "planar3-line", "--set", "gains.nope=1"]) == 2
+
+
+def test_sampled_motion_loop_warning_matches_a_divergence():
+    """Panda with the spec's K_v = 20 under le-online: dt eig(Mbar^-1 K_v) = 3.2 > 2 at 1 kHz, and
+    the sampled run does diverge (in dq, within 0.1 s); planar2 (1 link on q2, heavy) is fine."""
+    panda = specmod.load("panda-plane").with_overrides(['controller.scheme="le-online"'])
+    assert "gains.K_v" in (simulate.motion_loop_warning(panda) or "")
+    assert simulate.motion_loop_warning(specmod.load("planar2-line")) is None
+    res = simulate.run(panda.with_overrides(["sim.substeps=1"]), sensor="sampled",
+                       duration=0.1, progress=False, diagnostics=False)
+    assert res.summary["diverged"] and res.summary["diverged_quantity"] in ("dq", "tau")

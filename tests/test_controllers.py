@@ -97,13 +97,12 @@ def test_error_dynamics(name, scheme):
 
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_force_equation(scheme):
-    """Ideal loop: K_f (lambda - lambda_d) = rows dep of the true M ddq + C dq + G - tau1 model
-    part, i.e. = D1 - omega1^T theta1^ (what makes the force error scale with 1/K_f)."""
+    """Ideal loop: K_f (lambda - lambda_d) = D1 - omega1^T theta1^, D1 = rows dep of the true
+    M ddq + C dq + G (what makes the force error scale with 1/K_f)."""
     s, ref, traj, ctrl, plant = setup("planar3-line", scheme)
     for seed in range(2):
         t, q, dq, theta = random_case(ref, ctrl, seed)
         tau, f, ddq = closed_loop(ctrl, plant, t, q, dq, theta)
-        sig = signals(ref, traj, ctrl.gains.k_r, t, q, dq)
         Phi1 = ref.Phi1(q)
         lam, lam_d = Phi1.T @ f, Phi1.T @ traj.force_d(t)
         D1 = plant.ref_true.rnea(q, dq, ddq)[ref.dep]
@@ -112,7 +111,6 @@ def test_force_equation(scheme):
         np.testing.assert_allclose(ctrl.gains.K_f @ (lam - lam_d), D1 - model1,
                                    rtol=1e-9, atol=1e-9)
         assert np.abs(lam - lam_d).max() > 1e-3   # estimates are off: a non-trivial check
-        del sig
 
 
 @pytest.mark.parametrize("scheme", SCHEMES)
