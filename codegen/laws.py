@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import casadi as ca
-import numpy as np
 
 from . import constraint, dynamics, ne
 from .model import Model
@@ -43,8 +42,8 @@ class Law:
         return self.functions["step"]
 
 
-def _diag(model: Model, key: str, size: int) -> ca.DM:
-    return ca.diag(ca.DM(model.gain(key, size)))
+def _diag(model: Model, key: str) -> ca.DM:
+    return ca.diag(ca.DM(model.gain(key)))
 
 
 def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX) -> dict:
@@ -64,18 +63,17 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX) -> dict:
     dqr = cq["X"] @ dq2r
     ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, F @ dq2r, SX.zeros(m, 1))
     lam, lam_d = cq["Phi1"].T @ f, cq["Phi1"].T @ f_d
-    kappa = _diag(model, "gains.K_f", r) @ (lam - lam_d) - lam
+    kappa = _diag(model, "gains.K_f") @ (lam - lam_d) - lam
     return {"q2t": q2t, "s": s, "dqr": dqr, "ddqr": ddqr, "kappa": kappa, "E": E, "X": cq["X"],
             "phi": cq["phi"], "sv": constraint.phi1_min_sv(cq["Phi1"])}
 
 
 def _assemble(model: Model, sig: dict, top: SX, bottom: SX, E: SX) -> SX:
     """tau in URDF order: rows dep = top + kappa, rows ind = bottom - E^T kappa - K_v s - K_p q2~."""
-    m = model.m
     kappa, s, q2t = sig["kappa"], sig["s"], sig["q2t"]
     tau1 = top + kappa
-    tau2 = (bottom - E.T @ kappa - _diag(model, "gains.K_v", m) @ s
-            - _diag(model, "gains.K_p", m) @ q2t)
+    tau2 = (bottom - E.T @ kappa - _diag(model, "gains.K_v") @ s
+            - _diag(model, "gains.K_p") @ q2t)
     return constraint.scatter_rows(model.part, tau1, tau2)
 
 
@@ -85,7 +83,7 @@ def _le(model: Model, sig: dict, Y: SX, theta: SX, E_adapt: SX, extra_damping: S
     theta2_dot = -Gamma^-1 Y2^T s. Shared: Y theta and -Gamma^-1 Y^T X s."""
     part, p = model.part, model.p
     s = sig["s"]
-    ginv = ca.DM(1.0 / model.gain("gains.Gamma", p))
+    ginv = ca.DM(1.0 / model.gain("gains.Gamma"))
     Y1, Y2 = Y[part.dep, :], Y[part.ind, :]
     if theta.shape[0] == 2 * p:
         th1, th2 = theta[:p], theta[p:]
@@ -106,7 +104,7 @@ def _ne(model: Model, q: SX, dq: SX, sig: dict, theta: SX):
     rob, part, p, m = model.robot, model.part, model.p, model.m
     mu = model.spec["gains.mu"]
     dqr, ddqr, s = sig["dqr"], sig["ddqr"], sig["s"]
-    sinv = ca.DM(np.repeat(1.0 / model.gain("gains.sigma_j", model.n), 10))
+    sinv = ca.DM(1.0 / model.gain("gains.sigma_j"))
 
     def adapt(e):
         return -sinv * ne.ne_adaptation(rob, q, dq, dqr, ddqr, mu, e)

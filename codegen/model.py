@@ -45,10 +45,21 @@ class Model:
         """Length of theta-hat: 2p for the paper's split estimates, p when shared."""
         return 2 * self.p if self.spec["controller.estimates"] == "split" else self.p
 
-    def gain(self, key: str, size: int) -> np.ndarray:
-        """A scalar-or-list gain as a vector of `size` (lengths were checked in build)."""
+    def gain(self, key: str) -> np.ndarray:
+        """A scalar-or-list field as a vector of its first size in SIZES (a per-link list of a
+        per-parameter gain is repeated over the link's 10 parameters); lengths were checked in
+        build."""
+        sizes = {what: self._size(what) for what in SIZES[key]}
+        out = next(iter(sizes.values()))
         v = self.spec[key]
-        return np.full(size, v) if isinstance(v, float) else np.array(v)
+        if isinstance(v, float):
+            return np.full(out, v)
+        v = np.asarray(v, float)
+        return np.repeat(v, out // v.size)
+
+    def _size(self, what: str) -> int:
+        return {"q2 joint": self.m, "constraint": self.r, "link": self.n, "joint": self.n,
+                "parameter": self.p}[what]
 
     def theta0(self) -> np.ndarray:
         """Initial estimates per controller.theta0, stacked as the controller holds them."""
@@ -75,11 +86,13 @@ def flops(f: ca.Function) -> int:
     return sum(1 for k in range(f.n_instructions()) if f.instruction_id(k) not in _NON_FLOPS)
 
 
-def _check_length(spec: Spec, key: str, sizes: dict) -> None:
-    v = spec[key]
-    if isinstance(v, list) and len(v) not in sizes:
-        want = " or ".join(f"{s} ({what})" for s, what in sizes.items())
-        raise SpecError(f"spec field {key}: has {len(v)} values; expected a scalar or {want}")
+# Scalar-or-list fields: the sizes a list may have (the first is the size of the vector).
+SIZES = {
+    "gains.K_p": ("q2 joint",), "gains.K_v": ("q2 joint",), "gains.K_f": ("constraint",),
+    "gains.Gamma": ("parameter", "link"), "gains.sigma_j": ("parameter", "link"),
+    "trajectory.amplitude": ("q2 joint",), "trajectory.frequency": ("q2 joint",),
+    "plant.mass_scale": ("link",), "plant.friction": ("joint",),
+}
 
 
 def build(spec: Spec) -> Model:
@@ -101,15 +114,12 @@ def build(spec: Spec) -> Model:
     if outside:
         raise SpecError(f"spec field robot.nominal_q: outside the joint limits at "
                         f"{', '.join(outside)}")
-    for key, sizes in (("gains.K_p", {m: "one per q2 joint"}), ("gains.K_v", {m: "one per q2 joint"}),
-                       ("gains.K_f", {r: "one per constraint"}),
-                       ("gains.Gamma", {10 * n: "one per parameter"}),
-                       ("gains.sigma_j", {n: "one per link"}),
-                       ("trajectory.amplitude", {m: "one per q2 joint"}),
-                       ("trajectory.frequency", {m: "one per q2 joint"}),
-                       ("plant.mass_scale", {n: "one per link"}),
-                       ("plant.friction", {n: "one per joint"})):
-        _check_length(spec, key, sizes)
+    size = {"q2 joint": m, "constraint": r, "link": n, "joint": n, "parameter": 10 * n}
+    for key, allowed in SIZES.items():
+        v = spec[key]
+        if isinstance(v, list) and len(v) not in [size[a] for a in allowed]:
+            want = " or ".join(f"{size[a]} (one per {a})" for a in allowed)
+            raise SpecError(f"spec field {key}: has {len(v)} values; expected a scalar or {want}")
     if spec["trajectory.center"] is not None and len(spec["trajectory.center"]) != m:
         raise SpecError(f"spec field trajectory.center: expected {m} values (one per q2 joint)")
     constraint.surface_check(rob, spec.surfaces, nq)

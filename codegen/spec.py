@@ -163,16 +163,19 @@ class Spec:
         raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.raw.items()}
         for pair in pairs:
             key, eq, value = pair.partition("=")
-            if not eq or key.strip() not in FIELD_BY_KEY or "." not in key:
+            key = key.strip()
+            if not eq or key not in FIELD_BY_KEY or FIELD_BY_KEY[key].kind == "constraints":
                 raise SpecError(f"--set {pair!r}: expected section.key=value with a known key "
                                 f"(e.g. gains.K_f=2.0)")
-            sec, name = key.strip().split(".", 1)
             try:
                 parsed = tomllib.loads(f"v = {value.strip()}")["v"]
             except tomllib.TOMLDecodeError:
                 parsed = value.strip()
-            raw.setdefault(sec, {})[name] = parsed
-        return parse(raw, text=self.text + "\n# overrides: " + " ".join(pairs), source=self.source)
+            sec, _, name = key.rpartition(".")
+            (raw.setdefault(sec, {}) if sec else raw)[name] = parsed
+        out = parse(raw, text=self.text + "\n# overrides: " + " ".join(pairs), source=self.source)
+        out.extra.update(self.extra)  # base_dir: a relative robot.urdf stays resolvable
+        return out
 
 
 def _num(x) -> bool:

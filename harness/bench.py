@@ -72,6 +72,7 @@ class Settings:
     ne_only_above: int      # chains with more joints time ne only
     storage: bool           # the le-desired storage study (Panda)
     sim_duration: float     # s, the tracking simulations of the storage study
+    variants: bool = True   # Panda also at -O3 -march=native and with shared estimates
 
 
 FULL = Settings(repeats=3, rounds=3, target_ms=10.0, states=500, python_calls=30,
@@ -79,7 +80,7 @@ FULL = Settings(repeats=3, rounds=3, target_ms=10.0, states=500, python_calls=30
                 sim_duration=1.0)
 QUICK = Settings(repeats=3, rounds=2, target_ms=5.0, states=256, python_calls=10,
                  gen_timeout=60.0, desired_duration=0.3, ne_only_above=8, storage=False,
-                 sim_duration=0.5)
+                 sim_duration=0.5, variants=False)
 QUICK_ROBOTS = ("planar2", "panda", "chain2", "chain8", "chain16", "chain32")
 FULL_ROBOTS = tuple(EXAMPLES) + tuple(f"chain{n}" for n in CHAINS)
 
@@ -96,6 +97,7 @@ class Case:
     spec_arg: str            # what the CLI gets: an example name or a spec file
     spec: spec_mod.Spec
     model: Model
+    sets: tuple = ()         # overrides applied to spec_arg (in-process and on the CLI)
     built: dict = field(default_factory=dict)   # scheme -> Controller
 
 
@@ -118,7 +120,21 @@ def load_case(robot: str, work: Path) -> Case:
     else:
         raise SpecError(f"--robots: {robot!r} is not one of {', '.join(EXAMPLES)} or chain<n>")
     sp = spec_mod.load(arg)
-    return Case(robot, arg, sp, build_model(sp))
+    sets = _frequency_sets(sp, robot)
+    sp = sp.with_overrides(list(sets)) if sets else sp
+    return Case(robot, arg, sp, build_model(sp), sets)
+
+
+def _frequency_sets(sp: spec_mod.Spec, robot: str) -> tuple[str, ...]:
+    """harness.trajectory's default frequencies cover m <= 16 independent joints; a longer
+    chain gets its own: distinct values in [0.2, 0.5] Hz (golden-ratio spacing)."""
+    if not robot.startswith("chain") or sp["trajectory.frequency"] is not None:
+        return ()
+    m = int(robot[5:]) - 1          # one plane: r = 1
+    if m <= 16:
+        return ()
+    freqs = [round(0.2 + 0.3 * ((k * 0.6180339887498949) % 1.0), 6) for k in range(1, m + 1)]
+    return (f"trajectory.frequency=[{', '.join(map(repr, freqs))}]",)
 
 
 def _child_cpu() -> float:
@@ -167,21 +183,25 @@ def generate_and_build(case: Case, scheme: str, work: Path, st: Settings,
     name = f"{case.spec.name}_{suffix}"
     rel = Path("gen") / name
     shutil.rmtree(work / rel, ignore_errors=True)
-    sets = [f'controller.scheme="{scheme}"', *sets]
+    sets = [*case.sets, f'controller.scheme="{scheme}"', *sets]
     if scheme == "le-desired":
         sets = [f"trajectory.duration={st.desired_duration!r}",
                 *([f'table.storage="{DESIRED_STORAGE}"'] if not tag else []), *sets]
     rec = {"kind": "generation", "robot": case.robot, "n": case.model.n, "scheme": scheme,
            "name": name, "sets": sets}
     cli = [sys.executable, "-m", "harness.cli"]
+    # ne gets a longer limit: its growth with n is a target, and its generated file also carries
+    # the exported role functions (the n x 10n regressor among them), large for long chains
+    limit = st.gen_timeout * (NE_LIMIT_FACTOR if scheme == "ne" else 1)
+    rec["time_limit_s"] = limit
     gen = _timed_run([*cli, "generate-c", case.spec_arg, "-o", str(rel), "--name", name,
-                      *[a for s in sets for a in ("--set", s)]], work, st.gen_timeout)
+                      *[a for s in sets for a in ("--set", s)]], work, limit)
     rec.update(generate_wall_s=gen["wall_s"], generate_cpu_s=gen["cpu_s"])
     if not gen["ok"]:
         rec.update(ok=False, skipped=f"generate-c: {gen['error']}")
         return rec
     directory = work / rel
-    b = _timed_run([*cli, "build", str(directory)], work, st.gen_timeout)
+    b = _timed_run([*cli, "build", str(directory)], work, limit)
     rec.update(build_wall_s=b["wall_s"], build_cpu_s=b["cpu_s"])
     if not b["ok"]:
         rec.update(ok=False, skipped=f"build: {b['error']}")
@@ -201,12 +221,7 @@ def generate_and_build(case: Case, scheme: str, work: Path, st: Settings,
         rec.update(table_bytes_per_sample=per,
                    table_bytes_full_trajectory=per * (full // tab["decimation"] + 1),
                    full_trajectory_s=case.spec["trajectory.duration"])
-    driver = directory / "build" / "bench_driver"
-    proc = subprocess.run(["gcc", *DRIVER_FLAGS, f"-DAHC_NAME={name}", "-I", str(directory),
-                           str(DRIVER), str(directory / "build" / f"lib{name}.a"), "-lm", "-o",
-                           str(driver)], capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"compiling the timing driver for {name} failed:\n{proc.stderr}")
+    driver = _compile_driver(name, directory, directory / "build", DRIVER_FLAGS)
     return Controller(scheme, name, directory, driver, man, rec)
 
 
@@ -365,6 +380,61 @@ def _peer_job(case: Case, binary: Path, states: dict, st: Settings, timers: dict
     return run
 
 
+NE_LIMIT_FACTOR = 5
+NATIVE_FLAGS = ("-O3", "-march=native")     # appended: the peer's optimisation flags
+VARIANT_ROBOTS = ("panda",)
+
+
+def _compile_driver(name: str, directory: Path, build_dir: Path, flags: tuple) -> Path:
+    driver = build_dir / "bench_driver"
+    proc = subprocess.run(["gcc", *flags, f"-DAHC_NAME={name}", "-I", str(directory),
+                           str(DRIVER), str(build_dir / f"lib{name}.a"), "-lm", "-o",
+                           str(driver)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"compiling the timing driver for {name} failed:\n{proc.stderr}")
+    return driver
+
+
+def native_variant(ctrl: Controller) -> Controller:
+    """The same generated controller built with the peer's -O3 -march=native (not the
+    `ahc build` default; shows what the compiler flags are worth)."""
+    bdir = ctrl.directory / "build-native"
+    cbuild.build(ctrl.directory, bdir, extra=NATIVE_FLAGS)
+    driver = _compile_driver(ctrl.name, ctrl.directory, bdir, (*DRIVER_FLAGS, *NATIVE_FLAGS))
+    return replace(ctrl, driver=driver)
+
+
+def variant_jobs(case: Case, work: Path, st: Settings, files: dict, timers: dict,
+                 records: list) -> list:
+    """Extra timed implementations that show what would close a missed target: every built
+    scheme at -O3 -march=native (c-<scheme>-native), and ne / le-online with one shared
+    estimate instead of the paper's split theta1, theta2 (c-<scheme>-shared: half the
+    regressor products, one NE recursion instead of two)."""
+    jobs, n = [], case.model.n
+    for scheme, ctrl in list(case.built.items()):
+        _log(f"{case.robot}: variant {scheme} -O3 -march=native")
+        v = native_variant(ctrl)
+        t = timers[f"c-{scheme}-native"] = Timer(case.robot, n, f"c-{scheme}-native",
+                                                 flags=" ".join((*DRIVER_FLAGS, *NATIVE_FLAGS)),
+                                                 flops=_step_function(v.manifest)["flops"])
+        jobs.append(_c_job(v, files[scheme == "le-desired"], st, t))
+    for scheme in ("ne", "le-online"):
+        if scheme not in case.built:
+            continue
+        _log(f"{case.robot}: variant {scheme} shared estimates")
+        got = generate_and_build(case, scheme, work, st, ('controller.estimates="shared"',),
+                                 tag="shared")
+        if isinstance(got, dict):
+            records.append(got)
+            continue
+        records.append({**got.generation, "scheme": f"{scheme} (shared)"})
+        t = timers[f"c-{scheme}-shared"] = Timer(case.robot, n, f"c-{scheme}-shared",
+                                                 flags=" ".join(DRIVER_FLAGS),
+                                                 flops=_step_function(got.manifest)["flops"])
+        jobs.append(_c_job(got, files[False], st, t))
+    return jobs
+
+
 def time_case(case: Case, work: Path, st: Settings, peer: Path | None,
               schemes: tuple[str, ...]) -> list[dict]:
     """Generate, build, check and time every implementation of one robot."""
@@ -404,6 +474,8 @@ def time_case(case: Case, work: Path, st: Settings, peer: Path | None,
             jobs.append(_ctypes_job(got, states, st, tc))
         tp = timers[f"python-{scheme}"] = Timer(case.robot, n, f"python-{scheme}")
         jobs.append(_python_job(case, scheme, states, st, tp))
+    if st.variants and case.robot in VARIANT_ROBOTS:
+        jobs += variant_jobs(case, work, st, files, timers, records)
     if peer is not None:
         jobs.append(_peer_job(case, peer, states, st, timers))
     _log(f"{case.robot}: timing {len(jobs)} jobs x {st.rounds} rounds")
@@ -543,10 +615,10 @@ def storage_study(case: Case, work: Path, st: Settings, bw: dict | None) -> list
 
 # --- derived: targets, growth -------------------------------------------------------------------
 
-def _t(records: list[dict], robot: str, impl: str) -> float | None:
+def _t(records: list[dict], robot: str, impl: str, stat: str = "median") -> float | None:
     for r in records:
         if r.get("kind") == "timing" and r["robot"] == robot and r["impl"] == impl:
-            return r["ns_per_call_median"]
+            return r[f"ns_per_call_{stat}"]
     return None
 
 
@@ -556,18 +628,24 @@ def growth(records: list[dict]) -> list[dict]:
     impls = sorted({r["impl"] for r in records if r.get("kind") == "timing"
                     and r["robot"].startswith("chain")})
     for impl in impls:
-        pts = sorted((r["n"], r["ns_per_call_median"]) for r in records
-                     if r.get("kind") == "timing" and r["robot"].startswith("chain")
-                     and r["impl"] == impl)
-        if len(pts) < 2:
+        rows = sorted((r["n"], r["ns_per_call_median"], r["ns_per_call_min"],
+                       r.get("flops") or np.nan) for r in records
+                      if r.get("kind") == "timing" and r["robot"].startswith("chain")
+                      and r["impl"] == impl)
+        if len(rows) < 2:
             continue
-        n, t = np.array(pts, float).T
-        b, loga = np.polyfit(np.log(n), np.log(t), 1)
+        n, t, tmin, fl = np.array(rows, float).T
+        ln = np.log(n)
+        b, loga = np.polyfit(ln, np.log(t), 1)
         big = n >= 8
-        b8 = (float(np.polyfit(np.log(n[big]), np.log(t[big]), 1)[0])
-              if big.sum() >= 2 else None)
+        b8 = float(np.polyfit(ln[big], np.log(t[big]), 1)[0]) if big.sum() >= 2 else None
+        # the exponent of CasADi's operation count: what the timing exponents estimate,
+        # free of the machine's noise
+        bf = (float(np.polyfit(ln, np.log(fl), 1)[0]) if np.all(np.isfinite(fl)) else None)
         out.append({"kind": "growth", "impl": impl, "exponent": float(b),
-                    "exponent_n_ge_8": b8, "coefficient_ns": float(np.exp(loga)),
+                    "exponent_n_ge_8": b8,
+                    "exponent_min_blocks": float(np.polyfit(ln, np.log(tmin), 1)[0]),
+                    "exponent_flops": bf, "coefficient_ns": float(np.exp(loga)),
                     "n": n.astype(int).tolist(), "ns": t.tolist()})
     return out
 
@@ -586,11 +664,13 @@ def _div(a, b):
     return None if a is None or b is None else a / b
 
 
-def targets(records: list[dict]) -> list[dict]:
+def targets(records: list[dict], stat: str = "median") -> list[dict]:
+    """The issue's targets from the medians (stat "min": from the fastest blocks, which
+    contention on a loaded machine can only slow down; reported beside the medians)."""
     P = "panda"
-    ne, rnea = _t(records, P, "c-ne"), _t(records, P, "pinocchio-rnea")
-    leo, reg = _t(records, P, "c-le-online"), _t(records, P, "pinocchio-regressor")
-    pleo, led = _t(records, P, "pinocchio-le-online"), _t(records, P, "c-le-desired")
+    ne, rnea = _t(records, P, "c-ne", stat), _t(records, P, "pinocchio-rnea", stat)
+    leo, reg = _t(records, P, "c-le-online", stat), _t(records, P, "pinocchio-regressor", stat)
+    pleo, led = _t(records, P, "pinocchio-le-online", stat), _t(records, P, "c-le-desired", stat)
     out = [
         _target("ne-vs-rnea", _div(ne, rnea), 0.5, "<=", "c-ne / pinocchio-rnea (Panda)"),
         _target("le-online-vs-regressor", _div(leo, reg), 0.25, "<=",
@@ -599,9 +679,14 @@ def targets(records: list[dict]) -> list[dict]:
                 "pinocchio-le-online / c-le-online (Panda)"),
         _target("le-desired-ns", led, 150.0, "<=",
                 f"c-le-desired step, ns (Panda, {DESIRED_STORAGE} table)"),
-        _target("ne-linear", _div(_t(records, "chain32", "c-ne"), _t(records, "chain16", "c-ne")),
+        _target("ne-linear", _div(_t(records, "chain32", "c-ne", stat),
+                                  _t(records, "chain16", "c-ne", stat)),
                 2.2, "<=", "c-ne t(32) / t(16) (chains)"),
     ]
+    if stat != "median":
+        for t in out:
+            t.update(target=t["target"] + "@" + stat, what=t["what"] + f" [{stat} blocks]")
+        return out
     worst = None
     for r in records:
         if r.get("kind") == "timing" and r["impl"].startswith("python-"):
@@ -638,7 +723,17 @@ def crossover(records: list[dict]) -> dict:
         a1, b1 = g["c-ne"]["coefficient_ns"], g["c-ne"]["exponent"]
         a2, b2 = g["c-le-online"]["coefficient_ns"], g["c-le-online"]["exponent"]
         fitted = float((a1 / a2) ** (1.0 / (b2 - b1)))
-    return {"kind": "crossover", "ne_faster_from_n": measured, "fitted_crossing_n": fitted}
+    fewer = None
+    for n in ns:
+        fa = next((r.get("flops") for r in records if r.get("kind") == "timing"
+                   and r["robot"] == f"chain{n}" and r["impl"] == "c-ne"), None)
+        fb = next((r.get("flops") for r in records if r.get("kind") == "timing"
+                   and r["robot"] == f"chain{n}" and r["impl"] == "c-le-online"), None)
+        if fa and fb and fa < fb:
+            fewer = n
+            break
+    return {"kind": "crossover", "ne_faster_from_n": measured, "fitted_crossing_n": fitted,
+            "ne_fewer_flops_from_n": fewer}
 
 
 # --- the whole run --------------------------------------------------------------------------------
@@ -654,10 +749,10 @@ def run(robots: list[str], st: Settings, work: Path, peer_mode: str | None,
     records = [machine_record(peer)]
     bw = None
     for robot in robots:
-        case = load_case(robot, work)
         try:
+            case = load_case(robot, work)
             records += time_case(case, work, st, peer, schemes)
-        except (RuntimeError, OSError, ValueError) as e:     # reported; the run goes on
+        except (SpecError, RuntimeError, OSError, ValueError) as e:  # reported; the run goes on
             _log(f"{robot}: failed: {e}")
             records.append({"kind": "error", "robot": robot, "error": str(e)[:2000]})
             continue
@@ -668,13 +763,8 @@ def run(robots: list[str], st: Settings, work: Path, peer_mode: str | None,
             records += storage_study(case, work, st, bw)
         if progress is not None:
             progress(records)
-    if bw is not None:
-        for r in records:
-            if r.get("kind") == "generation" and r.get("table_bytes_per_sample"):
-                r["bandwidth_bound_ns"] = r["table_bytes_per_sample"] / bw["copy_gb_per_s_median"]
     records[0]["loadavg_end"] = os.getloadavg()[0]
-    records += growth(records) + [crossover(records)] + targets(records)
-    return records
+    return rederive(records)
 
 
 # --- output ---------------------------------------------------------------------------------------
@@ -807,16 +897,19 @@ def markdown_tables(records: list[dict]) -> str:
                          f"{tr.get('error') or _fmt(tr.get('diverged'))} |")
     grw = [r for r in records if r.get("kind") == "growth"]
     if grw:
-        lines += ["", "### Growth on the chains: t = a n^b", "",
-                  "| impl | b (all n) | b (n >= 8) | n timed |", "|---|---|---|---|"]
+        lines += ["", "### Growth on the chains: t = a n^b (fits of log t on log n)", "",
+                  "| impl | b (medians, all n) | b (medians, n >= 8) | b (min blocks) | "
+                  "b (CasADi flops) | n timed |", "|---|---|---|---|---|---|"]
         for g in grw:
             lines.append(f"| {g['impl']} | {g['exponent']:.2f} | {_fmt(g['exponent_n_ge_8'])} | "
-                         f"{', '.join(map(str, g['n']))} |")
+                         f"{_fmt(g.get('exponent_min_blocks'))} | "
+                         f"{_fmt(g.get('exponent_flops'))} | {', '.join(map(str, g['n']))} |")
     cr = next((r for r in records if r.get("kind") == "crossover"), None)
     if cr:
         lines += ["", f"c-ne is faster than c-le-online from n = {_fmt(cr['ne_faster_from_n'])} "
-                      f"(measured); the fitted power laws cross at n = "
-                      f"{_fmt(cr['fitted_crossing_n'])}."]
+                      f"(measured medians); the fitted power laws cross at n = "
+                      f"{_fmt(cr['fitted_crossing_n'])}; c-ne needs fewer operations from n = "
+                      f"{_fmt(cr.get('ne_fewer_flops_from_n'))}."]
     lines += ["", "### Targets (ratio <= 1 passes)", "",
               "| target | measured | limit | ratio | verdict |", "|---|---|---|---|---|"]
     for t in (r for r in records if r.get("kind") == "target"):
@@ -865,6 +958,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--work", default=None, help="working directory (default: a temporary one)")
     p.add_argument("--repeats", type=int, default=None, help="timed blocks a round")
     p.add_argument("--no-storage", action="store_true", help="skip the le-desired storage study")
+    p.add_argument("--no-variants", action="store_true",
+                   help="skip the Panda variants (-O3 -march=native, shared estimates)")
     p.add_argument("--from-json", default=None, metavar="FILE",
                    help="time nothing: redo the derived records, plots and Markdown from a "
                         "saved run")
@@ -873,7 +968,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def rederive(records: list[dict]) -> list[dict]:
     """The measured records of a saved run with growth, crossover and targets recomputed."""
     kept = [r for r in records if r.get("kind") not in ("growth", "crossover", "target")]
-    return kept + growth(kept) + [crossover(kept)] + targets(kept)
+    bw = next((r for r in kept if r.get("kind") == "bandwidth"), None)
+    for r in kept:
+        if bw is not None and r.get("kind") == "generation" and r.get("table_bytes_per_sample"):
+            # the bound of streaming the table from memory at the measured memcpy bandwidth
+            r["bandwidth_bound_ns"] = r["table_bytes_per_sample"] / bw["copy_gb_per_s_median"]
+    return kept + growth(kept) + [crossover(kept)] + targets(kept) + targets(kept, "min")
 
 
 def _outputs(args, records: list[dict]) -> None:
@@ -898,6 +998,8 @@ def command(args) -> int:
         st = replace(st, repeats=args.repeats)
     if args.no_storage:
         st = replace(st, storage=False)
+    if args.no_variants:
+        st = replace(st, variants=False)
     robots = ([r.strip() for r in args.robots.split(",") if r.strip()] if args.robots
               else list(QUICK_ROBOTS if args.quick else FULL_ROBOTS))
     schemes = tuple(s.strip() for s in args.schemes.split(",") if s.strip())

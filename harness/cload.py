@@ -168,8 +168,8 @@ class CLibrary:
 
 class CController:
     """One controller state in C memory. step(t, q, dq, f) -> tau as harness.controllers does:
-    the reference comes from `traj` at t when given (le-desired also seeks its table to sample
-    round(t rate)), else from the embedded trajectory; a non-zero status raises ControllerError
+    the reference comes from `traj` at t when given, else from the embedded trajectory
+    (le-desired always seeks its table to sample round(t rate) and uses the stored reference); a non-zero status raises ControllerError
     (the C side has set tau to zeros and kept theta)."""
 
     def __init__(self, lib: CLibrary, theta0=None, ref=None, traj=None):
@@ -230,10 +230,10 @@ class CController:
 
     def step(self, t: float, q, dq, f_meas) -> np.ndarray:
         ref = None
-        if self.traj is not None:
+        if self.scheme == "le-desired":
+            self.seek(int(round(t / self.dt)))  # the table's sample (and its reference) at t
+        elif self.traj is not None:
             ref = self.reference(t)
-            if self.scheme == "le-desired":
-                self.seek(int(round(t / self.dt)))
         st, tau = self.step_raw(q, dq, np.atleast_1d(f_meas), ref)
         if st != 0:
             raise ControllerError(st, self.clib.status_str(st))

@@ -131,6 +131,45 @@ def signals(ref: Reference, traj, k_r: float, t: float, q: np.ndarray,
     return Signals(q2e, dq2 - dq2r, E, X, A, Phi1, dqr, ddqr, np.atleast_1d(traj.force_d(t)))
 
 
+# --- what le-desired stores ------------------------------------------------------------------
+
+class StoredSamples:
+    """Any function of time as the generated le-desired code sees it: sampled at every D-th
+    control step (table.decimation) and linearly interpolated between, so the reference and
+    the C code agree for D > 1 too (D = 1: exact). Samples are cached by index."""
+
+    def __init__(self, D: int, dt: float):
+        self.D, self.dt, self._cache = D, dt, {}
+
+    def __call__(self, key: str, fn, t: float):
+        j, off = divmod(int(round(t / self.dt)), self.D)
+
+        def at(i):
+            if (key, i) not in self._cache:
+                self._cache[(key, i)] = fn(i * self.D * self.dt)
+            return self._cache[(key, i)]
+        if off == 0:
+            return at(j)
+        a = off / self.D
+        return tuple(lo + a * (hi - lo) for lo, hi in zip(at(j), at(j + 1)))
+
+
+class _StoredTrajectory:
+    """The desired signals of `traj` as le-desired stores them (see StoredSamples)."""
+
+    def __init__(self, traj, samples: StoredSamples):
+        self._traj, self._s = traj, samples
+
+    def derivatives(self, t: float):
+        return np.array(self._s("ref", lambda u: tuple(self._traj.derivatives(u)), t))
+
+    def force_d(self, t: float):
+        return self._s("force", lambda u: (np.atleast_1d(self._traj.force_d(u)),), t)[0]
+
+    def desired(self, t: float):
+        return self._traj.desired(t)
+
+
 # --- the controller --------------------------------------------------------------------------
 
 class Controller:
@@ -146,6 +185,10 @@ class Controller:
         self.gains = gains(spec, ref)
         th0 = initial_theta(spec, ref)
         self.theta = np.concatenate([th0, th0]) if self.split else th0
+        self._stored = None
+        if self.scheme == "le-desired" and spec["table.decimation"] > 1:
+            self._stored = StoredSamples(spec["table.decimation"], self.dt)
+            self.traj = _StoredTrajectory(traj, self._stored)
 
     # --- estimates ------------------------------------------------------------------------
     def estimates(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -163,8 +206,10 @@ class Controller:
                   sig: Signals) -> tuple[np.ndarray, np.ndarray]:
         """(Y (n, p), E (r, m)) that the scheme uses in tau and in the adaptation."""
         if self.scheme == "le-desired":
-            qd, dqd, ddqd = self.desired_state(t)
-            return self.ref.regressor(qd, dqd, dqd, ddqd), self.ref.E(qd)
+            def table_row(u):
+                qd, dqd, ddqd = self.desired_state(u)
+                return self.ref.regressor(qd, dqd, dqd, ddqd), self.ref.E(qd)
+            return table_row(t) if self._stored is None else self._stored("row", table_row, t)
         ddqr = sig.ddqr - self.gains.mu * (sig.X @ sig.s) if self.scheme == "ne" else sig.ddqr
         return self.ref.regressor(q, dq, sig.dqr, ddqr), sig.E
 

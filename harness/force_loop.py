@@ -106,11 +106,11 @@ def bisect_boundary(spec: Spec, lo: float = 1.0, hi: float = 3.0, tol: float = 0
                     duration: float = 0.6, **run_kw) -> dict:
     """The largest stable scalar K_f in sampled mode, by bisection on closed-loop runs.
     Returns {"K_f_stable": lo, "K_f_unstable": hi, "runs": [(K_f, grows), ...]}."""
-    from .simulate import run, with_overrides
+    from .simulate import run
     runs = []
 
     def grows(K):
-        s = with_overrides(spec, [f"gains.K_f={K!r}", 'sim.sensor="sampled"'])
+        s = spec.with_overrides([f"gains.K_f={K!r}", 'sim.sensor="sampled"'])
         res = run(s, duration=duration, progress=False, diagnostics=False, **run_kw)
         g = loop_grows(res)
         runs.append((K, g))

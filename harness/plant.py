@@ -104,12 +104,16 @@ class Plant:
             return np.concatenate([q[self.ind], dq[self.ind]])
         return np.concatenate([q, dq])
 
-    def full(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(q, dq) (n,) each, in URDF order."""
+    def full(self, state: np.ndarray, accept: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(q, dq) (n,) each, in URDF order. Omega's Newton solve starts from q1 of the last
+        accepted state: `accept` only for states the integrator kept, never for the trial
+        stages of a rejected step, which may lie far away and would pull the guess onto
+        another branch of Omega."""
         if self.formulation == "reduced":
             m = self.m
             q, dq, _ = self.ref_true.complete(state[:m], state[m:], None, self._q1_guess)
-            self._q1_guess = q[self.dep]
+            if accept:
+                self._q1_guess = q[self.dep]
             return q, dq
         return state[:self.n].copy(), state[self.n:].copy()
 

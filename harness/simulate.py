@@ -144,16 +144,7 @@ def prepare(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         sets.append(f'sim.sensor="{sensor}"')
     if duration is not None:
         sets.append(f"trajectory.duration={float(duration)!r}")
-    return with_overrides(spec, sets)
-
-
-def with_overrides(spec: Spec, sets: list[str]) -> Spec:
-    """spec.with_overrides keeping spec.extra (base_dir: a relative URDF path still resolves)."""
-    if not sets:
-        return spec
-    out = spec.with_overrides(sets)
-    out.extra.update({k: v for k, v in spec.extra.items() if k not in out.extra})
-    return out
+    return spec.with_overrides(sets) if sets else spec
 
 
 def _ideal_solve(ctrl, resp, t, q, dq, theta):
@@ -181,7 +172,8 @@ class _Recorder:
 def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         duration: float | None = None, controller: str = "python", progress: bool = True,
         formulation: str = "reduced", q2_offset=None, record_rate: float = IDEAL_RECORD_RATE,
-        rtol: float = 1e-8, atol: float = 1e-8, diagnostics: bool = True) -> Result:
+        rtol: float = 1e-8, atol: float = 1e-8, diagnostics: bool = True,
+        c_dir: str | Path | None = None) -> Result:
     """Simulate spec (with the given overrides) and summarise. `diagnostics` False skips the
     per-sample prediction error (faster sampled runs, e.g. the K_f bisection)."""
     single_thread_blas()
@@ -198,12 +190,9 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         if sens.ideal:
             raise SpecError("--controller c: the compiled controller is a sampled one; use "
                             "--sensor sampled (sim.sensor = \"sampled\")")
-        try:
-            from .cload import c_controller
-        except ImportError as e:
-            raise SpecError(f"--controller c: the C loader is not available ({e}); build and "
-                            f"load it with `ahc generate-c` / `ahc build` first") from None
-        ctrl = c_controller(spec, ref, traj)
+        from .cload import c_controller
+        # a generated directory (already built, e.g. by `ahc demo`), or generate from the spec
+        ctrl = c_controller(c_dir if c_dir is not None else spec, ref, traj)
     else:
         raise SpecError(f"--controller: {controller!r} is not python or c")
     # A Python twin for diagnostics (prediction error) whatever controller runs.
@@ -230,7 +219,7 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         if sens.ideal:
             _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol)
         else:
-            _run_sampled(spec, ctrl, plant, sens, x0, T, record, bar)
+            _run_sampled(spec, ctrl, diag, plant, sens, x0, T, record, bar)
     except Diverged as e:
         div = e
     except (np.linalg.LinAlgError, SpecError) as e:
@@ -274,7 +263,8 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
         return np.concatenate([xd, theta_dot])
 
     def sample(t, x):
-        q, dq, theta = parts(x)
+        q, dq = plant.full(x[:ns], accept=True)
+        theta = x[ns:]
         tau, f, _, _ = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta)
         check_bounds(t, q=q, dq=dq, theta=theta, tau=tau, force=f,
                      constraint=plant.ref_true.phi(q))
@@ -301,19 +291,18 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
     ctrl.theta = x[ns:].copy()
 
 
-def _run_sampled(spec, ctrl, plant, sens, x0, T, record, bar):
+def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):
+    """ZOH at the control rate. Before the first tick the held torque is the one the law gives
+    at t = 0 with the exact force (from the Python twin, so a C and a Python run start alike)."""
     dt = 1.0 / float(spec["controller.rate"])
     substeps = int(spec["sim.substeps"])
     steps = int(round(T / dt))
     x = x0
     q, dq = plant.full(x)
-    if hasattr(ctrl, "affine"):
-        tau_prev, _, _, _ = _ideal_solve(ctrl, plant.response(q, dq), 0.0, q, dq, ctrl.theta)
-    else:
-        tau_prev = np.zeros(plant.n)
+    tau_prev, _, _, _ = _ideal_solve(twin, plant.response(q, dq), 0.0, q, dq, twin.theta)
     for k in range(steps + 1):
         t = k * dt
-        q, dq = plant.full(x)
+        q, dq = plant.full(x, accept=True)
         _, f = plant.accel_and_force(q, dq, tau_prev)   # force under the held torque
         check_bounds(t, q=q, dq=dq, force=f, constraint=plant.ref_true.phi(q))
         qm, dqm, fm = sens.measure(q, dq, f)
@@ -449,7 +438,7 @@ def motion_loop_warning(spec: Spec) -> str | None:
 
 def command(args) -> int:
     from . import force_loop
-    spec = prepare(with_overrides(load(args.spec), args.set), args.scheme, args.sensor,
+    spec = prepare(load(args.spec).with_overrides(args.set), args.scheme, args.sensor,
                    args.duration)
     if spec["sim.sensor"] == "sampled":
         for warning in (force_loop.check_gains(spec), motion_loop_warning(spec)):

@@ -77,6 +77,8 @@ class Setup:
         self.man = man
         self.dt = 1.0 / self.spec["controller.rate"]
         self.steps = man["table"]["steps"]
+        self.scheme = self.spec["controller.scheme"]
+        self.decimation = self.spec["table.decimation"]
 
     def random_theta(self, rng) -> np.ndarray:
         """(10 n,) physical: each link's URDF parameters scaled by one factor in [0.5, 1.5]."""
@@ -137,7 +139,10 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
         py.theta = theta.copy()
         tau_py = py.step(t, q, dq, f)
         c.theta = theta
-        ref = c.reference(t) if (i % 2 == 0 or not s.steps) else None
+        exact = not s.steps or i % 2 == 0
+        if s.decimation > 1:   # interpolated samples: the Python law does so for le-desired only
+            exact = s.scheme != "le-desired"
+        ref = c.reference(t) if exact else None
         if s.steps:
             c.seek(k)
         st, tau_c = c.step_raw(q, dq, f, ref)

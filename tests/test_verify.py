@@ -86,3 +86,21 @@ def test_cli_exit_code(built, capsys):
                          "--duration", "0.02", "--build-dir", str(b.shared.parent)])
     assert verify.command(args) == 0
     assert "all checks passed" in capsys.readouterr().out
+
+
+def test_verify_decimated_table(tmp_path):
+    """table.decimation = 4: the reference controller interpolates the stored samples as the C
+    step does, so verify holds to the same tolerances."""
+    from codegen import spec as specmod
+    from codegen.emit import generate_c
+    from codegen.model import build as build_model
+    from harness.build import build
+    from harness.generate import sample_desired
+    sp = specmod.load("planar3-line").with_overrides(
+        ['controller.scheme="le-desired"', "table.decimation=4", "trajectory.duration=0.3",
+         'name="planar3_dec4"'])
+    model = build_model(sp)
+    directory = generate_c(model, tmp_path / sp.name, sample_desired(model))
+    b = build(directory)
+    checks = verify.verify(b.directory, 50, 40, 0.2, seed=2, build_dir=b.shared.parent)
+    assert all(c.ok for c in checks), "\n".join(c.line() for c in checks if not c.ok)

@@ -93,7 +93,7 @@ def build_table(law: Law, desired: Desired | None) -> TableData:
                                                             desired.ddq_d)))
         spy = law.table_sparsity
         y_nnz = spy.nnz()
-        n, p = mdl.n, mdl.p
+        p = mdl.p
         Yd, Ed = np.array(ca.densify(Yd)), np.array(Ed)          # (n, S p), (r, S m)
         rows = np.empty((S, y_nnz + mdl.r * mdl.m))
         lin = np.array(spy.find(), dtype=np.int64)               # column-major positions
