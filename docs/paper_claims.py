@@ -155,11 +155,15 @@ def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
         "true link masses and inertias x 1.2 (`plant.mass_scale`) plus a payload at the "
         "contact point (0.5 kg planar3, 1 kg Panda).")
     add(f"- Start: {OFFSET} rad off the desired trajectory in every q2 joint, at rest.")
-    add("- Gains: the specs' k_r = 5, K_p = 100, K_v = 20, K_f = 1, sigma = 1, except "
-        "`" + "`, `".join(GAINS) + "` (adaptation rates 10 and 50; the specs' Gamma = "
-        "sigma_j = 10 adapt too slowly to show convergence within seconds; NE gets the faster "
+    gain_keys = ("k_r", "K_p", "K_v", "K_f", "sigma", "mu")
+    for name in ROBOTS:
+        sp = specmod.load(name)
+        add(f"- Gains of `{name}` (its spec): " + ", ".join(
+            f"{k} = {sp['gains.' + k]}" for k in gain_keys) + ".")
+    add("- Overrides for these runs: `" + "`, `".join(GAINS) + "` (adaptation rates 10 and "
+        "50, faster than the specs' so convergence shows within seconds; NE gets the faster "
         "rate because its s-dynamics Mbar (ds/dt + mu s) = omega^T theta~ have no K_v, so the "
-        "same prediction error leaves a larger tracking error). mu = 10.")
+        "same prediction error leaves a larger tracking error).")
     add("- Durations: " + ", ".join(f"{k} {v:g} s" for k, v in ROBOTS.items()) + ".")
     add("- RMS values are over the first and the last second of the run, of the Euclidean "
         "norm over joints of q - q_d (rad, all n joints, q1d = Omega(q2d)), dq - dq_d, "
