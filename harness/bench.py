@@ -683,6 +683,20 @@ def targets(records: list[dict], stat: str = "median") -> list[dict]:
                                   _t(records, "chain16", "c-ne", stat)),
                 2.2, "<=", "c-ne t(32) / t(16) (chains)"),
     ]
+    if stat == "median":
+        fl = {n: next((r.get("flops") for r in records if r.get("kind") == "timing"
+                       and r["robot"] == f"chain{n}" and r["impl"] == "c-ne"), None)
+              for n in (16, 32)}
+        out.append(_target("ne-linear-flops", _div(fl[32], fl[16]), 2.2, "<=",
+                           "c-ne operation count (32) / (16) (chains)"))
+        # each chain's c-ne time over Pinocchio's O(n) rnea on the same chain in the same
+        # rounds, times rnea's ideal 2: the ratio with the machine's drift between robots removed
+        rel = {n: _div(_t(records, f"chain{n}", "c-ne"), _t(records, f"chain{n}",
+                                                              "pinocchio-rnea"))
+               for n in (16, 32)}
+        out.append(_target("ne-linear-vs-rnea", None if None in rel.values() else
+                           2.0 * rel[32] / rel[16], 2.2, "<=",
+                           "c-ne t(32) / t(16), each over pinocchio-rnea, x 2 (chains)"))
     if stat != "median":
         for t in out:
             t.update(target=t["target"] + "@" + stat, what=t["what"] + f" [{stat} blocks]")
@@ -796,8 +810,10 @@ def plot(records: list[dict], path: str | Path) -> list[Path]:
     out = [path]
     chain_path = path.with_name(path.stem + "_chains" + path.suffix)
     fig, ax = plt.subplots(figsize=(7, 5))
+    style = {"c": "o-", "pinocchio": "s:", "python": "^--"}
     for g in growth(records):
-        ax.loglog(g["n"], g["ns"], "o-", label=f"{g['impl']} (n^{g['exponent']:.2f})")
+        ax.loglog(g["n"], g["ns"], style[g["impl"].split("-")[0]],
+                  label=f"{g['impl']} (n^{g['exponent']:.2f})")
     ax.set_xlabel("joints n (synthetic chains)")
     ax.set_ylabel("ns per call (median)")
     ax.set_title("growth with n")

@@ -122,9 +122,12 @@ def test_cli_warns_about_K_f_and_reports_divergence(tmp_path, capsys):
 
 
 def test_sampled_motion_loop_warning_matches_a_divergence():
-    """Panda with the spec's K_v = 20 under le-online: dt eig(Mbar^-1 K_v) = 3.2 > 2 at 1 kHz, and
-    the sampled run does diverge (in dq, within 0.1 s); planar2 (1 link on q2, heavy) is fine."""
-    panda = specmod.load("panda-plane").with_overrides(['controller.scheme="le-online"'])
+    """Panda with a scalar K_v = 20 under le-online: dt eig(Mbar^-1 K_v) = 3.2 > 2 at 1 kHz, and
+    the sampled run does diverge (in dq, within 0.1 s); the spec's own K_v = 5 and planar2
+    (1 link on q2, heavy) are fine."""
+    spec_gains = specmod.load("panda-plane").with_overrides(['controller.scheme="le-online"'])
+    assert simulate.motion_loop_warning(spec_gains) is None
+    panda = spec_gains.with_overrides(["gains.K_v=20.0"])
     assert "gains.K_v" in (simulate.motion_loop_warning(panda) or "")
     assert simulate.motion_loop_warning(specmod.load("planar2-line")) is None
     res = simulate.run(panda.with_overrides(["sim.substeps=1"]), sensor="sampled",
