@@ -523,9 +523,9 @@ def bandwidth_record(ctrl: Controller, mbytes: int = 512, repeats: int = 5) -> d
     return {"kind": "bandwidth", **out}
 
 
-# The sampled le-desired Panda run diverges within 30 ms at the spec's K_p = 100, K_v = 20 (the
-# Python and the C controller alike: a property of the gains in sampled mode, not of the table);
-# the tracking comparison of the storage options uses these softer gains.
+# The sampled le-desired Panda run diverged within 30 ms at the earlier spec gains K_p = 100,
+# K_v = 20 (Python and C controller alike: dt eig(Mbar^-1 K_v) > 2, not the table); the
+# tracking comparison of the storage options pins these gains so it does not depend on the spec.
 SIM_GAINS = ("gains.K_p=20.0", "gains.K_v=5.0")
 
 
@@ -793,17 +793,18 @@ def plot(records: list[dict], path: str | Path) -> list[Path]:
     tim = [r for r in records if r.get("kind") == "timing"]
     robots = [r for r in dict.fromkeys(x["robot"] for x in tim) if not r.startswith("chain")]
     impls = list(dict.fromkeys(x["impl"] for x in tim))
-    fig, ax = plt.subplots(figsize=(11, 4.8))
+    fig, ax = plt.subplots(figsize=(13, 5))
     w = 0.8 / max(len(impls), 1)
+    colours = plt.get_cmap("tab20")
     for j, impl in enumerate(impls):
         ys = [_t(records, rb, impl) for rb in robots]
         xs = [i + j * w for i, y in enumerate(ys) if y is not None]
-        ax.bar(xs, [y for y in ys if y is not None], w, label=impl)
+        ax.bar(xs, [y for y in ys if y is not None], w, label=impl, color=colours(j % 20))
     ax.set_xticks([i + 0.4 - w / 2 for i in range(len(robots))], robots)
     ax.set_yscale("log")
     ax.set_ylabel("ns per call (median)")
     ax.set_title("one control step (C, Python) and the Pinocchio peers")
-    ax.legend(fontsize=7, ncol=3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
