@@ -126,8 +126,9 @@ def load_case(robot: str, work: Path) -> Case:
 
 
 def _frequency_sets(sp: spec_mod.Spec, robot: str) -> tuple[str, ...]:
-    """harness.trajectory's default frequencies cover m <= 16 independent joints; a longer
-    chain gets its own: distinct values in [0.2, 0.5] Hz (golden-ratio spacing)."""
+    """harness.trajectory's default band widens with m (f sqrt(p_m): 3 Hz at m = 31); a chain
+    with m > 16 gets a bounded one instead: distinct values in [0.2, 0.5] Hz (golden-ratio
+    spacing), so its states stay near the nominal configuration."""
     if not robot.startswith("chain") or sp["trajectory.frequency"] is not None:
         return ()
     m = int(robot[5:]) - 1          # one plane: r = 1

@@ -42,7 +42,16 @@ from .reference import Reference, surface_pi
 
 GOLDEN = (1.0 + 5.0 ** 0.5) / 2.0
 DEFAULT_FREQUENCY = 0.3                 # Hz, when the spec gives none
-_PRIMES = (1, 2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47)
+
+
+def _rho(m: int) -> np.ndarray:
+    """(1, sqrt 2, sqrt 3, sqrt 5, ...): 1 and the square roots of the first m - 1 primes."""
+    primes, k = [], 2
+    while len(primes) < m - 1:
+        if all(k % p for p in primes if p * p <= k):
+            primes.append(k)
+        k += 1
+    return np.sqrt(np.array([1] + primes, float))
 
 
 def smoothstep(t: float, T: float) -> np.ndarray:
@@ -97,10 +106,7 @@ class Trajectory:
             freq = spec["trajectory.frequency"]
             if freq is None or np.isscalar(freq):
                 base = DEFAULT_FREQUENCY if freq is None else float(freq)
-                if m > len(_PRIMES):
-                    raise SpecError(f"spec field trajectory.frequency: give one value per q2 "
-                                    f"joint for m = {m} > {len(_PRIMES)}")
-                f0 = base * np.sqrt(np.array(_PRIMES[:m], float))
+                f0 = base * _rho(m)
             else:
                 f0 = _per_joint(freq, m, "trajectory.frequency")
             H = int(spec["trajectory.harmonics"])
