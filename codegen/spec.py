@@ -348,6 +348,16 @@ def parse(raw: dict, text: str = "", source: str = "<spec>") -> Spec:
     return Spec(values=values, surfaces=surfaces, raw=raw, text=text, source=source)
 
 
+def fields_markdown() -> str:
+    """The README's table of spec fields, written from FIELDS."""
+    rows = ["| field | default | meaning |", "| --- | --- | --- |"]
+    for f in FIELDS:
+        d = ("required" if f.default is REQUIRED else "—" if f.default is None
+             else repr(f.default).replace("'", '"'))
+        rows.append(f"| `{f.key}` | {d} | {f.doc} |")
+    return "\n".join(rows)
+
+
 # --- built-in examples ---------------------------------------------------------------------
 
 def examples() -> list[str]:

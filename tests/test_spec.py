@@ -106,3 +106,11 @@ def test_singular_partition_rejected(tmp_path, capsys):
     text = text.replace("[controller]", '[partition]\ndependent = ["joint2"]\n\n[controller]')
     code, _, err = run_cli(capsys, "model", write(tmp_path, text))
     assert code == 2 and "partition.dependent" in err and len(err.strip().splitlines()) == 1
+
+
+def test_readme_documents_every_field():
+    """The README's spec table is codegen.spec.fields_markdown() verbatim (paste it after
+    changing FIELDS)."""
+    from pathlib import Path
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert spec.fields_markdown() in readme
