@@ -25,8 +25,11 @@ regen: $(STAMP)
 paper-claims: $(STAMP)
 	$(PY) docs/paper_claims.py
 
+# About 25 minutes on 2 cores (the Pinocchio C++ peer needs the bench extra's headers).
 bench: $(STAMP)
-	$(VENV)/bin/ahc bench --json docs/benchmarks.json --plot docs/benchmarks.png
+	$(PY) -m pip install -q -e '.[test,bench]'
+	$(VENV)/bin/ahc bench --json docs/benchmarks.json --plot docs/img/benchmarks.png \
+	    --markdown docs/benchmarks.md
 
 clean:
 	rm -rf build *.egg-info .pytest_cache

@@ -14,7 +14,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from harness import bench
+from harness import bench, bench_report
 
 TIMING_KEYS = {"robot": str, "n": int, "impl": str, "ns_per_call_median": float,
                "ns_per_call_min": float, "ns_per_call_max": float, "repeats": int}
@@ -106,8 +106,8 @@ def test_states_on_constraint(run):
 def test_markdown_keeps_prose(run, tmp_path):
     _, recs = run
     md = tmp_path / "b.md"
-    md.write_text(f"# B\n\nprose before\n\n{bench.BEGIN}\nold\n{bench.END}\n\nprose after\n")
-    bench.write_markdown(recs, md)
+    md.write_text(f"# B\n\nprose before\n\n{bench_report.BEGIN}\nold\n{bench_report.END}\n\nprose after\n")
+    bench_report.write_markdown(recs, md)
     text = md.read_text()
     assert "prose before" in text and "prose after" in text and "old" not in text
     assert "| planar2 | 2 |" in text and "### Targets" in text
