@@ -3,16 +3,17 @@ the generated C exports by role. The Python reference controllers (harness/contr
 compute the same discrete rule from Pinocchio, never from these graphs.
 
 The step: inputs q (n), dq (n), f (r, measured normal force, N), ref = [q2d; dq2d; ddq2d; f_d]
-(3m + r), theta-hat (P = 2p split, p shared) and, for le-desired, the table row Yd (n, p; the
-regressor along the desired trajectory, dense or with its structural zeros dropped) and Ed (r, m).
-Outputs: tau (n), theta_next (P), phi(q) (r), sigma_min(Phi1) (1). The C wrapper checks phi and
-sigma_min before it commits theta_next.
+(3m + r), theta-hat (P = 2p split, p shared), z (r, the integral of lambda - lambda_d) and, for
+le-desired, the table row Yd (n, p; the regressor along the desired trajectory, dense or with
+its structural zeros dropped) and Ed (r, m). Outputs: tau (n), theta_next (P), phi(q) (r),
+sigma_min(Phi1) (1), z_next (r). The C wrapper checks phi and sigma_min before it commits
+theta_next and z_next.
 
 Signals (THEORY 4): q2~ = q2 - q2d, dq2r = dq2d - k_r q2~, ddq2r = ddq2d - k_r (dq2 - dq2d),
 s = dq2 - dq2r; (C1) dqr = X dq2r, ddqr = X ddq2r + dX dq2r; lambda = Phi1^T f,
-kappa = K_f (lambda - lambda_d) - lambda.
-Discrete rule: tau_k uses theta_k; theta_{k+1} = theta_k + dt theta_dot_k (explicit Euler,
-dt = 1 / controller.rate).
+kappa = K_f (lambda - lambda_d) - lambda + K_fi z (K_fi = 0: the paper's (3.7)).
+Discrete rule: tau_k uses theta_k and z_k; theta_{k+1} = theta_k + dt theta_dot_k and
+z_{k+1} = z_k + dt (lambda_k - lambda_d,k) (explicit Euler, dt = 1 / controller.rate).
 """
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ def _diag(model: Model, key: str) -> ca.DM:
     return ca.diag(ca.DM(model.gain(key)))
 
 
-def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX) -> dict:
+def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     """Everything the three laws share: THEORY 4 signals, constraint quantities, kappa."""
     sp, part = model.spec, model.part
     m, r = model.m, model.r
@@ -63,9 +64,10 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX) -> dict:
     dqr = cq["X"] @ dq2r
     ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, F @ dq2r, SX.zeros(m, 1))
     lam, lam_d = cq["Phi1"].T @ f, cq["Phi1"].T @ f_d
-    kappa = _diag(model, "gains.K_f") @ (lam - lam_d) - lam
+    # (3.7), plus the integral term K_fi z (0 by default: the paper's kappa)
+    kappa = _diag(model, "gains.K_f") @ (lam - lam_d) - lam + _diag(model, "gains.K_fi") @ z
     return {"q2t": q2t, "s": s, "dqr": dqr, "ddqr": ddqr, "kappa": kappa, "E": E, "X": cq["X"],
-            "phi": cq["phi"], "sv": constraint.phi1_min_sv(cq["Phi1"])}
+            "phi": cq["phi"], "sv": constraint.phi1_min_sv(cq["Phi1"]), "dz": lam - lam_d}
 
 
 def _assemble(model: Model, sig: dict, top: SX, bottom: SX, E: SX) -> SX:
@@ -144,9 +146,10 @@ def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | N
     n, r, m, P = model.n, model.r, model.m, model.n_estimates
     scheme = sp["controller.scheme"]
     q, dq, f = SX.sym("q", n), SX.sym("dq", n), SX.sym("f", r)
-    ref, theta = SX.sym("ref", 3 * m + r), SX.sym("theta", P)
-    sig = _signals(model, q, dq, f, ref)
-    ins, names, table_sp = [q, dq, f, ref, theta], ["q", "dq", "f", "ref", "theta"], None
+    ref, theta, z = SX.sym("ref", 3 * m + r), SX.sym("theta", P), SX.sym("z", r)
+    sig = _signals(model, q, dq, f, ref, z)
+    ins, names = [q, dq, f, ref, theta, z], ["q", "dq", "f", "ref", "theta", "z"]
+    table_sp = None
     if scheme == "le-online":
         Y = dynamics.regressor(model.robot, q, dq, sig["dqr"], sig["ddqr"])
         tau, dth = _le(model, sig, Y, theta, sig["E"], None)
@@ -161,8 +164,8 @@ def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | N
     else:
         tau, dth = _ne(model, q, dq, sig, theta)
     dt = 1.0 / sp["controller.rate"]
-    outs = ca.cse([tau, theta + dt * dth, sig["phi"], sig["sv"]])
-    fn = ca.Function(name, ins, outs, names, ["tau", "theta_next", "phi", "phi1_sv"])
+    outs = ca.cse([tau, theta + dt * dth, sig["phi"], sig["sv"], z + dt * sig["dz"]])
+    fn = ca.Function(name, ins, outs, names, ["tau", "theta_next", "phi", "phi1_sv", "z_next"])
     return fn, table_sp
 
 

@@ -89,6 +89,7 @@ def flops(f: ca.Function) -> int:
 # Scalar-or-list fields: the sizes a list may have (the first is the size of the vector).
 SIZES = {
     "gains.K_p": ("q2 joint",), "gains.K_v": ("q2 joint",), "gains.K_f": ("constraint",),
+    "gains.K_fi": ("constraint",),
     "gains.Gamma": ("parameter", "link"), "gains.sigma_j": ("parameter", "link"),
     "trajectory.amplitude": ("q2 joint",), "trajectory.frequency": ("q2 joint",),
     "plant.mass_scale": ("link",), "plant.friction": ("joint",),

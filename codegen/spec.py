@@ -26,6 +26,7 @@ C_KEYWORDS = {
     "union", "unsigned", "void", "volatile", "while", "casadi",
 }
 SCHEMES = ("le-online", "le-desired", "ne")
+NONNEGATIVE_GAINS = {"gains.K_fi"}     # 0 switches the term off
 SURFACES = ("plane", "sphere", "cylinder")
 
 
@@ -75,6 +76,10 @@ FIELDS: tuple[Field, ...] = (
     Field("gains.K_p", "num_or_nums", 100.0, "position gain, scalar or one per q2 joint"),
     Field("gains.K_v", "num_or_nums", 20.0, "sliding-variable gain, scalar or one per q2 joint"),
     Field("gains.K_f", "num_or_nums", 1.0, "force gain, scalar or one per constraint"),
+    Field("gains.K_fi", "num_or_nums", 0.0,
+          "integral force gain, 1/s, scalar or one per constraint (beyond the paper): kappa gets "
+          "+ K_fi z, z = the integral of lambda - lambda_d; it removes the steady force error "
+          "that the motion-driven adaptation cannot; 0: the paper's law"),
     Field("gains.Gamma", "num_or_nums", 100.0,
           "the paper's Gamma of (3.8)/(3.11); the adaptation rate is its inverse"),
     Field("gains.sigma", "nonneg", 1.0, "nonlinear damping of (3.10), le-desired only"),
@@ -222,14 +227,12 @@ def _check(f: Field, v):
             raise SpecError(f"{where}: expected 3 numbers, got {len(v)}")
         return [float(x) for x in v]
     if k == "num_or_nums":
-        if _num(v):
-            if f.key.startswith("gains.") and v <= 0:
-                raise SpecError(f"{where}: gains must be positive, got {v!r}")
-            return float(v)
-        vals = _check(Field(f.key, "nums", None, ""), v)
-        if f.key.startswith("gains.") and min(vals) <= 0:
+        vals = [float(v)] if _num(v) else _check(Field(f.key, "nums", None, ""), v)
+        if f.key in NONNEGATIVE_GAINS and min(vals) < 0:
+            raise SpecError(f"{where}: must not be negative, got {v!r}")
+        if f.key.startswith("gains.") and f.key not in NONNEGATIVE_GAINS and min(vals) <= 0:
             raise SpecError(f"{where}: gains must be positive, got {v!r}")
-        return vals
+        return vals[0] if _num(v) else vals
     if k == "names":
         if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
             raise SpecError(f"{where}: expected a list of joint names, got {v!r}")

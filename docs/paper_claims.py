@@ -30,7 +30,7 @@ IMG = DOCS / "img"
 SCHEMES = ("le-online", "le-desired", "ne")
 # The runs' choices (stated in the document): LE adaptation rate 10 (Gamma = 0.1), NE rate 50
 # (sigma_j = 0.02), everything else from the built-in specs; start 0.1 rad off in every q2 joint.
-GAINS = ["gains.Gamma=0.1", "gains.sigma_j=0.02"]
+GAINS = ["gains.Gamma=0.1", "gains.sigma_j=0.02", "gains.K_fi=0.0"]   # the paper's law
 OFFSET = 0.1
 ROBOTS = {"planar3-line": 10.0, "panda-plane": 5.0}       # spec -> duration, s
 RANK_TOL = (1e-1, 1e-2)         # singular value / largest: strongly, moderately excited
@@ -98,14 +98,14 @@ def sampled_section() -> tuple[list, list, Path]:
     for name, extra in (("planar3-line", ["sim.substeps=1"]),
                         ("planar3-line", ["sim.substeps=1", "sim.delay=2"]),
                         ("panda-plane", ["sim.substeps=1"])):
-        spec = specmod.load(name).with_overrides(extra)       # the specs' own gains
+        spec = specmod.load(name).with_overrides(extra + ["gains.K_fi=0.0"])  # the paper's kappa
         out = force_loop.bisect_boundary(spec, lo=1.5, hi=2.5, tol=0.01, duration=0.5)
         rows.append((name, int(spec["sim.delay"]), out))
     # force error time series at a few gains, planar3, sampled
     fig, ax = plt.subplots(1, 1, figsize=(9, 4))
     series = []
     for K in (0.5, 1.0, 1.9, 1.98, 2.02):
-        spec = specmod.load("planar3-line").with_overrides(["sim.substeps=1",
+        spec = specmod.load("planar3-line").with_overrides(["sim.substeps=1", "gains.K_fi=0.0",
                                                             f"gains.K_f={K}"])
         res = simulate.run(spec, sensor="sampled", duration=0.5, progress=False,
                            diagnostics=False)
@@ -123,6 +123,18 @@ def sampled_section() -> tuple[list, list, Path]:
     return rows, series, png
 
 
+def integral_section() -> list:
+    """Beyond the paper: the integral force term K_fi, sampled sensor, the specs' other gains."""
+    rows = []
+    for name, dur in (("planar3-line", 3.0), ("panda-plane", 2.0)):
+        for K in (0.0, 50.0):
+            res = simulate.run(specmod.load(name).with_overrides([f"gains.K_fi={K}"]),
+                               sensor="sampled", duration=dur, progress=False,
+                               diagnostics=False)
+            rows.append((name, dur, K, res.summary))
+    return rows
+
+
 def main() -> int:
     IMG.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -130,11 +142,12 @@ def main() -> int:
     doubling = [kf_doubling("planar3-line", s, 2.0) for s in SCHEMES]
     doubling.append(kf_doubling("panda-plane", "ne", 0.5))
     bis, sampled, sampled_png = sampled_section()
-    write(cases, doubling, bis, sampled, sampled_png, time.perf_counter() - t_start)
+    integral = integral_section()
+    write(cases, doubling, bis, sampled, sampled_png, integral, time.perf_counter() - t_start)
     return 0
 
 
-def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
+def write(cases, doubling, bis, sampled, sampled_png, integral, wall) -> None:
     L = []
     add = L.append
     add("# The paper's claims, measured")
@@ -303,6 +316,26 @@ def write(cases, doubling, bis, sampled, sampled_png, wall) -> None:
     add("")
     add("`ahc simulate --sensor sampled` warns when the spec's K_f is outside (0, 2) or its "
         "spectral radius exceeds 0.95 (`force_loop.check_gains`).")
+    add("")
+    add("## Beyond the paper: integral force action (gains.K_fi)")
+    add("")
+    add("The force error of the paper's law is K_f^{-1} omega1^T theta1~, and the adaptation "
+        "cannot remove it (above); in a sampled loop K_f < 2 bounds how far K_f can shrink it. "
+        "`gains.K_fi` adds K_fi z to kappa, z the integral of lambda - lambda_d (explicit Euler "
+        "at the control rate, like theta; zero at init; committed only on a successful step). "
+        "kappa still never reaches the reduced motion, so the motion is unchanged (to O(dt) in "
+        "the sampled loop, where tau is held while q moves), and the sampled loop "
+        "e_{k+1} = (I - K_f) e_k - K_fi z_k + u_k, z_{k+1} = z_k + dt e_k rejects a constant "
+        "u; at K_f = 1 it is stable iff dt K_fi < 1 (free of oscillation for dt K_fi <= 1/4). "
+        "The built-in panda-plane spec uses K_fi = 50 (dt K_fi = 0.05); 0 is the paper's law.")
+    add("")
+    add("| spec | duration | K_fi | force RMS first s (N) | last s (N) | pos. RMS last s (rad) "
+        "| max torque (N m) |")
+    add("|---|---|---|---|---|---|---|")
+    for name, dur, K, s in integral:
+        add(f"| {name} | {dur:g} s | {K:g} | {fmt(s['force_error_rms_first_s'])} | "
+            f"{fmt(s['force_error_rms_last_s'])} | {fmt(s['position_error_rms_last_s'])} | "
+            f"{fmt(s['torque_max'])} |")
     add("")
     (DOCS / "paper-claims.md").write_text("\n".join(L))
     print(f"wrote {DOCS / 'paper-claims.md'}")

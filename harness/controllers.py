@@ -5,14 +5,16 @@ against them.
 - `le-online`  (3.6)-(3.8): tau = Y(q, dq, dqr, ddqr) theta^ + A^T kappa + [0; -K_v s - K_p q2~]
 - `le-desired` (3.9)-(3.11): the same with Y(q_d, dq_d, dq_d, ddq_d) (a function of time only)
   and the extra -sigma |q2~|^2 s in tau2; the adaptation uses E at q_d too. The oracle
-  evaluates it at the asked time (no stored table, no decimation/interpolation).
+  evaluates it at the asked time, or, with table.decimation > 1, interpolates stored samples
+  as the generated table does (StoredSamples).
 - `ne` (C1)-(C3): tau = tau_r + A^T kappa with tau_r = M^ (ddqr - mu X s) + C^(q, dq) dqr + G^
   computed from Pinocchio at the estimated parameters (Lemma 4.1); the per-link adaptation
   -(1/sigma_j) W_j^T v~_j summed over links is the LE gradient with Gamma = diag(sigma_j I_10),
   with the regressor taken at the same (q, dq, dqr, ddqr - mu X s).
 
 A^T kappa (rows dep: kappa, rows ind: -E^T kappa) is [kappa; -E^T kappa] of the paper.
-kappa = K_f (lambda - lambda_d) - lambda with lambda = Phi1^T f (f in newtons along the normals).
+kappa = K_f (lambda - lambda_d) - lambda with lambda = Phi1^T f (f in newtons along the normals),
+plus K_fi z with z the integral of lambda - lambda_d (beyond the paper; K_fi = 0 by default).
 
 Estimates: `split` (the paper's theta1, theta2; 2p numbers: tau rows dep from theta1, rows ind
 from theta2) or `shared` (p numbers, omega^T = X^T Y). `theta` is stored as [theta1; theta2]
@@ -63,6 +65,7 @@ class Gains:
     K_p: np.ndarray       # (m, m) diagonal
     K_v: np.ndarray       # (m, m)
     K_f: np.ndarray       # (r, r)
+    K_fi: np.ndarray      # (r, r) integral force gain (0: the paper's kappa)
     rate: np.ndarray      # (p,) the adaptation rate Gamma^{-1} (LE) or 1/sigma_j (NE) a parameter
     sigma: float          # nonlinear damping of (3.10), le-desired
     mu: float             # NE damping of (C2)
@@ -79,6 +82,7 @@ def gains(spec: Spec, ref: Reference) -> Gains:
         K_p=np.diag(_vector(spec, "gains.K_p", {"q2 joint": m})),
         K_v=np.diag(_vector(spec, "gains.K_v", {"q2 joint": m})),
         K_f=np.diag(_vector(spec, "gains.K_f", {"constraint": r})),
+        K_fi=np.diag(_vector(spec, "gains.K_fi", {"constraint": r})),
         rate=rate, sigma=spec["gains.sigma"], mu=spec["gains.mu"])
 
 
@@ -185,6 +189,7 @@ class Controller:
         self.gains = gains(spec, ref)
         th0 = initial_theta(spec, ref)
         self.theta = np.concatenate([th0, th0]) if self.split else th0
+        self.z = np.zeros(ref.r)    # integral of lambda - lambda_d (used when K_fi != 0)
         self._stored = None
         if self.scheme == "le-desired" and spec["table.decimation"] > 1:
             self._stored = StoredSamples(spec["table.decimation"], self.dt)
@@ -226,10 +231,11 @@ class Controller:
         return tau
 
     # --- the law --------------------------------------------------------------------------
-    def affine(self, t: float, q: np.ndarray, dq: np.ndarray,
-               theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def affine(self, t: float, q: np.ndarray, dq: np.ndarray, theta: np.ndarray,
+               z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """tau = tau0 + B f_meas, and theta_dot. tau0 (n,), B (n, r), theta_dot like theta.
-        The force enters only through kappa = (K_f - I) Phi1^T f - K_f Phi1^T f_d."""
+        The force enters only through kappa = (K_f - I) Phi1^T f - K_f Phi1^T f_d + K_fi z
+        (z: the force integral, default the controller's own)."""
         ref, g = self.ref, self.gains
         q, dq = np.asarray(q, float), np.asarray(dq, float)
         sig = signals(ref, self.traj, g.k_r, t, q, dq)
@@ -250,14 +256,21 @@ class Controller:
         theta_dot = (-np.concatenate([g.rate * v1, g.rate * v2]) if self.split
                      else -g.rate * (v1 + v2))
         lam_d = sig.Phi1.T @ sig.f_d
-        tau0 = tau - sig.A.T @ (g.K_f @ lam_d)
+        z = self.z if z is None else z
+        tau0 = tau - sig.A.T @ (g.K_f @ lam_d - g.K_fi @ z)
         B = sig.A.T @ (g.K_f - np.eye(ref.r)) @ sig.Phi1.T
         return tau0, B, theta_dot
 
+    def lambda_error(self, t: float, q: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """(r,) lambda - lambda_d = Phi1^T (f - f_d): the rate of the force integral z."""
+        Phi1 = self.ref.Phi(np.asarray(q, float))[:, self.ref.dep]
+        return Phi1.T @ (np.atleast_1d(np.asarray(f, float))
+                         - np.atleast_1d(self.traj.force_d(t)))
+
     def evaluate(self, t: float, q: np.ndarray, dq: np.ndarray, f_meas: np.ndarray,
-                 theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                 theta: np.ndarray, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(tau (n,), theta_dot) of the continuous law at the given estimates."""
-        tau0, B, theta_dot = self.affine(t, q, dq, theta)
+        tau0, B, theta_dot = self.affine(t, q, dq, theta, z)
         return tau0 + B @ np.atleast_1d(np.asarray(f_meas, float)), theta_dot
 
     def theta_dot(self, t: float, q: np.ndarray, dq: np.ndarray,
@@ -266,9 +279,11 @@ class Controller:
         return self.affine(t, q, dq, self.theta if theta is None else theta)[2]
 
     def step(self, t: float, q: np.ndarray, dq: np.ndarray, f_meas: np.ndarray) -> np.ndarray:
-        """One control tick: tau_k with theta_k, then theta_{k+1} = theta_k + dt theta_dot_k."""
+        """One control tick: tau_k with theta_k and z_k, then theta_{k+1} = theta_k +
+        dt theta_dot_k and z_{k+1} = z_k + dt (lambda_k - lambda_d,k)."""
         tau, theta_dot = self.evaluate(t, q, dq, f_meas, self.theta)
         self.theta = self.theta + self.dt * theta_dot
+        self.z = self.z + self.dt * self.lambda_error(t, q, f_meas)
         return tau
 
     # --- diagnostics ----------------------------------------------------------------------

@@ -24,6 +24,11 @@ enter). The fixed point is e = K_f^{-1} u - (I - K_f^{-1}) b: the ideal-mode err
 term that vanishes at K_f = 1. Noise of variance s^2 gives a stationary error variance
 (1 - K_f)^2 s^2 / (1 - (1 - K_f)^2) (scalar, d = 0), which grows without bound as K_f -> 2.
 
+With the integral term (gains.K_fi, beyond the paper) kappa gets + K_fi z, z_{k+1} = z_k +
+dt e_k: e_{k+1} = (I - K_f) e_k - K_fi z_k + u_k, so a constant u is rejected (e -> 0) and, at
+K_f = 1, the loop z_{k+2} - z_{k+1} + dt K_fi z_k = 0 is stable iff dt K_fi < 1 (and free of
+oscillation for dt K_fi <= 1/4).
+
 The analysis uses a rigid contact and torque held exactly over the period; `bisect_boundary`
 checks it by closed-loop simulation (harness.simulate, sampled sensor).
 """
@@ -36,27 +41,35 @@ from codegen.spec import Spec
 STABLE_RANGE = (0.0, 2.0)       # scalar K_f, any extra delay
 
 
-def K_f_matrix(spec: Spec, r: int | None = None) -> np.ndarray:
-    """(r, r) diagonal K_f of the spec (r from the number of constraints by default)."""
+def K_f_matrix(spec: Spec, r: int | None = None, key: str = "gains.K_f") -> np.ndarray:
+    """(r, r) diagonal K_f (or K_fi) of the spec (r from the number of constraints by default)."""
     r = len(spec.surfaces) if r is None else r
-    v = spec["gains.K_f"]
+    v = spec[key]
     return np.diag(np.full(r, v) if isinstance(v, float) else np.asarray(v, float))
 
 
-def loop_matrix(K_f: np.ndarray, delay: int = 0) -> np.ndarray:
-    """((d+1) r, (d+1) r) the companion matrix of e_{k+1} = (I - K_f) e_{k-d} acting on
-    (e_k, e_{k-1}, ..., e_{k-d})."""
+def loop_matrix(K_f: np.ndarray, delay: int = 0, K_fi: np.ndarray | None = None,
+                dt: float = 1e-3) -> np.ndarray:
+    """The companion matrix of e_{k+1} = (I - K_f) e_{k-d} - K_fi z_k acting on
+    (e_k, ..., e_{k-d}[, z_k]), with the force integral z_{k+1} = z_k + dt e_{k-d} (the measured
+    error). Without K_fi (or K_fi = 0) z does not feed back and is left out."""
     K_f = np.atleast_2d(np.asarray(K_f, float))
     r, d = K_f.shape[0], int(delay)
-    T = np.zeros(((d + 1) * r, (d + 1) * r))
-    T[:r, d * r:] = np.eye(r) - K_f
-    T[r:, :d * r] = np.eye(d * r)
+    integral = K_fi is not None and np.any(np.asarray(K_fi) != 0)
+    size = (d + 1 + integral) * r
+    T = np.zeros((size, size))
+    T[:r, d * r:(d + 1) * r] = np.eye(r) - K_f
+    T[r:(d + 1) * r, :d * r] = np.eye(d * r)
+    if integral:
+        T[:r, (d + 1) * r:] = -np.atleast_2d(np.asarray(K_fi, float))
+        T[(d + 1) * r:, d * r:(d + 1) * r] = dt * np.eye(r)
+        T[(d + 1) * r:, (d + 1) * r:] = np.eye(r)
     return T
 
 
-def spectral_radius(K_f, delay: int = 0) -> float:
+def spectral_radius(K_f, delay: int = 0, K_fi=None, dt: float = 1e-3) -> float:
     """Largest |eigenvalue| of the sampled force loop; < 1 means stable."""
-    return float(np.max(np.abs(np.linalg.eigvals(loop_matrix(K_f, delay)))))
+    return float(np.max(np.abs(np.linalg.eigvals(loop_matrix(K_f, delay, K_fi, dt)))))
 
 
 def predicted_error_sequence(K_f: float, e0: float, steps: int, delay: int = 0) -> np.ndarray:
@@ -71,16 +84,18 @@ def predicted_error_sequence(K_f: float, e0: float, steps: int, delay: int = 0) 
 
 
 def check_gains(spec: Spec) -> str | None:
-    """A warning when the spec's K_f makes the sampled force loop unstable or nearly so."""
-    K = K_f_matrix(spec)
-    d = int(spec["sim.delay"])
-    rho = spectral_radius(K, d)
+    """A warning when the spec's K_f (and K_fi) make the sampled force loop unstable or nearly
+    so."""
+    K, Ki = K_f_matrix(spec), K_f_matrix(spec, key="gains.K_fi")
+    d, dt = int(spec["sim.delay"]), 1.0 / spec["controller.rate"]
+    rho = spectral_radius(K, d, Ki, dt)
+    gains = f"gains.K_f = {spec['gains.K_f']}, gains.K_fi = {spec['gains.K_fi']}"
     if rho >= 1.0:
-        return (f"gains.K_f = {spec['gains.K_f']} makes the sampled force loop unstable "
-                f"(spectral radius {rho:.3f} >= 1): it needs every eigenvalue of I - K_f inside "
-                f"the unit circle, i.e. 0 < K_f < 2 per constraint (docs/paper-claims.md)")
-    if rho > 0.95:
-        return (f"gains.K_f = {spec['gains.K_f']} leaves the sampled force loop barely stable "
+        return (f"{gains} make the sampled force loop unstable (spectral radius {rho:.3f} >= "
+                f"1): without K_fi it needs 0 < K_f < 2 per constraint; with K_f = 1 it needs "
+                f"K_fi dt < 1 (docs/paper-claims.md)")
+    if rho > 0.95 and not np.any(Ki):
+        return (f"{gains} leave the sampled force loop barely stable "
                 f"(spectral radius {rho:.3f}; the force error decays by only "
                 f"{100 * (1 - rho):.1f}% a sample and sensor noise is amplified "
                 f"{np.sqrt(1 / (1 - rho ** 2)):.1f}x)")

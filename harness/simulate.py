@@ -147,9 +147,10 @@ def prepare(spec: Spec, scheme: str | None = None, sensor: str | None = None,
     return spec.with_overrides(sets) if sets else spec
 
 
-def _ideal_solve(ctrl, resp, t, q, dq, theta):
-    """Exact algebraic loop: (tau, f, ddq, theta_dot) at one instant."""
-    tau0, B, theta_dot = ctrl.affine(t, q, dq, theta)
+def _ideal_solve(ctrl, resp, t, q, dq, theta, z=None):
+    """Exact algebraic loop: (tau, f, ddq, theta_dot) at one instant (z: the force integral,
+    default the controller's own)."""
+    tau0, B, theta_dot = ctrl.affine(t, q, dq, theta, z)
     r = B.shape[1]
     f = np.linalg.solve(np.eye(r) - resp.B_f @ B, resp.f0 + resp.B_f @ tau0)
     tau = tau0 + B @ f
@@ -246,26 +247,27 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
 
 
 def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
-    ns = x0.size
-    theta0 = np.array(ctrl.theta, float)
+    """The ODE state is [plant state, theta, z]: estimates and force integral in continuous
+    time, integrated with the plant."""
+    ns, P = x0.size, np.size(ctrl.theta)
+    theta0 = np.concatenate([np.array(ctrl.theta, float), ctrl.z])
 
-    def parts(x):
-        q, dq = plant.full(x[:ns])
-        return q, dq, x[ns:]
+    def parts(x, accept=False):
+        q, dq = plant.full(x[:ns], accept)
+        return q, dq, x[ns:ns + P], x[ns + P:]
 
     def rhs(t, x):
         # No bound checks here: trial stages of a rejected step may be wild; the recorded
         # samples are checked.
-        q, dq, theta = parts(x)
-        tau, f, ddq, theta_dot = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta)
+        q, dq, theta, z = parts(x)
+        tau, f, ddq, theta_dot = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta, z)
         xd = (np.concatenate([dq[plant.ind], ddq[plant.ind]]) if plant.formulation == "reduced"
               else np.concatenate([dq, ddq]))
-        return np.concatenate([xd, theta_dot])
+        return np.concatenate([xd, theta_dot, ctrl.lambda_error(t, q, f)])
 
     def sample(t, x):
-        q, dq = plant.full(x[:ns], accept=True)
-        theta = x[ns:]
-        tau, f, _, _ = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta)
+        q, dq, theta, z = parts(x, accept=True)
+        tau, f, _, _ = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta, z)
         check_bounds(t, q=q, dq=dq, theta=theta, tau=tau, force=f,
                      constraint=plant.ref_true.phi(q))
         record(t, q, dq, tau, f, theta)
@@ -288,7 +290,7 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
         x = sol.y[:, -1] if sol.t.size and abs(sol.t[-1] - t1) < 1e-12 else x
         t0 = t1
         bar.update(t0)
-    ctrl.theta = x[ns:].copy()
+    ctrl.theta, ctrl.z = x[ns:ns + P].copy(), x[ns + P:].copy()
 
 
 def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):

@@ -16,7 +16,7 @@ import pytest
 from codegen import spec as specmod
 from harness import force_loop, simulate
 
-FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1"]
+FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1", "gains.K_fi=0.0"]   # the paper's law
 
 
 def planar3(*sets: str):

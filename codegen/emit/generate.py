@@ -37,6 +37,7 @@ def _context(law: Law, table: TableData) -> dict:
         "nref": 3 * mdl.m + mdl.r, "rate": sp["controller.rate"],
         "dt": 1.0 / sp["controller.rate"],
         "phi_tol": sp["controller.phi_tol"], "phi1_min_sv": sp["controller.phi1_min_sv"],
+        "k_fi": sp["gains.K_fi"],
         "theta0": mdl.theta0(),
         "joints": [comment(j) for j in rob.joint_names],
         "dep": [comment(rob.joint_names[i]) for i in mdl.part.dep],

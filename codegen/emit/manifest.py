@@ -44,6 +44,7 @@ def state_layout(law: Law, table: TableData) -> dict:
     row = table.rows.shape[1] if table.rows is not None else 0
     return {
         "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
+                   ("z", mdl.r), ("z_next", mdl.r),
                    ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("ref", 3 * mdl.m + mdl.r),
                    ("row", max(row, 1)), ("w", max(f.sz_w(), 1))],
         "pointer": [("arg", max(f.sz_arg(), 1)), ("res", max(f.sz_res(), 1))],

@@ -51,24 +51,27 @@ extern "C" {
 typedef struct planar3_line_le_desired_state {
     double theta[60];
     double theta_next[60];
+    double z[1];
+    double z_next[1];
     double tau[3];
     double phi[1];
     double sv[1];
     double ref[7];
     double row[92];
-    double w[169];
-    const double *arg[7];
-    double *res[4];
+    double w[170];
+    const double *arg[8];
+    double *res[5];
     long sample;
     int iw[1];
     int initialised;
 } planar3_line_le_desired_state;
 
-/* sizeof(planar3_line_le_desired_state): 3248 bytes on LP64. */
+/* sizeof(planar3_line_le_desired_state): 3288 bytes on LP64. */
 size_t planar3_line_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the
- * CasADi work sizes. The trajectory clock starts at sample 0. */
+ * CasADi work sizes. The trajectory clock starts at sample 0 and the force integral z
+ * (gains.K_fi = 0.0) at 0. */
 int planar3_line_le_desired_init(planar3_line_le_desired_state *s, const double *theta0);
 
 /* One control tick. q, dq: NQ; force: NC measured normal forces, newtons, pressing positive;

@@ -2,7 +2,7 @@
  * for spec planar3_line_le_online (sha256 a2355612e99f747a). Do not edit: regenerate instead. */
 /* planar3_line_le_online: the checked control step around the CasADi function planar3_line_le_online_law.
  * Functions exported by planar3_line_le_online_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_online_law (671)
+ *   step        planar3_line_le_online_law (676)
  *   regressor   planar3_line_le_online_regressor (298)
  *   constraint  planar3_line_le_online_constraint (38)
  *   E           planar3_line_le_online_E (65)
@@ -71,8 +71,8 @@ int planar3_line_le_online_init(planar3_line_le_online_state *s, const double *t
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return planar3_line_le_online_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 5
-        || n_res > 4 || n_iw > 1 || n_w > 68) {
+    if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 6
+        || n_res > 5 || n_iw > 1 || n_w > 69) {
         return planar3_line_le_online_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = planar3_line_le_online_theta0;
@@ -150,20 +150,24 @@ int planar3_line_le_online_step(planar3_line_le_online_state *s, const double q[
     s->arg[2] = force;
     s->arg[3] = r;
     s->arg[4] = s->theta;
+    s->arg[5] = s->z;                          /* integral of lambda - lambda_d (K_fi) */
     s->res[0] = s->tau;
     s->res[1] = s->theta_next;
     s->res[2] = s->phi;
     s->res[3] = s->sv;
+    s->res[4] = s->z_next;
     if (planar3_line_le_online_law(s->arg, s->res, s->iw, s->w, 0) != 0) return planar3_line_le_online_ERR_CASADI;
     for (i = 0; i < planar3_line_le_online_NC; ++i) {
         if (!(fabs(s->phi[i]) <= planar3_line_le_online_PHI_TOL)) status = planar3_line_le_online_ERR_CONSTRAINT;
     }
     if (status == planar3_line_le_online_OK && !(s->sv[0] >= planar3_line_le_online_PHI1_MIN_SV)) status = planar3_line_le_online_ERR_PHI1_SINGULAR;
-    if (status == planar3_line_le_online_OK && (!all_finite(s->tau, planar3_line_le_online_NQ) || !all_finite(s->theta_next, planar3_line_le_online_NP))) {
+    if (status == planar3_line_le_online_OK && (!all_finite(s->tau, planar3_line_le_online_NQ) || !all_finite(s->theta_next, planar3_line_le_online_NP)
+                                    || !all_finite(s->z_next, planar3_line_le_online_NC))) {
         status = planar3_line_le_online_ERR_NONFINITE_OUTPUT;
     }
     if (status != planar3_line_le_online_OK) return status;
     memcpy(s->theta, s->theta_next, sizeof(s->theta));
+    memcpy(s->z, s->z_next, sizeof(s->z));
     memcpy(tau, s->tau, sizeof(s->tau));
     return planar3_line_le_online_OK;
 }

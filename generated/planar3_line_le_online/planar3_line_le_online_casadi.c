@@ -101,14 +101,14 @@ static const casadi_int casadi_s5[3] = {1, 2, 1};
 static const casadi_int casadi_s6[3] = {30, 1, 1};
 static const casadi_int casadi_s7[3] = {2, 1, 1};
 
-/* planar3_line_le_online_law:(q[3],dq[3],f,ref[7],theta[60])->(tau[3],theta_next[60],phi,phi1_sv) */
+/* planar3_line_le_online_law:(q[3],dq[3],f,ref[7],theta[60],z)->(tau[3],theta_next[60],phi,phi1_sv,z_next) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
   casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
   casadi_real a48, a49, a50, a51, a52, a53, a54, a55, a56, a57, a58, a59;
-  casadi_real a60, a61, a62, a63, a64, a65, a66, a67;
+  casadi_real a60, a61, a62, a63, a64, a65, a66, a67, a68;
   a00=1.;
   a01=arg[0]? arg[0][1] : 0;
   a02=cos(a01);
@@ -478,8 +478,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a65=arg[3]? arg[3][6] : 0;
   a65=(a31*a65);
   a65=(a54-a65);
-  a65=(a65-a54);
-  a49=(a49+a65);
+  a54=(a65-a54);
+  a49=(a49+a54);
   if (res[0]!=0) res[0][0]=a49;
   a09=(a09*a18);
   a21=(a21*a02);
@@ -520,21 +520,21 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a02=(a02+a49);
   a49=-2.0000000000000001e-01;
   a49=(a49*a00);
-  a54=(a57*a49);
-  a54=(a60-a54);
-  a66=(a45*a54);
-  a02=(a02+a66);
+  a66=(a57*a49);
+  a66=(a60-a66);
+  a67=(a45*a66);
+  a02=(a02+a67);
   a18=(a53*a18);
   a18=(a18+a30);
-  a66=(a55*a18);
-  a02=(a02+a66);
+  a67=(a55*a18);
+  a02=(a02+a67);
   a49=(a53*a49);
   a49=(a63-a49);
-  a66=(a52*a49);
-  a02=(a02-a66);
-  a66=arg[4]? arg[4][50] : 0;
-  a67=(a02*a66);
-  a07=(a07+a67);
+  a67=(a52*a49);
+  a02=(a02-a67);
+  a67=arg[4]? arg[4][50] : 0;
+  a68=(a02*a67);
+  a07=(a07+a68);
   a23=(a40*a23);
   a21=(a53*a21);
   a23=(a23+a21);
@@ -545,22 +545,22 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a21=(a23*a18);
   a07=(a07-a21);
   a46=(a40*a46);
-  a54=(a53*a54);
-  a46=(a46+a54);
+  a66=(a53*a66);
+  a46=(a46+a66);
   a49=(a57*a49);
   a46=(a46+a49);
   a46=(a46+a14);
   a49=arg[4]? arg[4][53] : 0;
-  a54=(a46*a49);
-  a07=(a07+a54);
-  a54=arg[4]? arg[4][56] : 0;
-  a21=(a40*a54);
+  a66=(a46*a49);
+  a07=(a07+a66);
+  a66=arg[4]? arg[4][56] : 0;
+  a21=(a40*a66);
   a07=(a07+a21);
-  a67=(a27*a65);
-  a07=(a07+a67);
-  a67=10.;
+  a68=(a27*a54);
+  a07=(a07+a68);
+  a68=10.;
   a34=(a34-a11);
-  a11=(a67*a34);
+  a11=(a68*a34);
   a07=(a07-a11);
   a11=50.;
   a10=(a11*a10);
@@ -573,7 +573,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a51=(a51+a55);
   a52=(a52*a63);
   a51=(a51-a52);
-  a52=(a51*a66);
+  a52=(a51*a67);
   a59=(a53*a59);
   a30=(a57*a30);
   a59=(a59+a30);
@@ -587,11 +587,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a14=(a53*a49);
   a52=(a52+a14);
   a52=(a52+a21);
-  a65=(a37*a65);
-  a52=(a52+a65);
+  a54=(a37*a54);
+  a52=(a52+a54);
   a41=(a41-a42);
-  a67=(a67*a41);
-  a52=(a52-a67);
+  a68=(a68*a41);
+  a52=(a52-a68);
   a11=(a11*a20);
   a52=(a52-a11);
   if (res[0]!=0) res[0][2]=a52;
@@ -733,8 +733,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a51=(a51*a41);
   a02=(a02+a51);
   a02=(a52*a02);
-  a66=(a66+a02);
-  if (res[1]!=0) res[1][50]=a66;
+  a67=(a67+a02);
+  if (res[1]!=0) res[1][50]=a67;
   a23=(a23*a34);
   a59=(a59*a41);
   a23=(a23+a59);
@@ -757,14 +757,14 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a40=(a40*a41);
   a34=(a34+a40);
   a52=(a52*a34);
-  a54=(a54+a52);
-  if (res[1]!=0) res[1][56]=a54;
-  a54=arg[4]? arg[4][57] : 0;
-  if (res[1]!=0) res[1][57]=a54;
-  a54=arg[4]? arg[4][58] : 0;
-  if (res[1]!=0) res[1][58]=a54;
-  a54=arg[4]? arg[4][59] : 0;
-  if (res[1]!=0) res[1][59]=a54;
+  a66=(a66+a52);
+  if (res[1]!=0) res[1][56]=a66;
+  a66=arg[4]? arg[4][57] : 0;
+  if (res[1]!=0) res[1][57]=a66;
+  a66=arg[4]? arg[4][58] : 0;
+  if (res[1]!=0) res[1][58]=a66;
+  a66=arg[4]? arg[4][59] : 0;
+  if (res[1]!=0) res[1][59]=a66;
   a04=(a04*a15);
   a24=(a24*a38);
   a04=(a04+a24);
@@ -780,6 +780,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][0]=a04;
   a31=casadi_fabs(a31);
   if (res[3]!=0) res[3][0]=a31;
+  a31=arg[5]? arg[5][0] : 0;
+  a04=1.0000000000000000e-03;
+  a04=(a04*a65);
+  a31=(a31+a04);
+  if (res[4]!=0) res[4][0]=a31;
   return 0;
 }
 
@@ -800,9 +805,9 @@ CASADI_SYMBOL_EXPORT void planar3_line_le_online_law_incref(void) {
 CASADI_SYMBOL_EXPORT void planar3_line_le_online_law_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_n_in(void) { return 5;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_n_in(void) { return 6;}
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_n_out(void) { return 4;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_n_out(void) { return 5;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar3_line_le_online_law_default_in(casadi_int i) {
   switch (i) {
@@ -817,6 +822,7 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_le_online_law_name_in(casadi_int i
     case 2: return "f";
     case 3: return "ref";
     case 4: return "theta";
+    case 5: return "z";
     default: return 0;
   }
 }
@@ -827,6 +833,7 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_le_online_law_name_out(casadi_int 
     case 1: return "theta_next";
     case 2: return "phi";
     case 3: return "phi1_sv";
+    case 4: return "z_next";
     default: return 0;
   }
 }
@@ -838,6 +845,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_online_law_sparsity_in(ca
     case 2: return casadi_s1;
     case 3: return casadi_s2;
     case 4: return casadi_s3;
+    case 5: return casadi_s1;
     default: return 0;
   }
 }
@@ -848,21 +856,22 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_online_law_sparsity_out(c
     case 1: return casadi_s3;
     case 2: return casadi_s1;
     case 3: return casadi_s1;
+    case 4: return casadi_s1;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5;
-  if (sz_res) *sz_res = 4;
+  if (sz_arg) *sz_arg = 6;
+  if (sz_res) *sz_res = 5;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 4*sizeof(casadi_real*);
+  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 5*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

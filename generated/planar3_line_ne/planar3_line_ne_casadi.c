@@ -101,14 +101,14 @@ static const casadi_int casadi_s5[3] = {1, 2, 1};
 static const casadi_int casadi_s6[3] = {30, 1, 1};
 static const casadi_int casadi_s7[3] = {2, 1, 1};
 
-/* planar3_line_ne_law:(q[3],dq[3],f,ref[7],theta[60])->(tau[3],theta_next[60],phi,phi1_sv) */
+/* planar3_line_ne_law:(q[3],dq[3],f,ref[7],theta[60],z)->(tau[3],theta_next[60],phi,phi1_sv,z_next) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
   casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
   casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
   casadi_real a48, a49, a50, a51, a52, a53, a54, a55, a56, a57, a58, a59;
-  casadi_real a60, a61, a62, a63;
+  casadi_real a60, a61, a62, a63, a64;
   a00=arg[4]? arg[4][13] : 0;
   a01=1.;
   a02=arg[0]? arg[0][1] : 0;
@@ -488,111 +488,111 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a45=arg[3]? arg[3][6] : 0;
   a45=(a30*a45);
   a45=(a44-a45);
-  a45=(a45-a44);
-  a28=(a28+a45);
+  a44=(a45-a44);
+  a28=(a28+a44);
   if (res[0]!=0) res[0][0]=a28;
   a28=arg[4]? arg[4][43] : 0;
-  a44=(a28*a38);
-  a03=arg[4]? arg[4][41] : 0;
-  a47=(a03*a43);
-  a44=(a44-a47);
-  a47=arg[4]? arg[4][46] : 0;
-  a49=(a47*a32);
-  a44=(a44+a49);
-  a49=arg[4]? arg[4][40] : 0;
-  a51=(a49*a07);
-  a54=(a06*a28);
-  a51=(a51+a54);
-  a51=(a20*a51);
-  a54=(a49*a08);
-  a53=(a06*a03);
+  a03=(a28*a38);
+  a47=arg[4]? arg[4][41] : 0;
+  a49=(a47*a43);
+  a03=(a03-a49);
+  a49=arg[4]? arg[4][46] : 0;
+  a51=(a49*a32);
+  a03=(a03+a51);
+  a51=arg[4]? arg[4][40] : 0;
+  a54=(a51*a07);
+  a53=(a06*a28);
   a54=(a54+a53);
-  a54=(a17*a54);
-  a51=(a51-a54);
-  a54=(a21*a28);
-  a53=(a49*a17);
+  a54=(a20*a54);
+  a53=(a51*a08);
+  a55=(a06*a47);
+  a53=(a53+a55);
+  a53=(a17*a53);
   a54=(a54-a53);
-  a54=(a08*a54);
-  a53=(a49*a20);
-  a55=(a21*a03);
+  a53=(a21*a28);
+  a55=(a51*a17);
   a53=(a53-a55);
-  a53=(a07*a53);
-  a54=(a54+a53);
-  a51=(a51-a54);
-  a51=(a05*a51);
-  a44=(a44+a51);
-  a51=arg[4]? arg[4][53] : 0;
-  a54=(a51*a35);
-  a53=arg[4]? arg[4][51] : 0;
-  a55=(a53*a12);
-  a54=(a54-a55);
-  a55=arg[4]? arg[4][56] : 0;
-  a56=(a55*a39);
-  a54=(a54+a56);
-  a56=(a23*a51);
-  a57=arg[4]? arg[4][50] : 0;
-  a58=(a57*a31);
-  a56=(a56-a58);
-  a58=(a48*a56);
-  a59=(a57*a25);
-  a60=(a23*a53);
-  a59=(a59-a60);
-  a60=(a10*a59);
-  a58=(a58-a60);
-  a60=(a57*a10);
-  a61=(a22*a51);
-  a60=(a60+a61);
-  a61=(a25*a60);
-  a62=(a57*a48);
-  a63=(a22*a53);
-  a62=(a62-a63);
-  a63=(a31*a62);
-  a61=(a61+a63);
-  a58=(a58+a61);
-  a58=(a05*a58);
-  a54=(a54+a58);
-  a58=(a57*a12);
-  a61=(a39*a53);
-  a58=(a58-a61);
-  a56=(a22*a56);
-  a60=(a23*a60);
-  a56=(a56+a60);
-  a56=(a05*a56);
-  a58=(a58-a56);
-  a58=(a01*a58);
-  a56=(a57*a35);
-  a60=(a39*a51);
-  a56=(a56+a60);
-  a59=(a22*a59);
-  a62=(a23*a62);
+  a53=(a08*a53);
+  a55=(a51*a20);
+  a56=(a21*a47);
+  a55=(a55-a56);
+  a55=(a07*a55);
+  a53=(a53+a55);
+  a54=(a54-a53);
+  a54=(a05*a54);
+  a03=(a03+a54);
+  a54=arg[4]? arg[4][53] : 0;
+  a53=(a54*a35);
+  a55=arg[4]? arg[4][51] : 0;
+  a56=(a55*a12);
+  a53=(a53-a56);
+  a56=arg[4]? arg[4][56] : 0;
+  a57=(a56*a39);
+  a53=(a53+a57);
+  a57=(a23*a54);
+  a58=arg[4]? arg[4][50] : 0;
+  a59=(a58*a31);
+  a57=(a57-a59);
+  a59=(a48*a57);
+  a60=(a58*a25);
+  a61=(a23*a55);
+  a60=(a60-a61);
+  a61=(a10*a60);
+  a59=(a59-a61);
+  a61=(a58*a10);
+  a62=(a22*a54);
+  a61=(a61+a62);
+  a62=(a25*a61);
+  a63=(a58*a48);
+  a64=(a22*a55);
+  a63=(a63-a64);
+  a64=(a31*a63);
+  a62=(a62+a64);
   a59=(a59+a62);
   a59=(a05*a59);
-  a56=(a56+a59);
-  a56=(a24*a56);
-  a58=(a58-a56);
-  a58=(a27*a58);
-  a58=(a54-a58);
-  a44=(a44+a58);
-  a58=(a26*a45);
-  a44=(a44+a58);
-  if (res[0]!=0) res[0][1]=a44;
-  a45=(a36*a45);
-  a54=(a54+a45);
-  if (res[0]!=0) res[0][2]=a54;
-  a54=arg[4]? arg[4][0] : 0;
-  if (res[1]!=0) res[1][0]=a54;
-  a54=-1.0000000000000000e-02;
+  a53=(a53+a59);
+  a59=(a58*a12);
+  a62=(a39*a55);
+  a59=(a59-a62);
+  a57=(a22*a57);
+  a61=(a23*a61);
+  a57=(a57+a61);
+  a57=(a05*a57);
+  a59=(a59-a57);
+  a59=(a01*a59);
+  a57=(a58*a35);
+  a61=(a39*a54);
+  a57=(a57+a61);
+  a60=(a22*a60);
+  a63=(a23*a63);
+  a60=(a60+a63);
+  a60=(a05*a60);
+  a57=(a57+a60);
+  a57=(a24*a57);
+  a59=(a59-a57);
+  a59=(a27*a59);
+  a59=(a53-a59);
+  a03=(a03+a59);
+  a59=(a26*a44);
+  a03=(a03+a59);
+  if (res[0]!=0) res[0][1]=a03;
+  a44=(a36*a44);
+  a53=(a53+a44);
+  if (res[0]!=0) res[0][2]=a53;
+  a53=arg[4]? arg[4][0] : 0;
+  if (res[1]!=0) res[1][0]=a53;
+  a53=-1.0000000000000000e-02;
   a26=(a26*a33);
   a36=(a36*a40);
   a26=(a26+a36);
   a13=(a13*a26);
-  a13=(a54*a13);
+  a13=(a53*a13);
   a52=(a52+a13);
   if (res[1]!=0) res[1][1]=a52;
   a52=arg[4]? arg[4][2] : 0;
   if (res[1]!=0) res[1][2]=a52;
   a16=(a16*a26);
-  a16=(a54*a16);
+  a16=(a53*a16);
   a14=(a14+a16);
   if (res[1]!=0) res[1][3]=a14;
   a14=arg[4]? arg[4][4] : 0;
@@ -600,7 +600,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a14=arg[4]? arg[4][5] : 0;
   if (res[1]!=0) res[1][5]=a14;
   a09=(a26*a09);
-  a09=(a54*a09);
+  a09=(a53*a09);
   a46=(a46+a09);
   if (res[1]!=0) res[1][6]=a46;
   a46=arg[4]? arg[4][7] : 0;
@@ -637,7 +637,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a52=(a52-a36);
   a52=(a05*a52);
   a09=(a09-a52);
-  a09=(a54*a09);
+  a09=(a53*a09);
   a11=(a11+a09);
   if (res[1]!=0) res[1][10]=a11;
   a11=(a43*a26);
@@ -649,7 +649,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a13=(a13*a06);
   a13=(a05*a13);
   a11=(a11+a13);
-  a11=(a54*a11);
+  a11=(a53*a11);
   a19=(a19+a11);
   if (res[1]!=0) res[1][11]=a19;
   a19=arg[4]? arg[4][12] : 0;
@@ -663,7 +663,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a14=(a14*a06);
   a14=(a05*a14);
   a19=(a19+a14);
-  a19=(a54*a19);
+  a19=(a53*a19);
   a00=(a00-a19);
   if (res[1]!=0) res[1][13]=a00;
   a00=arg[4]? arg[4][14] : 0;
@@ -671,7 +671,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a00=arg[4]? arg[4][15] : 0;
   if (res[1]!=0) res[1][15]=a00;
   a00=(a26*a32);
-  a00=(a54*a00);
+  a00=(a53*a00);
   a42=(a42-a00);
   if (res[1]!=0) res[1][16]=a42;
   a42=arg[4]? arg[4][17] : 0;
@@ -713,7 +713,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a16=(a16+a13);
   a16=(a05*a16);
   a00=(a00-a16);
-  a00=(a54*a00);
+  a00=(a53*a00);
   a41=(a41+a00);
   if (res[1]!=0) res[1][20]=a41;
   a41=(a12*a26);
@@ -725,7 +725,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a11=(a11*a22);
   a11=(a05*a11);
   a41=(a41+a11);
-  a41=(a54*a41);
+  a41=(a53*a41);
   a50=(a50+a41);
   if (res[1]!=0) res[1][21]=a50;
   a50=arg[4]? arg[4][22] : 0;
@@ -739,7 +739,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a19=(a19*a22);
   a19=(a05*a19);
   a02=(a02+a19);
-  a02=(a54*a02);
+  a02=(a53*a02);
   a18=(a18-a02);
   if (res[1]!=0) res[1][23]=a18;
   a18=arg[4]? arg[4][24] : 0;
@@ -747,7 +747,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a18=arg[4]? arg[4][25] : 0;
   if (res[1]!=0) res[1][25]=a18;
   a26=(a26*a39);
-  a26=(a54*a26);
+  a26=(a53*a26);
   a29=(a29-a26);
   if (res[1]!=0) res[1][26]=a29;
   a29=arg[4]? arg[4][27] : 0;
@@ -789,9 +789,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a08=(a08-a07);
   a08=(a05*a08);
   a26=(a26+a08);
-  a26=(a54*a26);
-  a49=(a49-a26);
-  if (res[1]!=0) res[1][40]=a49;
+  a26=(a53*a26);
+  a51=(a51-a26);
+  if (res[1]!=0) res[1][40]=a51;
   a29=(a29*a21);
   a29=(a05*a29);
   a43=(a43*a33);
@@ -799,11 +799,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a17=(a17*a06);
   a17=(a05*a17);
   a29=(a29-a17);
-  a29=(a54*a29);
-  a03=(a03+a29);
-  if (res[1]!=0) res[1][41]=a03;
-  a03=arg[4]? arg[4][42] : 0;
-  if (res[1]!=0) res[1][42]=a03;
+  a29=(a53*a29);
+  a47=(a47+a29);
+  if (res[1]!=0) res[1][41]=a47;
+  a47=arg[4]? arg[4][42] : 0;
+  if (res[1]!=0) res[1][42]=a47;
   a38=(a38*a33);
   a18=(a18*a21);
   a18=(a05*a18);
@@ -811,7 +811,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a20=(a20*a06);
   a20=(a05*a20);
   a38=(a38+a20);
-  a38=(a54*a38);
+  a38=(a53*a38);
   a28=(a28+a38);
   if (res[1]!=0) res[1][43]=a28;
   a28=arg[4]? arg[4][44] : 0;
@@ -819,22 +819,22 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a28=arg[4]? arg[4][45] : 0;
   if (res[1]!=0) res[1][45]=a28;
   a32=(a33*a32);
-  a32=(a54*a32);
-  a47=(a47+a32);
-  if (res[1]!=0) res[1][46]=a47;
-  a47=arg[4]? arg[4][47] : 0;
-  if (res[1]!=0) res[1][47]=a47;
-  a47=arg[4]? arg[4][48] : 0;
-  if (res[1]!=0) res[1][48]=a47;
-  a47=arg[4]? arg[4][49] : 0;
-  if (res[1]!=0) res[1][49]=a47;
-  a47=(a27*a33);
-  a32=(a24*a47);
+  a32=(a53*a32);
+  a49=(a49+a32);
+  if (res[1]!=0) res[1][46]=a49;
+  a49=arg[4]? arg[4][47] : 0;
+  if (res[1]!=0) res[1][47]=a49;
+  a49=arg[4]? arg[4][48] : 0;
+  if (res[1]!=0) res[1][48]=a49;
+  a49=arg[4]? arg[4][49] : 0;
+  if (res[1]!=0) res[1][49]=a49;
+  a49=(a27*a33);
+  a32=(a24*a49);
   a28=(a32*a35);
-  a47=(a01*a47);
-  a38=(a47*a12);
+  a49=(a01*a49);
+  a38=(a49*a12);
   a28=(a28-a38);
-  a38=(a22*a47);
+  a38=(a22*a49);
   a33=(a33+a40);
   a40=(a48*a33);
   a38=(a38+a40);
@@ -846,7 +846,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a40=(a40+a06);
   a40=(a05*a40);
   a28=(a28-a40);
-  a40=(a23*a47);
+  a40=(a23*a49);
   a25=(a25*a33);
   a40=(a40+a25);
   a10=(a40*a10);
@@ -857,23 +857,23 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a10=(a10+a48);
   a10=(a05*a10);
   a28=(a28+a10);
-  a28=(a54*a28);
-  a57=(a57+a28);
-  if (res[1]!=0) res[1][50]=a57;
-  a47=(a47*a39);
+  a28=(a53*a28);
+  a58=(a58+a28);
+  if (res[1]!=0) res[1][50]=a58;
+  a49=(a49*a39);
   a12=(a12*a33);
-  a47=(a47-a12);
+  a49=(a49-a12);
   a20=(a20*a23);
   a20=(a05*a20);
-  a47=(a47+a20);
+  a49=(a49+a20);
   a25=(a25*a22);
   a25=(a05*a25);
-  a47=(a47-a25);
-  a47=(a54*a47);
-  a53=(a53+a47);
-  if (res[1]!=0) res[1][51]=a53;
-  a53=arg[4]? arg[4][52] : 0;
-  if (res[1]!=0) res[1][52]=a53;
+  a49=(a49-a25);
+  a49=(a53*a49);
+  a55=(a55+a49);
+  if (res[1]!=0) res[1][51]=a55;
+  a55=arg[4]? arg[4][52] : 0;
+  if (res[1]!=0) res[1][52]=a55;
   a32=(a32*a39);
   a35=(a35*a33);
   a32=(a32+a35);
@@ -883,23 +883,23 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a40=(a40*a22);
   a40=(a05*a40);
   a32=(a32+a40);
-  a32=(a54*a32);
-  a51=(a51+a32);
-  if (res[1]!=0) res[1][53]=a51;
-  a51=arg[4]? arg[4][54] : 0;
-  if (res[1]!=0) res[1][54]=a51;
-  a51=arg[4]? arg[4][55] : 0;
-  if (res[1]!=0) res[1][55]=a51;
+  a32=(a53*a32);
+  a54=(a54+a32);
+  if (res[1]!=0) res[1][53]=a54;
+  a54=arg[4]? arg[4][54] : 0;
+  if (res[1]!=0) res[1][54]=a54;
+  a54=arg[4]? arg[4][55] : 0;
+  if (res[1]!=0) res[1][55]=a54;
   a33=(a33*a39);
-  a54=(a54*a33);
-  a55=(a55+a54);
-  if (res[1]!=0) res[1][56]=a55;
-  a55=arg[4]? arg[4][57] : 0;
-  if (res[1]!=0) res[1][57]=a55;
-  a55=arg[4]? arg[4][58] : 0;
-  if (res[1]!=0) res[1][58]=a55;
-  a55=arg[4]? arg[4][59] : 0;
-  if (res[1]!=0) res[1][59]=a55;
+  a53=(a53*a33);
+  a56=(a56+a53);
+  if (res[1]!=0) res[1][56]=a56;
+  a56=arg[4]? arg[4][57] : 0;
+  if (res[1]!=0) res[1][57]=a56;
+  a56=arg[4]? arg[4][58] : 0;
+  if (res[1]!=0) res[1][58]=a56;
+  a56=arg[4]? arg[4][59] : 0;
+  if (res[1]!=0) res[1][59]=a56;
   a05=(a05*a15);
   a27=(a27*a37);
   a05=(a05+a27);
@@ -915,6 +915,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   if (res[2]!=0) res[2][0]=a05;
   a30=casadi_fabs(a30);
   if (res[3]!=0) res[3][0]=a30;
+  a30=arg[5]? arg[5][0] : 0;
+  a05=1.0000000000000000e-03;
+  a05=(a05*a45);
+  a30=(a30+a05);
+  if (res[4]!=0) res[4][0]=a30;
   return 0;
 }
 
@@ -935,9 +940,9 @@ CASADI_SYMBOL_EXPORT void planar3_line_ne_law_incref(void) {
 CASADI_SYMBOL_EXPORT void planar3_line_ne_law_decref(void) {
 }
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_ne_law_n_in(void) { return 5;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_ne_law_n_in(void) { return 6;}
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_ne_law_n_out(void) { return 4;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_ne_law_n_out(void) { return 5;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar3_line_ne_law_default_in(casadi_int i) {
   switch (i) {
@@ -952,6 +957,7 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_ne_law_name_in(casadi_int i) {
     case 2: return "f";
     case 3: return "ref";
     case 4: return "theta";
+    case 5: return "z";
     default: return 0;
   }
 }
@@ -962,6 +968,7 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_ne_law_name_out(casadi_int i) {
     case 1: return "theta_next";
     case 2: return "phi";
     case 3: return "phi1_sv";
+    case 4: return "z_next";
     default: return 0;
   }
 }
@@ -973,6 +980,7 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_ne_law_sparsity_in(casadi_in
     case 2: return casadi_s1;
     case 3: return casadi_s2;
     case 4: return casadi_s3;
+    case 5: return casadi_s1;
     default: return 0;
   }
 }
@@ -983,21 +991,22 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_ne_law_sparsity_out(casadi_i
     case 1: return casadi_s3;
     case 2: return casadi_s1;
     case 3: return casadi_s1;
+    case 4: return casadi_s1;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_ne_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5;
-  if (sz_res) *sz_res = 4;
+  if (sz_arg) *sz_arg = 6;
+  if (sz_res) *sz_res = 5;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_ne_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
-  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 4*sizeof(casadi_real*);
+  if (sz_arg) *sz_arg = 6*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 5*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;
