@@ -293,9 +293,10 @@ def write(cases, doubling, bis, sampled, sampled_png, integral, wall) -> None:
                                      for d in (0, 1, 2)) + " |")
     add("")
     add("**Simulation.** Bisection on K_f with 0.5 s closed-loop runs, sampled sensor at 1 kHz "
-        "(one RK4 substep), the specs' own gains (ne law, sigma_j = 10; with the fast "
+        "(one RK4 substep), the specs' own gains (ne law) with K_fi = 0 (with the fast "
         "adaptation of the sections above, sigma_j = 0.02, the *motion* loop of planar3 "
-        "already diverges at 1 kHz under the discrete rule, whatever K_f); a run counts as unstable when it diverges or the "
+        "already diverges at 1 kHz under the discrete rule, whatever K_f); a run counts as "
+        "unstable when it diverges or the "
         "sample-to-sample change of the force error grows from the start to the end of the run "
         "(`force_loop.loop_grows`).")
     add("")
