@@ -49,17 +49,12 @@ class Model:
         """A scalar-or-list field as a vector of its first size in SIZES (a per-link list of a
         per-parameter gain is repeated over the link's 10 parameters); lengths were checked in
         build."""
-        sizes = {what: self._size(what) for what in SIZES[key]}
-        out = next(iter(sizes.values()))
+        out = sizes(self.n, self.r)[SIZES[key][0]]
         v = self.spec[key]
         if isinstance(v, float):
             return np.full(out, v)
         v = np.asarray(v, float)
         return np.repeat(v, out // v.size)
-
-    def _size(self, what: str) -> int:
-        return {"q2 joint": self.m, "constraint": self.r, "link": self.n, "joint": self.n,
-                "parameter": self.p}[what]
 
     def theta0(self) -> np.ndarray:
         """Initial estimates per controller.theta0, stacked as the controller holds them."""
@@ -96,6 +91,11 @@ SIZES = {
 }
 
 
+def sizes(n: int, r: int) -> dict:
+    """What each kind of list in SIZES is counted by, for n joints and r constraints."""
+    return {"q2 joint": n - r, "constraint": r, "link": n, "joint": n, "parameter": 10 * n}
+
+
 def build(spec: Spec) -> Model:
     """Load the robot and check every size-dependent field of the spec."""
     rob = load_robot(spec["robot.urdf"], spec["robot.locked_joints"], spec["robot.frame"],
@@ -115,7 +115,7 @@ def build(spec: Spec) -> Model:
     if outside:
         raise SpecError(f"spec field robot.nominal_q: outside the joint limits at "
                         f"{', '.join(outside)}")
-    size = {"q2 joint": m, "constraint": r, "link": n, "joint": n, "parameter": 10 * n}
+    size = sizes(n, r)
     for key, allowed in SIZES.items():
         v = spec[key]
         if isinstance(v, list) and len(v) not in [size[a] for a in allowed]:
