@@ -46,15 +46,8 @@ class Model:
         return 2 * self.p if self.spec["controller.estimates"] == "split" else self.p
 
     def gain(self, key: str) -> np.ndarray:
-        """A scalar-or-list field as a vector of its first size in SIZES (a per-link list of a
-        per-parameter gain is repeated over the link's 10 parameters); lengths were checked in
-        build."""
-        out = sizes(self.n, self.r)[SIZES[key][0]]
-        v = self.spec[key]
-        if isinstance(v, float):
-            return np.full(out, v)
-        v = np.asarray(v, float)
-        return np.repeat(v, out // v.size)
+        """A scalar-or-list field of SIZES as a vector (lengths were checked in build)."""
+        return _vector(self.spec, key, self.n, self.r)
 
     def theta0(self) -> np.ndarray:
         """Initial estimates per controller.theta0, stacked as the controller holds them."""
@@ -81,19 +74,21 @@ def flops(f: ca.Function) -> int:
     return sum(1 for k in range(f.n_instructions()) if f.instruction_id(k) not in _NON_FLOPS)
 
 
-# Scalar-or-list fields: the sizes a list may have (the first is the size of the vector).
+# Scalar-or-list fields: what a list counts, and (per-parameter gains) how many parameters
+# a per-link value covers.
 SIZES = {
-    "gains.K_p": ("q2 joint",), "gains.K_v": ("q2 joint",), "gains.K_f": ("constraint",),
-    "gains.K_fi": ("constraint",),
-    "gains.Gamma": ("parameter", "link"), "gains.sigma_j": ("parameter", "link"),
-    "trajectory.amplitude": ("q2 joint",), "trajectory.frequency": ("q2 joint",),
-    "plant.mass_scale": ("link",), "plant.friction": ("joint",),
+    "gains.K_p": ("q2 joint", 1), "gains.K_v": ("q2 joint", 1), "gains.K_f": ("constraint", 1),
+    "gains.K_fi": ("constraint", 1), "gains.Gamma": ("parameter", 10),
+    "gains.sigma_j": ("parameter", 10), "trajectory.center": ("q2 joint", 1),
+    "trajectory.amplitude": ("q2 joint", 1), "trajectory.frequency": ("q2 joint", 1),
+    "plant.mass_scale": ("link", 1), "plant.friction": ("joint", 1),
 }
 
 
-def sizes(n: int, r: int) -> dict:
-    """What each kind of list in SIZES is counted by, for n joints and r constraints."""
-    return {"q2 joint": n - r, "constraint": r, "link": n, "joint": n, "parameter": 10 * n}
+def _vector(spec: Spec, key: str, n: int, r: int) -> np.ndarray:
+    what, repeat = SIZES[key]
+    size = {"q2 joint": n - r, "constraint": r, "link": n, "joint": n, "parameter": 10 * n}
+    return spec.vector(key, size[what], repeat)
 
 
 def build(spec: Spec) -> Model:
@@ -104,7 +99,6 @@ def build(spec: Spec) -> Model:
     if r >= n:
         raise SpecError(f"spec field constraint: {r} constraints leave no free motion for "
                         f"{n} joints (need r < n)")
-    m = n - r
     nq = spec["robot.nominal_q"]
     if len(nq) != n:
         raise SpecError(f"spec field robot.nominal_q: has {len(nq)} values; the robot has {n} "
@@ -115,14 +109,9 @@ def build(spec: Spec) -> Model:
     if outside:
         raise SpecError(f"spec field robot.nominal_q: outside the joint limits at "
                         f"{', '.join(outside)}")
-    size = sizes(n, r)
-    for key, allowed in SIZES.items():
-        v = spec[key]
-        if isinstance(v, list) and len(v) not in [size[a] for a in allowed]:
-            want = " or ".join(f"{size[a]} (one per {a})" for a in allowed)
-            raise SpecError(f"spec field {key}: has {len(v)} values; expected a scalar or {want}")
-    if spec["trajectory.center"] is not None and len(spec["trajectory.center"]) != m:
-        raise SpecError(f"spec field trajectory.center: expected {m} values (one per q2 joint)")
+    for key in SIZES:
+        if spec[key] is not None:
+            _vector(spec, key, n, r)    # raises on a wrong length
     constraint.surface_check(rob, spec.surfaces, nq)
     part = constraint.choose_partition(rob, spec.surfaces, nq, spec["partition.dependent"])
     nominal = nq.copy()

@@ -16,6 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import SpecError
 
 C_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,39}$")
@@ -158,6 +160,22 @@ class Spec:
     @property
     def name(self) -> str:
         return self.values["name"]
+
+    def vector(self, key: str, size: int, repeat: int = 1) -> np.ndarray:
+        """A scalar-or-list field as `size` numbers. With repeat > 1 a list of size / repeat
+        numbers is taken too, each repeated (one value per link of a per-parameter gain).
+        Another length raises SpecError naming the field."""
+        v = self.values[key]
+        if isinstance(v, float):
+            return np.full(size, v)
+        v = np.asarray(v, float)
+        if v.size == size:
+            return v
+        if repeat > 1 and v.size * repeat == size:
+            return np.repeat(v, repeat)
+        also = f" or {size // repeat} (one per link)" if repeat > 1 else ""
+        raise SpecError(f"spec field {key}: has {v.size} values; expected a number or "
+                        f"{size}{also}")
 
     @property
     def hash(self) -> str:

@@ -34,6 +34,15 @@ def read_manifest(directory: str | Path) -> dict:
     return json.loads(path.read_text())
 
 
+def shared_library(directory: str | Path, build_dir: str | Path | None = None) -> Path:
+    """lib<NAME>.so of a generated directory, built first if it is not there yet."""
+    directory = Path(directory)
+    shared = Path(build_dir or directory / "build") / f"lib{read_manifest(directory)['name']}.so"
+    if not shared.is_file():
+        build(directory, build_dir)
+    return shared
+
+
 def _run(cmd: list[str]) -> None:
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0 or res.stderr.strip():

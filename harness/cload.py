@@ -20,7 +20,7 @@ import numpy as np
 from codegen import __version__
 from codegen.errors import SpecError
 
-from .build import build, read_manifest
+from .build import build, read_manifest, shared_library
 
 _D = C.POINTER(C.c_double)
 _I = C.POINTER(C.c_int)
@@ -245,10 +245,8 @@ def c_controller(spec_or_dir, ref=None, traj=None, build_dir: str | Path | None 
     built in a temporary directory (le-desired embeds its table over trajectory.duration)."""
     if isinstance(spec_or_dir, (str, Path)) and Path(spec_or_dir, "manifest.json").is_file():
         directory = Path(spec_or_dir)
-        shared = Path(build_dir or directory / "build") / f"lib{read_manifest(directory)['name']}.so"
-        if not shared.is_file():
-            build(directory, build_dir)
-        return CLibrary(directory, shared).controller(ref=ref, traj=traj)
+        return CLibrary(directory, shared_library(directory, build_dir)).controller(ref=ref,
+                                                                                   traj=traj)
     from codegen import spec as spec_mod
     from codegen.emit import generate_c
     from codegen.model import build as build_model

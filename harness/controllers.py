@@ -41,24 +41,6 @@ from .reference import Reference
 
 # --- gains -----------------------------------------------------------------------------------
 
-def _vector(spec: Spec, key: str, sizes: dict[str, int]) -> np.ndarray:
-    """A scalar or list gain broadcast to one of the allowed sizes {meaning: size}; the first
-    size is the result's. Raises SpecError naming the field."""
-    v = spec[key]
-    out_size = next(iter(sizes.values()))
-    if isinstance(v, float):
-        return np.full(out_size, v)
-    v = np.asarray(v, float)
-    for meaning, size in sizes.items():
-        if v.size == size:
-            if meaning == "link" and out_size != size:
-                return np.repeat(v, out_size // size)
-            return v
-    allowed = " or ".join(f"{s} (one per {k})" for k, s in sizes.items())
-    raise SpecError(f"spec field {key}: expected a number or a list of {allowed}, "
-                    f"got {v.size} values")
-
-
 @dataclass(frozen=True)
 class Gains:
     k_r: float
@@ -72,17 +54,17 @@ class Gains:
 
 
 def gains(spec: Spec, ref: Reference) -> Gains:
-    n, r, m, p = ref.n, ref.r, ref.m, ref.p
+    r, m, p = ref.r, ref.m, ref.p
     if spec["controller.scheme"] == "ne":
-        rate = 1.0 / _vector(spec, "gains.sigma_j", {"parameter": p, "link": n})
+        rate = 1.0 / spec.vector("gains.sigma_j", p, repeat=10)
     else:
-        rate = 1.0 / _vector(spec, "gains.Gamma", {"parameter": p, "link": n})
+        rate = 1.0 / spec.vector("gains.Gamma", p, repeat=10)
     return Gains(
         k_r=spec["gains.k_r"],
-        K_p=np.diag(_vector(spec, "gains.K_p", {"q2 joint": m})),
-        K_v=np.diag(_vector(spec, "gains.K_v", {"q2 joint": m})),
-        K_f=np.diag(_vector(spec, "gains.K_f", {"constraint": r})),
-        K_fi=np.diag(_vector(spec, "gains.K_fi", {"constraint": r})),
+        K_p=np.diag(spec.vector("gains.K_p", m)),
+        K_v=np.diag(spec.vector("gains.K_v", m)),
+        K_f=np.diag(spec.vector("gains.K_f", r)),
+        K_fi=np.diag(spec.vector("gains.K_fi", r)),
         rate=rate, sigma=spec["gains.sigma"], mu=spec["gains.mu"])
 
 

@@ -38,19 +38,10 @@ BAUMGARTE_ALPHA = 20.0      # 1/s, damping of the drift
 BAUMGARTE_BETA = 20.0       # 1/s, stiffness of the drift
 
 
-def _per(value, k: int, key: str) -> np.ndarray:
-    if np.isscalar(value):
-        return np.full(k, float(value))
-    v = np.asarray(value, float)
-    if v.shape != (k,):
-        raise SpecError(f"spec field {key}: expected a number or {k} values, got {v.size}")
-    return v
-
-
 def true_theta(spec: Spec, robot: Robot) -> np.ndarray:
     """(10 n,) the plant's inertial parameters: URDF x plant.mass_scale per link, plus the
     payload point mass on the contact link."""
-    th = robot.theta * _per(spec["plant.mass_scale"], robot.n, "plant.mass_scale")[:, None]
+    th = robot.theta * spec.vector("plant.mass_scale", robot.n)[:, None]
     if np.any(th[:, 0] <= 0):
         raise SpecError("spec field plant.mass_scale: every true link mass must be positive")
     mp = float(spec["plant.payload_mass"])
@@ -86,7 +77,7 @@ class Plant:
         ref.q_nominal = np.asarray(spec["robot.nominal_q"], float)
         self.n, self.r, self.m = ref.n, ref.r, ref.m
         self.dep, self.ind = ref.dep, ref.ind
-        self.D = _per(spec["plant.friction"], self.n, "plant.friction")
+        self.D = spec.vector("plant.friction", self.n)
         self.alpha, self.beta = BAUMGARTE_ALPHA, BAUMGARTE_BETA
         self._q1_guess = np.asarray(spec["robot.nominal_q"], float)[ref.dep].copy()
 

@@ -76,16 +76,6 @@ def _product_derivs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      a[3] * b[0] + 3 * a[2] * b[1] + 3 * a[1] * b[2] + a[0] * b[3]])
 
 
-def _per_joint(value, m: int, key: str) -> np.ndarray:
-    if np.isscalar(value):
-        return np.full(m, float(value))
-    v = np.asarray(value, float)
-    if v.shape != (m,):
-        raise SpecError(f"spec field {key}: expected a number or {m} values (one per q2 joint), "
-                        f"got {v.size}")
-    return v
-
-
 class Trajectory:
     """q2d(t) and f_d(t) of a spec; q1d = Omega(q2d) through the Reference."""
 
@@ -99,16 +89,15 @@ class Trajectory:
         self._q1_guess = self.q_nominal[ref.dep].copy()
         self.force_spec = spec["force.desired"]
         if self.kind == "sinusoids":
-            c = spec["trajectory.center"]
-            self.center = (self.q_nominal[ref.ind].copy() if c is None
-                           else _per_joint(c, m, "trajectory.center"))
-            amp = _per_joint(spec["trajectory.amplitude"], m, "trajectory.amplitude")
+            self.center = (self.q_nominal[ref.ind].copy() if spec["trajectory.center"] is None
+                           else spec.vector("trajectory.center", m))
+            amp = spec.vector("trajectory.amplitude", m)
             freq = spec["trajectory.frequency"]
             if freq is None or np.isscalar(freq):
                 base = DEFAULT_FREQUENCY if freq is None else float(freq)
                 f0 = base * _rho(m)
             else:
-                f0 = _per_joint(freq, m, "trajectory.frequency")
+                f0 = spec.vector("trajectory.frequency", m)
             H = int(spec["trajectory.harmonics"])
             w = GOLDEN ** -np.arange(H, dtype=float)
             self.amp = amp[:, None] * (w / w.sum())[None, :]            # (m, H)

@@ -22,7 +22,7 @@ from codegen import spec as spec_mod
 from codegen.errors import SpecError
 from codegen.model import build as build_model
 
-from .build import build, read_manifest
+from .build import read_manifest, shared_library
 from .cload import CLibrary, ControllerError
 from .controllers import make_controller
 from .plant import Plant, Sensor
@@ -63,10 +63,7 @@ class Setup:
     def __init__(self, directory: str | Path, build_dir: str | Path | None = None):
         directory = Path(directory)
         man = read_manifest(directory)
-        shared = Path(build_dir or directory / "build") / f"lib{man['name']}.so"
-        if not shared.is_file():
-            build(directory, build_dir)
-        self.lib = CLibrary(directory, shared)
+        self.lib = CLibrary(directory, shared_library(directory, build_dir))
         self.spec = spec_mod.parse(man["spec"], text="", source=str(directory / "manifest.json"))
         self.model = build_model(self.spec)
         part = self.model.part
