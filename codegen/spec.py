@@ -7,6 +7,7 @@ robot (how many joints q2 has, ...) are checked later, where the robot is known
 """
 from __future__ import annotations
 
+import copy
 import hashlib
 import math
 import re
@@ -352,8 +353,8 @@ def parse(raw: dict, text: str = "", source: str = "<spec>") -> Spec:
             values[f.key] = _check(f, tbl[name])
         elif f.default is REQUIRED:
             raise SpecError(f"spec field {f.key}: missing ({f.doc})")
-        else:
-            values[f.key] = f.default
+        else:   # defaults take the canonical form of given values (force.desired: a table)
+            values[f.key] = None if f.default is None else _check(f, copy.deepcopy(f.default))
     cons = raw.get("constraint")
     if cons is None:
         raise SpecError("spec field constraint: missing; add a [constraint] table "

@@ -10,7 +10,7 @@ import numpy as np
 
 from codegen import spec as spec_mod
 from codegen.emit import Desired, generate_all, generate_c
-from codegen.emit.generate import desired_steps, renamed
+from codegen.emit.generate import desired_steps, renamed, resolve_output
 from codegen.model import Model, build
 
 from .reference import Reference
@@ -52,11 +52,12 @@ def command(args) -> int:
     sp = spec_mod.load(args.spec).with_overrides(args.set)
     if args.name:
         sp = renamed(sp, args.name)
-    model = build(sp)
     out = args.output or str(Path("generated") / sp.name)
     # A relative -o must stay inside the current directory (no ../ escapes); an absolute one
-    # is the user's explicit choice.
+    # is the user's explicit choice. Checked before any work.
     root = None if Path(out).is_absolute() else Path.cwd()
+    resolve_output(out, root)
+    model = build(sp)
     path = generate_c(model, out, sample_desired(model), root=root)
     print(f"wrote {path}")
     return 0

@@ -15,6 +15,7 @@ from codegen.emit.cformat import comment, real
 from codegen.emit.generate import renamed
 from codegen.errors import SpecError
 from codegen.model import build
+from harness.cli import main
 from harness.generate import GENERATED, regen, sample_desired
 
 ROLES = {"step", "regressor", "constraint", "E", "ne_torque", "omega"}
@@ -135,3 +136,38 @@ def test_unsafe_text_and_numbers_are_refused():
         real(float("nan"))
     assert real(0.1) == "0.1" and float(real(1 / 3)) == 1 / 3
     assert real(0.1, single=True) == "0.1f"
+
+
+def test_output_directory_with_foreign_files_is_refused_untouched(tmp_path, capsys):
+    """generate-c -o DIR never deletes what it did not write: a DIR holding a file of the
+    user's is refused (exit 2, one line) before any work, and left as it was."""
+    mdl = build(_planar())
+    target = tmp_path / "p"
+    (target / "sub").mkdir(parents=True)
+    (target / "a.txt").write_text("keep")
+    (target / "sub" / "b.txt").write_text("keep too")
+    with pytest.raises(SpecError, match="did not write"):
+        generate_c(mdl, target)
+    code = main(["generate-c", "planar3-line", "-o", str(target)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "did not write" in err
+    assert (target / "a.txt").read_text() == "keep"
+    assert (target / "sub" / "b.txt").read_text() == "keep too"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p"]
+
+
+def test_output_directory_of_ours_is_replaced(tmp_path):
+    """An empty directory, or one an earlier generate-c wrote (with the build/ folder of
+    `ahc build` inside), is replaced; a stray file beside our files makes it foreign."""
+    mdl = build(_planar())
+    out = tmp_path / "ctrl"
+    out.mkdir()
+    generate_c(mdl, out)                                 # empty: fine
+    (out / "build").mkdir()
+    (out / "build" / "x.o").write_text("")
+    generate_c(mdl, out)                                 # ours, built: replaced whole
+    assert not (out / "build").exists() and (out / "manifest.json").is_file()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(SpecError, match="did not write"):
+        generate_c(mdl, out)
+    assert (out / "notes.txt").read_text() == "mine"

@@ -114,3 +114,32 @@ def test_readme_documents_every_field():
     from pathlib import Path
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert spec.fields_markdown() in readme
+
+
+MINIMAL = """name = "mini"
+[robot]
+urdf = "planar3"
+frame = "tip"
+nominal_q = [0.5, -1.0, -0.6]
+[constraint]
+type = "plane"
+point = [0.9259, 0.0, 0.2194]
+normal = [0.0, 0.0, 1.0]
+"""
+
+
+def test_minimal_spec_works_end_to_end(tmp_path, capsys, monkeypatch):
+    """Only the fields the README calls required: model, simulate, generate-c, build and
+    verify all run (defaults such as force.desired are normalised like given values)."""
+    monkeypatch.chdir(tmp_path)
+    path = write(tmp_path, MINIMAL, "mini.toml")
+    assert spec.load(path)["force.desired"] == {"kind": "constant", "value": 10.0}
+    assert run_cli(capsys, "model", path)[0] == 0
+    code, out, err = run_cli(capsys, "simulate", path, "--sensor", "sampled", "--duration",
+                             "0.2", "--quiet")
+    assert code == 0, err
+    assert run_cli(capsys, "generate-c", path, "-o", "out/mini")[0] == 0
+    assert run_cli(capsys, "build", "out/mini")[0] == 0
+    code, out, err = run_cli(capsys, "verify", "out/mini", "--samples", "20", "--steps", "20",
+                             "--duration", "0.05")
+    assert code == 0 and "all checks passed" in out, out + err

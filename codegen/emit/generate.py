@@ -3,6 +3,7 @@ written into a temporary directory beside the target and moved into place, so a 
 no half-written output."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -67,8 +68,13 @@ def render_files(spec_or_model: Spec | Model, desired: Desired | None = None) ->
     return files
 
 
+# What `ahc build` adds inside a generated directory; it is ours to replace too.
+BUILD_SUBDIR = "build"
+
+
 def resolve_output(out_dir: str | Path, root: str | Path | None = None) -> Path:
-    """The output directory, refused if it escapes `root` (default: no constraint)."""
+    """The output directory, refused if it escapes `root` (default: no constraint) or if it
+    exists and holds anything an earlier generate-c did not write (see `owned`)."""
     out = Path(os.path.abspath(out_dir))
     if root is not None:
         base = Path(os.path.abspath(root))
@@ -77,7 +83,26 @@ def resolve_output(out_dir: str | Path, root: str | Path | None = None) -> Path:
                             f"directory inside it")
     if out.exists() and not out.is_dir():
         raise SpecError(f"output directory {str(out_dir)!r} exists and is not a directory")
+    if out.is_dir() and not owned(out):
+        raise SpecError(f"output directory {str(out_dir)!r} exists and holds files that "
+                        f"`ahc generate-c` did not write; it is replaced only when it is empty or "
+                        f"holds an earlier generated controller (choose a new directory)")
     return out
+
+
+def owned(out: Path) -> bool:
+    """Whether a directory may be replaced whole: empty, or a manifest.json of ours that lists
+    every file beside it (plus the build/ folder of `ahc build`)."""
+    entries = {p.name for p in out.iterdir()}
+    if not entries:
+        return True
+    try:
+        man = json.loads((out / "manifest.json").read_text())
+        listed = set(man["files"]) if str(man.get("generated_by", "")).startswith("ahc ") \
+            else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return listed is not None and entries <= listed | {BUILD_SUBDIR}
 
 
 def write_atomic(files: dict[str, str], out: Path) -> None:
@@ -106,11 +131,13 @@ def write_atomic(files: dict[str, str], out: Path) -> None:
 
 def generate_c(spec: Spec | Model, out_dir: str | Path, desired: Desired | None = None,
                root: str | Path | None = None) -> Path:
-    """Emit the C controller of a spec into out_dir (replaced as a whole). `desired`: the desired
-    samples at the control rate (required for le-desired). Returns the directory."""
+    """Emit the C controller of a spec into out_dir: created, or replaced as a whole when it is
+    empty or an earlier generated controller (`owned`); any other existing directory is refused
+    with a SpecError and left untouched. `desired`: the desired samples at the control rate
+    (required for le-desired). Returns the directory."""
     out = resolve_output(out_dir, root)
     files = render_files(spec, desired)
-    write_atomic(files, out)
+    write_atomic(files, resolve_output(out_dir, root))    # checked again: the work took a while
     return out
 
 
