@@ -23,7 +23,7 @@ regen: $(STAMP)
 	$(VENV)/bin/ahc regen
 
 paper-claims: $(STAMP)
-	$(PY) docs/paper_claims.py
+	$(PY) -m harness.studies.claims
 
 # About 25 minutes on 2 cores (the Pinocchio C++ peer needs the bench extra's headers).
 bench: $(STAMP)

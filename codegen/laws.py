@@ -17,7 +17,7 @@ z_{k+1} = z_k + dt (lambda_k - lambda_d,k) (explicit Euler, dt = 1 / controller.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 
@@ -36,7 +36,6 @@ class Law:
     model: Model
     functions: dict
     table_sparsity: ca.Sparsity | None = None
-    extra: dict = field(default_factory=dict)
 
     @property
     def step(self) -> ca.Function:
@@ -49,11 +48,11 @@ def _diag(model: Model, key: str) -> ca.DM:
 
 def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     """Everything the three laws share: THEORY 4 signals, constraint quantities, kappa."""
-    sp, part = model.spec, model.part
+    spec, part = model.spec, model.part
     m, r = model.m, model.r
     q2d, dq2d, ddq2d, f_d = ref[:m], ref[m:2 * m], ref[2 * m:3 * m], ref[3 * m:3 * m + r]
     q2, dq2 = q[part.ind], dq[part.ind]
-    k_r = sp["gains.k_r"]
+    k_r = spec["gains.k_r"]
     q2t = q2 - q2d
     dq2r = dq2d - k_r * q2t
     ddq2r = ddq2d - k_r * (dq2 - dq2d)
@@ -108,21 +107,15 @@ def _ne(model: Model, q: SX, dq: SX, sig: dict, theta: SX):
     dqr, ddqr, s = sig["dqr"], sig["ddqr"], sig["s"]
     sinv = ca.DM(1.0 / model.gain("gains.sigma_j"))
 
-    def adapt(e):
-        return -sinv * ne.ne_adaptation(rob, q, dq, dqr, ddqr, mu, e)
-
     if theta.shape[0] == 2 * p:
-        th1, th2 = theta[:p], theta[p:]
-        tr1 = ne.ne_torque(rob, q, dq, dqr, ddqr, th1, mu)
-        tr2 = ne.ne_torque(rob, q, dq, dqr, ddqr, th2, mu)
-        top, bottom = tr1[part.dep], tr2[part.ind]
         e1 = constraint.scatter_rows(part, sig["E"] @ s, SX.zeros(m, 1))
         e2 = constraint.scatter_rows(part, SX.zeros(model.r, 1), s)
-        dth = ca.vertcat(adapt(e1), adapt(e2))
+        (tr1, tr2), ws = ne.ne_terms(rob, q, dq, dqr, ddqr, mu, [theta[:p], theta[p:]], [e1, e2])
+        top, bottom = tr1[part.dep], tr2[part.ind]
     else:
-        tr = ne.ne_torque(rob, q, dq, dqr, ddqr, theta, mu)
+        (tr,), ws = ne.ne_terms(rob, q, dq, dqr, ddqr, mu, [theta], [sig["X"] @ s])
         top, bottom = tr[part.dep], tr[part.ind]
-        dth = adapt(sig["X"] @ s)
+    dth = ca.vertcat(*[-sinv * w for w in ws])
     # (C3): tau = tau_r + [kappa; -E^T kappa]; the PD terms of (3.7) are not part of the NE law.
     kappa = sig["kappa"]
     return constraint.scatter_rows(part, top + kappa, bottom - sig["E"].T @ kappa), dth
@@ -142,9 +135,9 @@ def table_regressor(model: Model) -> ca.Function:
 
 def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | None]:
     """The one step Function of the spec's scheme; see the module docstring for its I/O."""
-    sp = model.spec
+    spec = model.spec
     n, r, m, P = model.n, model.r, model.m, model.n_estimates
-    scheme = sp["controller.scheme"]
+    scheme = spec["controller.scheme"]
     q, dq, f = SX.sym("q", n), SX.sym("dq", n), SX.sym("f", r)
     ref, theta, z = SX.sym("ref", 3 * m + r), SX.sym("theta", P), SX.sym("z", r)
     sig = _signals(model, q, dq, f, ref, z)
@@ -155,15 +148,15 @@ def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | N
         tau, dth = _le(model, sig, Y, theta, sig["E"], None)
     elif scheme == "le-desired":
         # sparse storage keeps only Y's structural nonzeros; dense and float32 keep all n p
-        table_sp = (table_regressor(model).sparsity_out(0) if sp["table.storage"] == "sparse"
+        table_sp = (table_regressor(model).sparsity_out(0) if spec["table.storage"] == "sparse"
                     else ca.Sparsity.dense(n, model.p))
         Yd, Ed = SX.sym("Yd", table_sp), SX.sym("Ed", r, m)
         ins, names = ins + [Yd, Ed], names + ["Yd", "Ed"]
-        damping = sp["gains.sigma"] * ca.sumsqr(sig["q2t"]) * sig["s"]
+        damping = spec["gains.sigma"] * ca.sumsqr(sig["q2t"]) * sig["s"]
         tau, dth = _le(model, sig, ca.densify(Yd), theta, Ed, damping)
     else:
         tau, dth = _ne(model, q, dq, sig, theta)
-    dt = 1.0 / sp["controller.rate"]
+    dt = 1.0 / spec["controller.rate"]
     outs = ca.cse([tau, theta + dt * dth, sig["phi"], sig["sv"], z + dt * sig["dz"]])
     fn = ca.Function(name, ins, outs, names, ["tau", "theta_next", "phi", "phi1_sv", "z_next"])
     return fn, table_sp

@@ -115,12 +115,14 @@ def build(spec: Spec) -> Model:
     constraint.surface_check(rob, spec.surfaces, nq)
     part = constraint.choose_partition(rob, spec.surfaces, nq, spec["partition.dependent"])
     nominal = nq.copy()
-    nominal[part.dep] = _omega(rob, spec.surfaces, part, nq[part.ind], nq[part.dep])
+    nominal[part.dep] = _omega(rob, spec.surfaces, part, nq[part.ind], nq[part.dep],
+                               spec["controller.newton_iterations"])
     return Model(spec=spec, robot=rob, surfaces=spec.surfaces, part=part, nominal_q=nominal)
 
 
-def _omega(rob, surfaces, part, q2, q1_guess, iterations: int = 12) -> np.ndarray:
-    """q1 = Omega(q2) numerically, through the same Newton graph the C code uses."""
+def _omega(rob, surfaces, part, q2, q1_guess, iterations: int) -> np.ndarray:
+    """q1 = Omega(q2) numerically, through the same Newton graph (and iteration count) the C
+    code uses."""
     s2, s1 = ca.SX.sym("q2", len(part.ind)), ca.SX.sym("q1", len(part.dep))
     f = ca.Function("Omega", [s2, s1], [constraint.omega_newton(rob, surfaces, part, s2, s1, iterations)])
     return np.array(f(q2, q1_guess)).reshape(-1)

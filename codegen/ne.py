@@ -74,27 +74,18 @@ def ne_adaptation(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, e: SX) -> 
 def ne_terms(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, thetas: list[SX],
              es: list[SX]) -> tuple[list[SX], list[SX]]:
     """tau_r (n,) for each estimate vector in thetas and W^T J e (10 n,) for each e in es, all
-    from one forward pass (the split law needs two of each: theta1, theta2; e1, e2)."""
+    from one forward pass: what the NE step (codegen.laws) computes, one of each for shared
+    estimates and two (theta1, theta2; e1, e2) for split ones."""
     links = _links(robot, q, dq, dqr, ddqr, mu)
     return [joint_torques(links, th) for th in thetas], [_adaptation(links, e) for e in es]
-
-
-def ne_law(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX, mu,
-           e: SX) -> tuple[SX, SX]:
-    """(tau_r (n,), adaptation (10 n,)) from one shared forward pass: what a control step
-    with shared estimates needs; the same values as ne_torque and ne_adaptation."""
-    (tau_r,), (w,) = ne_terms(robot, q, dq, dqr, ddqr, mu, [theta], [e])
-    return tau_r, w
 
 
 FUNCTIONS = {
     "ne_torque": (("q", "dq", "dqr", "ddqr", "theta", "mu"), ("tau_r",), ne_torque),
     "ne_adaptation": (("q", "dq", "dqr", "ddqr", "mu", "e"), ("w",), ne_adaptation),
-    "ne_law": (("q", "dq", "dqr", "ddqr", "theta", "mu", "e"), ("tau_r", "w"), ne_law),
 }
 
 
 def functions(robot: Robot) -> dict[str, ca.Function]:
-    """'ne_torque' -> tau_r (n,), 'ne_adaptation' -> w (10 n,), 'ne_law' -> (tau_r, w), as
-    casadi Functions with the named inputs listed in FUNCTIONS."""
+    """'ne_torque' -> tau_r (n,), 'ne_adaptation' -> w (10 n,), as casadi Functions with the named inputs listed in FUNCTIONS."""
     return make_functions(robot, FUNCTIONS)

@@ -29,6 +29,7 @@ ERD_MODELS = {
     "ur10": "ur_description/urdf/ur10_robot.urdf",
 }
 SHIPPED_MODELS = ("planar2", "planar3")
+BUILTIN_MODELS = SHIPPED_MODELS + tuple(ERD_MODELS)
 
 _REVOLUTE = {"JointModelRX": "x", "JointModelRY": "y", "JointModelRZ": "z",
              "JointModelRUBX": "x", "JointModelRUBY": "y", "JointModelRUBZ": "z"}
@@ -95,7 +96,7 @@ def resolve_urdf(name: str, base_dir: str | None = None) -> Path:
         path = Path(base_dir) / path
     if not path.is_file():
         raise SpecError(f"spec field robot.urdf: {name!r} is neither a built-in model "
-                        f"({', '.join(SHIPPED_MODELS + tuple(ERD_MODELS))}) nor an existing file")
+                        f"({', '.join(BUILTIN_MODELS)}) nor an existing file")
     return path
 
 

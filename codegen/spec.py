@@ -50,7 +50,8 @@ REQUIRED = object()
 FIELDS: tuple[Field, ...] = (
     Field("name", "ident", REQUIRED, "C identifier; prefixes every generated symbol"),
     Field("robot.urdf", "str", REQUIRED,
-          "a built-in model (planar2, planar3, ur5, panda) or a path to a URDF file"),
+          "a built-in model (planar2, planar3, panda, ur5, ur3, ur10) or a path to a URDF "
+          "file, relative to the spec file"),
     Field("robot.locked_joints", "joint_map", {},
           "joints held fixed at the given value (rad or m); removed from q"),
     Field("robot.frame", "str", REQUIRED, "frame that carries the contact point"),

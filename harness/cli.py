@@ -13,12 +13,12 @@ COMMANDS = {
     "examples": ("harness.cli", "list the built-in specs"),
     "example": ("harness.cli", "print a built-in spec as TOML, to start your own from"),
     "model": ("harness.cli", "summarise the symbolic model of a spec"),
-    "generate-c": ("harness.generate", "emit the standalone C controller of a spec"),
-    "build": ("harness.build", "compile a generated directory (gcc, -Werror)"),
-    "verify": ("harness.verify", "check compiled C against the Python reference"),
-    "simulate": ("harness.simulate", "closed-loop simulation with the reference plant"),
-    "bench": ("harness.bench", "time the controllers against Pinocchio"),
-    "regen": ("harness.generate", "regenerate generated/ for the built-in examples"),
+    "generate-c": ("harness.compiled.generate", "emit the standalone C controller of a spec"),
+    "build": ("harness.compiled.build", "compile a generated directory (gcc, -Werror)"),
+    "verify": ("harness.compiled.verify", "check compiled C against the Python reference"),
+    "simulate": ("harness.sim.simulate", "closed-loop simulation with the reference plant"),
+    "bench": ("harness.bench.run", "time the controllers against Pinocchio"),
+    "regen": ("harness.compiled.generate", "regenerate generated/ for the built-in examples"),
     "demo": ("harness.demo", "the main job on panda-plane: generate, build, simulate"),
 }
 

@@ -10,11 +10,10 @@ from pathlib import Path
 from codegen import spec as spec_mod
 from codegen.emit import generate_c
 from codegen.model import build as build_model
-
-from .build import build
-from .generate import sample_desired
-from .plots import plot
-from .simulate import run, summary_table, write_json
+from harness.compiled.build import build
+from harness.compiled.generate import sample_desired
+from harness.sim.plots import plot
+from harness.sim.simulate import run, summary_table, write_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

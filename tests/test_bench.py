@@ -14,7 +14,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from harness import bench, bench_report
+from harness.bench import report as bench_report
+from harness.bench import run as bench
 
 TIMING_KEYS = {"robot": str, "n": int, "impl": str, "ns_per_call_median": float,
                "ns_per_call_min": float, "ns_per_call_max": float, "repeats": int}

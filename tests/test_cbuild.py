@@ -13,13 +13,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from codegen.emit import EXAMPLES
-from harness.build import CFLAGS, SANITIZE, cached_build, read_manifest
-from harness.cload import CLibrary
-from harness.generate import example_dir
-from harness.reference import Reference
-from harness.trajectory import Trajectory
 from codegen.model import build as build_model
 from codegen.spec import parse
+from harness.compiled.build import CFLAGS, SANITIZE, cached_build, read_manifest
+from harness.compiled.cload import CLibrary
+from harness.compiled.generate import example_dir
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import Trajectory
 
 DOCUMENTED = {0, -3, -4, -5, -6, -7}     # what NAME_step may return for an initialised state
 
@@ -232,7 +232,7 @@ def test_decimated_table_interpolates_linearly(tmp_path, cache):
     the step with ref = NULL equals the step given that interpolated ref explicitly."""
     from codegen import spec
     from codegen.emit import generate_c
-    from harness.generate import sample_desired
+    from harness.compiled.generate import sample_desired
     sp = spec.load("planar3-line").with_overrides(["table.decimation=4"])
     mdl = build_model(sp)
     des = sample_desired(mdl, 0.05)

@@ -14,7 +14,7 @@ import pytest
 from codegen import spec
 from codegen.constraint import choose_partition, phi
 from codegen.robot import load_robot
-from harness import chains
+from harness.bench import chains
 
 SIZES = (2, 8, 32)
 SEED = 3

@@ -1,6 +1,6 @@
 """The paper's claims as measured checks on short closed-loop runs (harness/simulate.py).
 Fixed seeds, planar3-line for speed, one short Panda run; the long versions with plots are in
-docs/paper-claims.md (docs/paper_claims.py).
+docs/paper-claims.md (harness/studies/claims.py).
 
 Gains here: the built-in specs' values (k_r = 5, K_p = 100, K_v = 20, K_f = 1, mu = 10) except
 the adaptation, Gamma = sigma_j = 0.1 (rate 10; the specs' 10 adapts too slowly to show anything
@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from codegen import spec as specmod
-from harness import force_loop, simulate
+from harness.sim import analysis, simulate
+from harness.studies import boundary
 
 FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1", "gains.K_fi=0.0"]   # the paper's law
 
@@ -65,14 +66,14 @@ def test_force_error_halves_panda_ne():
 
 def test_force_loop_analysis():
     """The sampled loop e_{k+1} = (I - K_f) e_{k-d}: radius |1 - K_f|^(1/(d+1))."""
-    assert force_loop.spectral_radius(np.array([[1.5]])) == pytest.approx(0.5)
-    assert force_loop.spectral_radius(np.array([[2.5]])) == pytest.approx(1.5)
-    assert force_loop.spectral_radius(np.array([[1.5]]), 2) == pytest.approx(0.5 ** (1 / 3))
-    assert force_loop.spectral_radius(np.diag([0.5, 2.1])) == pytest.approx(1.1)
-    seq = force_loop.predicted_error_sequence(1.5, 1.0, 4, delay=1)
+    assert analysis.spectral_radius(np.array([[1.5]])) == pytest.approx(0.5)
+    assert analysis.spectral_radius(np.array([[2.5]])) == pytest.approx(1.5)
+    assert analysis.spectral_radius(np.array([[1.5]]), 2) == pytest.approx(0.5 ** (1 / 3))
+    assert analysis.spectral_radius(np.diag([0.5, 2.1])) == pytest.approx(1.1)
+    seq = analysis.predicted_error_sequence(1.5, 1.0, 4, delay=1)
     np.testing.assert_allclose(seq, [-0.5, -0.5, 0.25, 0.25])
-    assert force_loop.check_gains(planar3("gains.K_f=2.5")) is not None
-    assert force_loop.check_gains(planar3("gains.K_f=1.0")) is None
+    assert analysis.check_gains(planar3("gains.K_f=2.5")) is not None
+    assert analysis.check_gains(planar3("gains.K_f=1.0")) is None
 
 
 @pytest.mark.parametrize("delay", [0, 2])
@@ -80,7 +81,7 @@ def test_sampled_K_f_boundary_by_simulation(delay):
     """Sampled sensor: bisection on K_f with closed-loop runs finds the analysed boundary
     K_f = 2 (0.5 s runs, 1 RK4 substep), with or without extra delay."""
     s = planar3("sim.substeps=1", f"sim.delay={delay}")
-    out = force_loop.bisect_boundary(s, lo=1.5, hi=2.5, tol=0.02, duration=0.5)
+    out = boundary.bisect_boundary(s, lo=1.5, hi=2.5, tol=0.02, duration=0.5)
     assert out["K_f_stable"] is not None, out
     assert 1.96 <= out["K_f_stable"] < out["K_f_unstable"] <= 2.04 + 0.02 * delay, out
 
@@ -126,10 +127,10 @@ def test_sampled_motion_loop_warning_matches_a_divergence():
     the sampled run does diverge (in dq, within 0.1 s); the spec's own K_v = 5 and planar2
     (1 link on q2, heavy) are fine."""
     spec_gains = specmod.load("panda-plane").with_overrides(['controller.scheme="le-online"'])
-    assert simulate.motion_loop_warning(spec_gains) is None
+    assert analysis.motion_loop_warning(spec_gains) is None
     panda = spec_gains.with_overrides(["gains.K_v=20.0"])
-    assert "gains.K_v" in (simulate.motion_loop_warning(panda) or "")
-    assert simulate.motion_loop_warning(specmod.load("planar2-line")) is None
+    assert "gains.K_v" in (analysis.motion_loop_warning(panda) or "")
+    assert analysis.motion_loop_warning(specmod.load("planar2-line")) is None
     res = simulate.run(panda.with_overrides(["sim.substeps=1"]), sensor="sampled",
                        duration=0.1, progress=False, diagnostics=False)
     assert res.summary["diverged"] and res.summary["diverged_quantity"] in ("dq", "tau")

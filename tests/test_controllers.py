@@ -15,10 +15,10 @@ import pytest
 
 from codegen import spec as specmod
 from codegen.errors import SpecError
-from harness.controllers import Controller, make_controller, signals
-from harness.plant import Plant
-from harness.reference import Reference
-from harness.trajectory import Trajectory
+from harness.oracle.controllers import Controller, make_controller, signals
+from harness.oracle.plant import Plant
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import Trajectory
 
 SCHEMES = ("le-online", "le-desired", "ne")
 

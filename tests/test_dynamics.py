@@ -5,11 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import (
+    ROBOT_NAMES,
+    pin_MCG,
+    pin_model_with,
+    pin_regressor,
+    random_state,
+    random_theta,
+    relerr,
+)
 
 from codegen import dynamics
 from codegen.robot import load_robot
-from conftest import (ROBOT_NAMES, pin_MCG, pin_model_with, pin_regressor, random_state,
-                      random_theta, relerr)
 
 TOL = 1e-9
 STATES = 4          # random states per robot and test

@@ -9,8 +9,10 @@ import pytest
 from codegen import spec as specmod
 from codegen.emit import generate_c
 from codegen.model import build as build_model
-from harness import force_loop, simulate, verify
-from harness.build import build
+from harness.compiled import verify
+from harness.compiled.build import build
+from harness.sim import analysis, simulate
+from harness.studies import boundary
 
 
 def planar3(*sets):
@@ -31,15 +33,15 @@ def test_integral_removes_the_steady_force_error(sensor, motion_tol):
 
 def test_sampled_boundary_dt_K_fi_below_one():
     dt = 1e-3
-    assert force_loop.spectral_radius(np.eye(1), 0, np.eye(1) * 990.0, dt) < 1.0
-    assert force_loop.spectral_radius(np.eye(1), 0, np.eye(1) * 1010.0, dt) > 1.0
-    assert force_loop.check_gains(planar3("gains.K_fi=1100.0")) is not None
-    assert force_loop.check_gains(planar3("gains.K_fi=50.0")) is None
+    assert analysis.spectral_radius(np.eye(1), 0, np.eye(1) * 990.0, dt) < 1.0
+    assert analysis.spectral_radius(np.eye(1), 0, np.eye(1) * 1010.0, dt) > 1.0
+    assert analysis.check_gains(planar3("gains.K_fi=1100.0")) is not None
+    assert analysis.check_gains(planar3("gains.K_fi=50.0")) is None
     stable = simulate.run(planar3("gains.K_fi=500.0"), sensor="sampled", duration=0.4,
                           progress=False, diagnostics=False)
     unstable = simulate.run(planar3("gains.K_fi=1100.0"), sensor="sampled", duration=0.4,
                             progress=False, diagnostics=False)
-    assert not force_loop.loop_grows(stable) and force_loop.loop_grows(unstable)
+    assert not boundary.loop_grows(stable) and boundary.loop_grows(unstable)
 
 
 def test_negative_K_fi_rejected():

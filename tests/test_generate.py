@@ -16,7 +16,7 @@ from codegen.emit.generate import renamed
 from codegen.errors import SpecError
 from codegen.model import build
 from harness.cli import main
-from harness.generate import GENERATED, regen, sample_desired
+from harness.compiled.generate import GENERATED, regen, sample_desired
 
 ROLES = {"step", "regressor", "constraint", "E", "ne_torque", "omega"}
 

@@ -6,9 +6,16 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import (
+    ROBOT_NAMES,
+    pin_MCG,
+    pin_regressor,
+    random_state,
+    random_theta,
+    relerr,
+)
 
 from codegen import dynamics, ne
-from conftest import ROBOT_NAMES, pin_MCG, pin_regressor, random_state, random_theta, relerr
 
 TOL = 1e-9
 STATES = 4
@@ -16,13 +23,13 @@ STATES = 4
 
 @pytest.fixture(scope="module")
 def laws(robots):
-    """name -> (Robot, tau_r Function, adaptation Function, slotine_li Function, ne_law
-    Function), built once for this module."""
+    """name -> (Robot, tau_r Function, adaptation Function, slotine_li Function), built once
+    for this module."""
     out = {}
     for name, r in robots.items():
         f = ne.functions(r)
         sl = dynamics.make_functions(r, {"slotine_li": dynamics.FUNCTIONS["slotine_li"]})
-        out[name] = (r, f["ne_torque"], f["ne_adaptation"], sl["slotine_li"], f["ne_law"])
+        out[name] = (r, f["ne_torque"], f["ne_adaptation"], sl["slotine_li"])
     return out
 
 
@@ -45,7 +52,7 @@ def test_lemma_4_1(laws, name):
 
 @pytest.mark.parametrize("name", ROBOT_NAMES)
 def test_mu_zero_is_the_slotine_li_form(laws, name):
-    robot, tau_r, _, sl, _ = laws[name]
+    robot, tau_r, _, sl = laws[name]
     rng = np.random.default_rng(12)
     q, dq, dqr, ddqr = random_state(rng, robot.n, 4)
     theta = random_theta(rng, robot)
@@ -84,17 +91,20 @@ def test_adaptation_is_the_power_gradient(laws, name):
     assert abs(lhs - rhs) < TOL * abs(rhs)
 
 
-def test_ne_law_is_torque_and_adaptation_from_one_pass(laws):
-    robot, tau_r, adapt, _, law = laws["panda"]
-    assert law.name_in() == ["q", "dq", "dqr", "ddqr", "theta", "mu", "e"]
-    assert law.name_out() == ["tau_r", "w"]
+def test_ne_terms_share_one_forward_pass(laws):
+    """tau_r and the adaptation vector from ne_terms equal the separate functions, with fewer
+    instructions than the two together (one forward pass, not two)."""
+    robot, tau_r, adapt, *_ = laws["panda"]
+    s = dynamics.symbols(robot.n)
+    q, dq, dqr, ddqr, mu, theta, e = (s[k] for k in ("q", "dq", "dqr", "ddqr", "mu", "theta", "e"))
+    (t,), (w,) = ne.ne_terms(robot, q, dq, dqr, ddqr, mu, [theta], [e])
+    law = ca.Function("terms", [q, dq, dqr, ddqr, theta, mu, e], [t, w])
     rng = np.random.default_rng(15)
-    q, dq, dqr, ddqr, e = random_state(rng, robot.n, 5)
-    theta, mu = random_theta(rng, robot), 3.0
-    t, w = law(q, dq, dqr, ddqr, theta, mu, e)
-    assert relerr(vec(t), vec(tau_r(q, dq, dqr, ddqr, theta, mu))) < 1e-14
-    assert relerr(vec(w), vec(adapt(q, dq, dqr, ddqr, mu, e))) < 1e-14
-    # one forward pass, not two
+    qv, dqv, dqrv, ddqrv, ev = random_state(rng, robot.n, 5)
+    thv, muv = random_theta(rng, robot), 3.0
+    tv, wv = law(qv, dqv, dqrv, ddqrv, thv, muv, ev)
+    assert relerr(vec(tv), vec(tau_r(qv, dqv, dqrv, ddqrv, thv, muv))) < 1e-14
+    assert relerr(vec(wv), vec(adapt(qv, dqv, dqrv, ddqrv, muv, ev))) < 1e-14
     assert law.n_instructions() < 0.9 * (tau_r.n_instructions() + adapt.n_instructions())
 
 

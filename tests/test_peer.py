@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import example_robot, pin_MCG, random_theta, relerr
-from harness import chains, peer_build
-from harness.peer_build import STATE_KEYS
+
+from harness.bench import chains, peer_build
+from harness.bench.peer_build import STATE_KEYS
 
 TOL = 1e-9
 LOCKED = {"panda": {"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0}, "ur5": {}}

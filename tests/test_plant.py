@@ -10,11 +10,11 @@ import functools
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import pin_MCG, relerr
 
 from codegen import spec
-from conftest import pin_MCG, relerr
-from harness.plant import BAUMGARTE_ALPHA, Plant, Sensor, true_theta
-from harness.reference import Reference
+from harness.oracle.plant import BAUMGARTE_ALPHA, Plant, Sensor, true_theta
+from harness.oracle.reference import Reference
 
 SPECS = ("planar3-line", "panda-plane", "panda-sphere", "ur5-plane")
 
@@ -293,7 +293,7 @@ def test_sensor_ideal_and_sampled():
 # --- Reference: partition and Omega failure ----------------------------------------------------
 
 def test_partition_automatic_given_and_singular():
-    from harness.reference import choose_partition
+    from harness.oracle.reference import choose_partition
     ref = ref_of("ur5-plane")                    # automatic: the max smallest singular value
     Phi = ref.Phi(ref.q_nominal)
     assert ref.dep == [int(np.argmax(np.abs(Phi[0])))]

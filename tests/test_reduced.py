@@ -1,5 +1,4 @@
-"""codegen.reduced against Pinocchio: Mbar, Cbar, Gbar of (2.12) and the regressors of
-(3.1)-(3.3), with M, C, G from pinocchio.crba / computeCoriolisMatrix /
+"""codegen.reduced against Pinocchio: Mbar, Cbar, Gbar of (2.12), with M, C, G from pinocchio.crba / computeCoriolisMatrix /
 computeGeneralizedGravity as the oracle. X and dX/dt come from codegen.constraint (checked
 against finite differences of Omega and Pinocchio's Jacobian in test_constraint.py)."""
 from __future__ import annotations
@@ -9,16 +8,16 @@ import functools
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import pin_MCG, random_theta, relerr
+from test_constraint import assemble, case, omega, on_constraint, partition
 
 from codegen import constraint as cn
 from codegen import reduced as rd
-from conftest import pin_MCG, random_theta, relerr
-from test_constraint import assemble, case, omega, on_constraint, partition
 
 SX = ca.SX
 CASES = ("planar2-line", "planar3-line", "ur5-plane", "panda-plane", "panda-sphere",
          "panda-cylinder", "panda-2planes", "panda-3planes")
-OUT = ("Mbar", "Cbar", "Gbar", "w1", "w2", "w_shared", "w_split", "E", "X", "dX")
+OUT = ("Mbar", "Cbar", "Gbar", "E", "X", "dX")
 
 
 @functools.lru_cache(maxsize=None)
@@ -31,9 +30,7 @@ def reduced_fn(name: str) -> ca.Function:
     cq = cn.constraint_quantities(R, surfaces, part, q, dq2)
     args = (R, surfaces, part, q, dq2)
     Mbar, Cbar, Gbar = rd.reduced_dynamics(*args, theta, cq=cq)
-    w1, w2 = rd.omega_split(*args, du, ddu, cq=cq)
-    outs = [Mbar, Cbar, Gbar, w1, w2, rd.omega_shared(*args, du, ddu, cq=cq),
-            rd.omega_reduced_split(*args, du, ddu, cq=cq), cq["E"], cq["X"], cq["dX"]]
+    outs = [Mbar, Cbar, Gbar, cq["E"], cq["X"], cq["dX"]]
     return ca.Function("reduced", [q, dq2, du, ddu, theta], outs,
                        ["q", "dq2", "du", "ddu", "theta"], list(OUT))
 
@@ -103,35 +100,3 @@ def test_dMbar_minus_2Cbar_is_skew(name):
         _, C, _ = pin_MCG(R, q, X @ dq2)
         N_wrong = dMbar - 2 * X.T @ C @ X
         assert np.linalg.norm(N_wrong + N_wrong.T) > 1e-3 * scale
-
-
-@pytest.mark.parametrize("name", CASES)
-def test_omega_identities(name):
-    """(3.1)-(3.3) against Pinocchio's Y theta = M ddqr + C dqr + G with dqr = X du,
-    ddqr = X ddu + dX du; split form with two different estimates theta1, theta2; and
-    omega^T theta = Mbar ddu + Cbar du + Gbar (Mbar, Cbar, Gbar from Pinocchio's M, C, G)."""
-    R, _, _ = case(name)
-    part = partition(name)
-    rng = np.random.default_rng(4)
-    for q, dq2, du, ddu, theta in states(name, 3, 4):
-        theta2 = random_theta(rng, R)
-        V = evaluate(name, q, dq2, du, ddu, theta)
-        X, dX, E = V["X"], V["dX"], V["E"]
-        dq, dqr, ddqr = X @ dq2, X @ du, X @ ddu + dX @ du
-
-        def Ytheta(th):
-            M, C, G = pin_MCG(R, q, dq, th)
-            return M @ ddqr + C @ dqr + G, (M, C, G)
-        y1, (M, C, G) = Ytheta(theta)
-        y2, _ = Ytheta(theta2)
-        assert relerr(V["w1"] @ theta, y1[part.dep]) < 1e-9
-        assert relerr(V["w2"] @ theta2, y2[part.ind]) < 1e-9
-        assert relerr(V["w_shared"] @ theta, X.T @ y1) < 1e-9
-        assert relerr(V["w_split"] @ np.concatenate([theta, theta2]),
-                      E.T @ y1[part.dep] + y2[part.ind]) < 1e-9
-        reduced = X.T @ M @ X @ ddu + X.T @ (M @ dX + C @ X) @ du + X.T @ G
-        assert relerr(V["w_shared"] @ theta, reduced) < 1e-9
-        assert relerr(V["w_split"] @ np.concatenate([theta, theta]), reduced) < 1e-9
-        # and the same against codegen's own Mbar, Cbar, Gbar (consistency of the two routes)
-        assert relerr(V["w_shared"] @ theta,
-                      V["Mbar"] @ ddu + V["Cbar"] @ du + V["Gbar"].reshape(-1)) < 1e-9

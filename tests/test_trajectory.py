@@ -11,8 +11,8 @@ import pytest
 
 from codegen import spec
 from codegen.errors import SpecError
-from harness.reference import Reference
-from harness.trajectory import GOLDEN, Trajectory, check_trajectory, smoothstep
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import GOLDEN, Trajectory, check_trajectory, smoothstep
 
 
 @functools.lru_cache(maxsize=None)

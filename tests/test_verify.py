@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from codegen.emit import EXAMPLES
-from harness import verify
-from harness.build import cached_build
-from harness.cload import API, CLibrary, ControllerError
-from harness.generate import example_dir
+from harness.compiled import verify
+from harness.compiled.build import cached_build
+from harness.compiled.cload import API, CLibrary, ControllerError
+from harness.compiled.generate import example_dir
 
 # (function samples, step samples, closed-loop seconds): the panda runs are slower in Python.
 BUDGET = {"planar3": (1000, 200, 0.2), "panda": (300, 60, 0.1)}
@@ -94,8 +94,8 @@ def test_verify_decimated_table(tmp_path):
     from codegen import spec as specmod
     from codegen.emit import generate_c
     from codegen.model import build as build_model
-    from harness.build import build
-    from harness.generate import sample_desired
+    from harness.compiled.build import build
+    from harness.compiled.generate import sample_desired
     sp = specmod.load("planar3-line").with_overrides(
         ['controller.scheme="le-desired"', "table.decimation=4", "trajectory.duration=0.3",
          'name="planar3_dec4"'])

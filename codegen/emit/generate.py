@@ -14,7 +14,6 @@ import casadi as ca
 import numpy as np
 
 from .. import __version__
-
 from ..errors import SpecError
 from ..laws import Law, build_law
 from ..model import Model, build
@@ -27,7 +26,7 @@ from .table import Desired, TableData, build_table
 def _context(law: Law, table: TableData) -> dict:
     mdl = law.model
     sp = mdl.spec
-    name, f = sp.name, law.step
+    name = sp.name
     rob = mdl.robot
     layout = manifest.state_layout(law, table)
     return {
@@ -44,7 +43,7 @@ def _context(law: Law, table: TableData) -> dict:
         "dep": [comment(rob.joint_names[i]) for i in mdl.part.dep],
         "ind": [comment(rob.joint_names[i]) for i in mdl.part.ind],
         "layout": layout, "state_bytes": manifest.state_bytes(layout),
-        "sz": {"arg": f.sz_arg(), "res": f.sz_res(), "iw": f.sz_iw(), "w": f.sz_w()},
+        "work": manifest.work_sizes(layout),
         "status": [(code, f"{name}_{m}", msg) for code, (m, msg) in manifest.STATUS.items()],
         "functions": [(role, fn.name(), fn.n_instructions()) for role, fn in law.functions.items()],
         "table": table, "desired": sp["controller.scheme"] == "le-desired",

@@ -4,6 +4,7 @@ names, partition, parameter order, functions {symbol, role, inputs, outputs}, op
 RAM/ROM bytes."""
 from __future__ import annotations
 
+import copy
 import json
 
 import casadi as ca
@@ -11,6 +12,7 @@ import casadi as ca
 from .. import __version__
 from ..laws import REF_PARTS, Law
 from ..model import flops
+from ..robot import BUILTIN_MODELS
 from .table import TableData
 
 PARAMETER_ORDER = ("m", "mc_x", "mc_y", "mc_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz", "I_zz")
@@ -53,10 +55,25 @@ def state_layout(law: Law, table: TableData) -> dict:
     }
 
 
+def work_sizes(layout: dict) -> dict:
+    """The CasADi work arrays' lengths in NAME_state (arg, res, iw, w), by member name."""
+    counts = {k: c for kind in layout.values() for k, c in kind}
+    return {k: counts[k] for k in ("arg", "res", "iw", "w")}
+
+
 def state_bytes(layout: dict) -> int:
     size = sum(c for _, c in layout["double"]) * 8 + sum(c for _, c in layout["pointer"]) * 8
     size += 8 * sum(c for _, c in layout["long"]) + 4 * sum(c for _, c in layout["int"])
     return (size + 7) // 8 * 8
+
+
+def resolved_raw(mdl) -> dict:
+    """The spec as read, with a URDF path resolved to the file loaded, so that the manifest's
+    spec works from any directory (verify, simulate DIR)."""
+    raw = copy.deepcopy(mdl.spec.raw)
+    if raw.get("robot", {}).get("urdf") not in (None, *BUILTIN_MODELS):
+        raw["robot"]["urdf"] = mdl.robot.urdf
+    return raw
 
 
 def manifest(law: Law, table: TableData, files: list[str]) -> dict:
@@ -71,7 +88,7 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
         "casadi_version": ca.__version__,
         "name": sp.name,
         "spec_hash": sp.hash,
-        "spec": sp.raw,
+        "spec": resolved_raw(mdl),
         "scheme": sp["controller.scheme"],
         "estimates": sp["controller.estimates"],
         "rate": sp["controller.rate"],

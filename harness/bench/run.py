@@ -6,7 +6,7 @@ For each robot (built-in examples and the synthetic chains of harness/chains.py)
 2. pre-generate random states near the desired trajectory, ON the constraint
    (Reference.complete), so every step must return 0 (checked and counted);
 3. time, alternating the implementations round by round on the same states:
-   - c-<scheme>: harness/bench_driver.c compiled with the controller (one NAME_step a call),
+   - c-<scheme>: harness/bench/driver.c compiled with the controller (one NAME_step a call),
    - c-ne-ctypes: NAME_step called from Python through ctypes (pointers prepared beforehand),
    - python-<scheme>: the reference controller's step (harness.controllers),
    - pinocchio-*: the C++ peer (harness/peer_build.py: rnea, computeJointTorqueRegressor, the
@@ -40,22 +40,23 @@ import numpy as np
 
 from codegen import spec as spec_mod
 from codegen.errors import SpecError
-from codegen.model import Model, build as build_model
+from codegen.model import Model
+from codegen.model import build as build_model
+from harness.compiled import build as cbuild
+from harness.compiled.generate import reference_of
+from harness.oracle.controllers import initial_theta, make_controller, signals
+from harness.oracle.trajectory import Trajectory
 
-from . import build as cbuild
 from . import chains, peer_build
-from .bench_report import DESIRED_STORAGE, markdown_tables, plot, rederive, write_markdown
-from .controllers import initial_theta, make_controller, signals
-from .generate import reference_of
-from .trajectory import Trajectory
+from .report import DESIRED_STORAGE, markdown_tables, plot, rederive, write_markdown
 
-ROOT = Path(__file__).resolve().parents[1]
-DRIVER = Path(__file__).with_name("bench_driver.c")
+ROOT = Path(__file__).resolve().parents[2]
+DRIVER = Path(__file__).with_name("driver.c")
 EXAMPLES = {"planar2": "planar2-line", "planar3": "planar3-line", "ur5": "ur5-plane",
             "panda": "panda-plane"}
 CHAINS = (2, 4, 8, 12, 16, 24, 32)
 SCHEMES = ("ne", "le-online", "le-desired")
-STATES_MAGIC = 0x42484341            # "AHCB", as in bench_driver.c
+STATES_MAGIC = 0x42484341            # "AHCB", as in driver.c
 DRIVER_FLAGS = cbuild.CFLAGS         # the driver and the library: the `ahc build` flags
 STORAGE_OPTIONS = (("dense", 1), ("sparse", 1), ("float32", 1), ("sparse", 10), ("float32", 10))
 
@@ -260,7 +261,7 @@ def make_states(case: Case, count: int, seed: int = 0) -> dict[str, np.ndarray]:
 
 
 def write_states(path: Path, states: dict, walk: bool) -> None:
-    """The driver's states file (see bench_driver.c)."""
+    """The driver's states file (see driver.c)."""
     N, nq = states["q"].shape
     nc, nref = states["force"].shape[1], states["ref"].shape[1]
     with open(path, "wb") as f:
@@ -310,7 +311,7 @@ def _c_job(ctrl: Controller, states_file: Path, st: Settings, timer: Timer):
 
 def _ctypes_job(ctrl: Controller, states: dict, st: Settings, timer: Timer):
     """NAME_step through ctypes with every pointer prepared: the cost of the call itself."""
-    from .cload import CLibrary
+    from harness.compiled.cload import CLibrary
     lib = CLibrary(ctrl.directory)
     cc = lib.controller()
     step, init, state = lib.api["step"], lib.api["init"], cc._state
@@ -534,7 +535,7 @@ def walk_torques(ctrl: Controller, states: dict) -> np.ndarray:
     """(N, n) torques of NAME_step along the embedded table (ref = NULL) from theta0, fed with
     the given states in order (re-initialised where the table ends): the open-loop effect of a
     table option on the control signal."""
-    from .cload import CLibrary
+    from harness.compiled.cload import CLibrary
     cc = CLibrary(ctrl.directory).controller()
     steps = ctrl.manifest["table"]["steps"]
     out = []
@@ -554,9 +555,8 @@ def storage_study(case: Case, work: Path, st: Settings, bw: dict | None) -> list
     bandwidth bound, and tracking in a sampled simulation with the compiled controller."""
     from codegen.emit.table import build_table
     from codegen.laws import build_law
-
-    from .generate import sample_desired
-    from .simulate import run as simulate_run
+    from harness.compiled.generate import sample_desired
+    from harness.sim.simulate import run as simulate_run
     base = case.spec.with_overrides(['controller.scheme="le-desired"'])
     full = sample_desired(build_model(base))             # trajectory.duration at the rate
     states = make_states(case, st.states, seed=5)

@@ -1,17 +1,13 @@
 """Closed-loop simulation of a reference controller (or the compiled C one) on the reference
 plant: `ahc simulate SPEC`.
 
-Two sensor modes (harness.plant.Sensor):
-- ideal: continuous time. The state [plant state; theta] is integrated by scipy's solve_ivp
-  (BDF: the K_v / Mbar mode is stiff; rtol = atol = 1e-8 by default); the controller is evaluated continuously and the
-  algebraic loop between the measured force in kappa and the force it produces is solved
-  exactly: tau = tau0 + B f (controller), f = f0 + B_f tau (plant), so
-  (I - B_f B) f = f0 + B_f tau0.
-- sampled: zero-order hold at the control rate. At tick k the sensor sees (q_k, dq_k) and the
-  force f_k produced by the torque still held from tick k-1; the controller computes tau_k with
-  theta_k and updates theta by the discrete rule; the plant integrates tau_k over the period with
-  sim.substeps RK4 steps. Before t = 0 the torque is the ideal-loop torque at t = 0 (the robot is
-  already pressing with the force the controller would ask for).
+Two sensor modes (harness.oracle.plant.Sensor), both closed by harness.oracle.loop:
+- ideal: continuous time. The state [plant state; theta; z] is integrated by scipy's solve_ivp
+  (BDF: the K_v / Mbar mode is stiff; rtol = atol = 1e-8 by default); the controller is
+  evaluated continuously and the algebraic force loop is solved exactly (`ideal_loop`).
+- sampled: zero-order hold at the control rate (`sampled_ticks`), sim.substeps RK4 steps a
+  period. Before t = 0 the torque is the ideal-loop torque at t = 0 (the robot is already
+  pressing with the force the controller would ask for).
 
 The run starts on the desired trajectory at rest (q = q_d(0), dq = 0): the errors come from the
 wrong initial estimates and the payload (plus an optional initial offset q2_offset).
@@ -22,7 +18,6 @@ stops the run; the summary says when and in which quantity, and what was recorde
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import math
 import sys
@@ -32,14 +27,17 @@ from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from threadpoolctl import threadpool_limits
 
 from codegen.errors import SpecError
 from codegen.spec import Spec, load
+from harness.oracle.controllers import make_controller
+from harness.oracle.loop import ideal_loop, sampled_ticks
+from harness.oracle.plant import Plant, Sensor
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import Trajectory, check_trajectory
 
-from .controllers import make_controller
-from .plant import Plant, Sensor
-from .reference import Reference
-from .trajectory import Trajectory, check_trajectory
+from . import analysis
 
 # quantity -> largest sane magnitude (rad, rad/s, N m, N, estimate units, m)
 DIVERGENCE_BOUNDS = {"q": 1e2, "dq": 1e3, "tau": 1e5, "force": 1e6, "theta": 1e8,
@@ -48,27 +46,6 @@ IDEAL_RECORD_RATE = 200.0       # Hz, samples kept from an ideal-mode run
 IDEAL_CHUNK = 1.0               # s, the ideal mode integrates (and checks) chunk by chunk
 MAX_STEP = 0.01                 # s, keeps trial stages near the solution (Omega's warm start)
 METHOD = "BDF"
-
-
-def single_thread_blas() -> None:
-    """Make the bundled OpenBLAS libraries single-threaded. The loop solves many small systems
-    (BDF's LU of ~150 x 150); with threads on a busy machine one LU took 300 ms instead of
-    0.2 ms. Same effect as OPENBLAS_NUM_THREADS=1 before numpy is imported."""
-    try:
-        with open("/proc/self/maps") as fh:
-            libs = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()})
-    except OSError:
-        return
-    for lib in libs:
-        try:
-            h = ctypes.CDLL(lib)
-        except OSError:
-            continue
-        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
-                     "openblas_set_num_threads"):
-            if hasattr(h, name):
-                getattr(h, name)(1)
-                break
 
 
 @dataclass
@@ -147,16 +124,6 @@ def prepare(spec: Spec, scheme: str | None = None, sensor: str | None = None,
     return spec.with_overrides(sets) if sets else spec
 
 
-def _ideal_solve(ctrl, resp, t, q, dq, theta, z=None):
-    """Exact algebraic loop: (tau, f, ddq, theta_dot) at one instant (z: the force integral,
-    default the controller's own)."""
-    tau0, B, theta_dot = ctrl.affine(t, q, dq, theta, z)
-    r = B.shape[1]
-    f = np.linalg.solve(np.eye(r) - resp.B_f @ B, resp.f0 + resp.B_f @ tau0)
-    tau = tau0 + B @ f
-    return tau, f, resp.ddq0 + resp.B_ddq @ tau, theta_dot
-
-
 class _Recorder:
     def __init__(self):
         self.rows: dict[str, list] = {}
@@ -177,7 +144,15 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         c_dir: str | Path | None = None) -> Result:
     """Simulate spec (with the given overrides) and summarise. `diagnostics` False skips the
     per-sample prediction error (faster sampled runs, e.g. the K_f bisection)."""
-    single_thread_blas()
+    # One BLAS thread: the loop solves many small systems (BDF's LU of ~150 x 150), and with
+    # threads on a busy machine one LU took 300 ms instead of 0.2 ms.
+    with threadpool_limits(1):
+        return _run(spec, scheme, sensor, duration, controller, progress, formulation,
+                    q2_offset, record_rate, rtol, atol, diagnostics, c_dir)
+
+
+def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_offset,
+         record_rate, rtol, atol, diagnostics, c_dir) -> Result:
     spec = prepare(spec, scheme, sensor, duration)
     T = float(spec["trajectory.duration"])
     ref = Reference.from_spec(spec)
@@ -191,7 +166,7 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         if sens.ideal:
             raise SpecError("--controller c: the compiled controller is a sampled one; use "
                             "--sensor sampled (sim.sensor = \"sampled\")")
-        from .cload import c_controller
+        from harness.compiled.cload import c_controller
         # a generated directory (already built, e.g. by `ahc demo`), or generate from the spec
         ctrl = c_controller(c_dir if c_dir is not None else spec, ref, traj)
     else:
@@ -260,14 +235,14 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
         # No bound checks here: trial stages of a rejected step may be wild; the recorded
         # samples are checked.
         q, dq, theta, z = parts(x)
-        tau, f, ddq, theta_dot = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta, z)
+        tau, f, ddq, theta_dot = ideal_loop(ctrl, plant.response(q, dq), t, q, dq, theta, z)
         xd = (np.concatenate([dq[plant.ind], ddq[plant.ind]]) if plant.formulation == "reduced"
               else np.concatenate([dq, ddq]))
         return np.concatenate([xd, theta_dot, ctrl.lambda_error(t, q, f)])
 
     def sample(t, x):
         q, dq, theta, z = parts(x, accept=True)
-        tau, f, _, _ = _ideal_solve(ctrl, plant.response(q, dq), t, q, dq, theta, z)
+        tau, f, _, _ = ideal_loop(ctrl, plant.response(q, dq), t, q, dq, theta, z)
         check_bounds(t, q=q, dq=dq, theta=theta, tau=tau, force=f,
                      constraint=plant.ref_true.phi(q))
         record(t, q, dq, tau, f, theta)
@@ -294,30 +269,24 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
 
 
 def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):
-    """ZOH at the control rate. Before the first tick the held torque is the one the law gives
-    at t = 0 with the exact force (from the Python twin, so a C and a Python run start alike)."""
+    """ZOH at the control rate (harness.oracle.loop). Before the first tick the held torque is
+    the one the law gives at t = 0 with the exact force (from the Python twin, so a C and a
+    Python run start alike)."""
     dt = 1.0 / float(spec["controller.rate"])
-    substeps = int(spec["sim.substeps"])
-    steps = int(round(T / dt))
-    x = x0
-    q, dq = plant.full(x)
-    tau_prev, _, _, _ = _ideal_solve(twin, plant.response(q, dq), 0.0, q, dq, twin.theta)
-    for k in range(steps + 1):
-        t = k * dt
-        q, dq = plant.full(x, accept=True)
-        _, f = plant.accel_and_force(q, dq, tau_prev)   # force under the held torque
+    q, dq = plant.full(x0)
+    tau0 = ideal_loop(twin, plant.response(q, dq), 0.0, q, dq, twin.theta)[0]
+
+    def check(t, q, dq, f):
         check_bounds(t, q=q, dq=dq, force=f, constraint=plant.ref_true.phi(q))
-        qm, dqm, fm = sens.measure(q, dq, f)
-        theta_k = np.array(ctrl.theta, float)
-        tau = np.asarray(ctrl.step(t, qm, dqm, fm), float)
-        record(t, q, dq, tau_prev, f, theta_k)
-        check_bounds(t, tau=tau, theta=ctrl.theta)
-        if k == steps:
-            break
-        x = plant.step_rk4(x, tau, dt, substeps)
-        tau_prev = tau
-        if k % 50 == 0:
-            bar.update(t)
+
+    ticks = sampled_ticks(plant, sens, ctrl, x0, tau0, dt, int(spec["sim.substeps"]),
+                          int(round(T / dt)), check)
+    for tick in ticks:
+        # theta after the tick: the estimate the torque applied from t on was computed with
+        record(tick.t, tick.q, tick.dq, tick.tau_held, tick.f, np.array(ctrl.theta, float))
+        check_bounds(tick.t, tau=tick.tau, theta=ctrl.theta)
+        if tick.k % 50 == 0:
+            bar.update(tick.t)
 
 
 # --- summary -------------------------------------------------------------------------------
@@ -418,32 +387,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def motion_loop_warning(spec: Spec) -> str | None:
-    """Sampled LE laws: the sliding-variable loop s_{k+1} ~ (I - dt Mbar^{-1} K_v) s_k (tau held
-    over the period) needs dt * eig(Mbar^{-1} K_v) < 2; checked at nominal_q with the URDF
-    parameters (a wrist joint's small inertia makes a scalar K_v too stiff)."""
-    if spec["controller.scheme"] == "ne":
-        return None
-    from .controllers import gains
-    ref = Reference.from_spec(spec)
-    q0 = np.asarray(spec["robot.nominal_q"], float)
-    X = ref.X(q0)
-    Mbar = X.T @ ref.M(q0) @ X
-    lam = np.linalg.eigvals(np.linalg.solve(Mbar, gains(spec, ref).K_v)).real
-    worst = float(np.max(lam)) / float(spec["controller.rate"])
-    if worst < 1.0:
-        return None
-    return (f"gains.K_v: dt * eig(Mbar^-1 K_v) reaches {worst:.2f} at nominal_q (the sampled "
-            f"motion loop needs < 2, and is poorly damped above 1); lower K_v for the "
-            f"light joints or raise controller.rate")
-
-
 def command(args) -> int:
-    from . import force_loop
     spec = prepare(load(args.spec).with_overrides(args.set), args.scheme, args.sensor,
                    args.duration)
     if spec["sim.sensor"] == "sampled":
-        for warning in (force_loop.check_gains(spec), motion_loop_warning(spec)):
+        for warning in (analysis.check_gains(spec), analysis.motion_loop_warning(spec)):
             if warning:
                 print(f"ahc simulate: warning: {warning}", file=sys.stderr)
     res = run(spec, controller=args.controller, progress=not args.quiet,

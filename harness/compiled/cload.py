@@ -242,7 +242,8 @@ class CController:
 
 def c_controller(spec_or_dir, ref=None, traj=None, build_dir: str | Path | None = None):
     """A CController from a generated directory (built if needed), or from a spec: generated and
-    built in a temporary directory (le-desired embeds its table over trajectory.duration)."""
+    built in a temporary directory that is removed once the library is loaded (le-desired embeds
+    its table over trajectory.duration)."""
     if isinstance(spec_or_dir, (str, Path)) and Path(spec_or_dir, "manifest.json").is_file():
         directory = Path(spec_or_dir)
         return CLibrary(directory, shared_library(directory, build_dir)).controller(ref=ref,
@@ -254,9 +255,10 @@ def c_controller(spec_or_dir, ref=None, traj=None, build_dir: str | Path | None 
     from .generate import sample_desired
     sp = spec_mod.load(spec_or_dir) if isinstance(spec_or_dir, (str, Path)) else spec_or_dir
     model = build_model(sp)
-    tmp = Path(tempfile.mkdtemp(prefix="ahc-c-"))
     desired = sample_desired(model) if sp["controller.scheme"] == "le-desired" or traj is None \
         else None
-    directory = generate_c(model, tmp / sp.name, desired)
-    b = build(directory, build_dir)
-    return CLibrary(directory, b.shared).controller(ref=ref, traj=traj)
+    with tempfile.TemporaryDirectory(prefix="ahc-c-") as tmp:
+        directory = generate_c(model, Path(tmp) / sp.name, desired)
+        b = build(directory, build_dir)
+        # the loaded library stays mapped after its file is gone (dlopen)
+        return CLibrary(directory, b.shared).controller(ref=ref, traj=traj)

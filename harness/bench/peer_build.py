@@ -1,4 +1,4 @@
-"""Build and run the C++ Pinocchio timing peer (harness/peer/pinocchio_peer.cpp) of `ahc bench`.
+"""Build and run the C++ Pinocchio timing peer (harness/bench/peer/pinocchio_peer.cpp) of `ahc bench`.
 
 The peer is compiled against the headers and libraries that the `pin` wheel installs under
 <site-packages>/cmeel.prefix, plus the Eigen and urdfdom headers of `cmeel-eigen` and

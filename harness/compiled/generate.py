@@ -12,11 +12,18 @@ from codegen import spec as spec_mod
 from codegen.emit import Desired, generate_all, generate_c
 from codegen.emit.generate import desired_steps, renamed, resolve_output
 from codegen.model import Model, build
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import Trajectory
 
-from .reference import Reference
-from .trajectory import Trajectory
 
-GENERATED = Path(__file__).resolve().parents[1] / "generated"
+def _checkout_generated() -> Path | None:
+    """generated/ of the source checkout this package runs from; None in an installed package
+    (there is no committed generated/ beside it then)."""
+    root = Path(__file__).resolve().parents[2]
+    return root / "generated" if (root / "pyproject.toml").is_file() else None
+
+
+GENERATED = _checkout_generated()
 
 
 def reference_of(model: Model) -> Reference:
@@ -64,10 +71,12 @@ def command(args) -> int:
 
 
 def add_regen_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--root", default=str(GENERATED), help="the generated/ directory")
+    p.add_argument("--root", default=None if GENERATED is None else str(GENERATED),
+                   required=GENERATED is None,
+                   help="the generated/ directory (default: the checkout's)")
 
 
-def regen(root: str | Path = GENERATED) -> list[Path]:
+def regen(root: str | Path) -> list[Path]:
     """Regenerate every committed example (codegen.emit.EXAMPLES) under root."""
     return generate_all(root, sample_desired)
 
@@ -80,9 +89,8 @@ def regen_command(args) -> int:
 
 def example_dir(dirname: str, tmp_root: str | Path) -> Path:
     """generated/<dirname> when it is committed, else a fresh generation under tmp_root."""
-    committed = GENERATED / dirname
-    if (committed / "manifest.json").is_file():
-        return committed
+    if GENERATED is not None and (GENERATED / dirname / "manifest.json").is_file():
+        return GENERATED / dirname
     out = Path(tmp_root) / dirname
     if not (out / "manifest.json").is_file():
         from codegen.emit import example_spec

@@ -1,4 +1,4 @@
-/* bench_driver: the generic C timing driver of `ahc bench` (harness/bench.py, issue 5).
+/* bench_driver: the generic C timing driver of `ahc bench` (harness/bench/run.py).
  *
  * One source serves every generated controller: compile it with -DAHC_NAME=<name> and
  * -I<generated dir>, and link it with lib<name>.a. Token pasting turns AHC(_step) into

@@ -1,4 +1,5 @@
-"""The force loop of a sampled controller: which K_f keep it stable (THEORY 9).
+"""Design-time analysis of the sampled loop: which K_f keep the force loop stable (THEORY 9),
+and the sampled motion-loop check of the LE laws.
 
 Derivation. Rows dep of the motion equation (2.9) give, at any instant,
     lambda = w - tau1,    w = rows dep of (M ddq + C dq + G)   (true parameters)
@@ -29,14 +30,19 @@ dt e_k: e_{k+1} = (I - K_f) e_k - K_fi z_k + u_k, so a constant u is rejected (e
 K_f = 1, the loop z_{k+2} - z_{k+1} + dt K_fi z_k = 0 is stable iff dt K_fi < 1 (and free of
 oscillation for dt K_fi <= 1/4).
 
-The analysis uses a rigid contact and torque held exactly over the period; `bisect_boundary`
-checks it by closed-loop simulation (harness.simulate, sampled sensor).
+The analysis uses a rigid contact and torque held exactly over the period;
+harness.studies.boundary checks it by closed-loop simulation (sampled sensor).
+
+This module is pure analysis: it runs no simulation (harness.sim.simulate imports it, never
+the other way round).
 """
 from __future__ import annotations
 
 import numpy as np
 
 from codegen.spec import Spec
+from harness.oracle.controllers import gains
+from harness.oracle.reference import Reference
 
 STABLE_RANGE = (0.0, 2.0)       # scalar K_f, any extra delay
 
@@ -102,41 +108,21 @@ def check_gains(spec: Spec) -> str | None:
     return None
 
 
-# --- the check by simulation -----------------------------------------------------------------
-
-def loop_grows(res, window: float = 0.1) -> bool:
-    """Whether a sampled run's force loop is unstable: it diverged, or the sample-to-sample
-    change of the force error (the fast loop mode; the slow motion barely contributes) is
-    larger at the end of the run than in the window after the start."""
-    if res.summary["diverged"]:
-        return True
-    e = np.linalg.norm(res.f - res.f_d, axis=1)
-    de = np.abs(np.diff(e))
-    k = max(2, int(round(window * res.meta["rate"])))
-    early, late = de[k:2 * k], de[-k:]
-    return bool(np.max(late) > 2.0 * np.max(early) + 1e-9)
-
-
-def bisect_boundary(spec: Spec, lo: float = 1.0, hi: float = 3.0, tol: float = 0.01,
-                    duration: float = 0.6, **run_kw) -> dict:
-    """The largest stable scalar K_f in sampled mode, by bisection on closed-loop runs.
-    Returns {"K_f_stable": lo, "K_f_unstable": hi, "runs": [(K_f, grows), ...]}."""
-    from .simulate import run
-    runs = []
-
-    def grows(K):
-        s = spec.with_overrides([f"gains.K_f={K!r}", 'sim.sensor="sampled"'])
-        res = run(s, duration=duration, progress=False, diagnostics=False, **run_kw)
-        g = loop_grows(res)
-        runs.append((K, g))
-        return g
-
-    if grows(lo) or not grows(hi):
-        return {"K_f_stable": None, "K_f_unstable": None, "runs": runs}
-    while hi - lo > tol:
-        mid = 0.5 * (lo + hi)
-        if grows(mid):
-            hi = mid
-        else:
-            lo = mid
-    return {"K_f_stable": lo, "K_f_unstable": hi, "runs": runs}
+def motion_loop_warning(spec: Spec) -> str | None:
+    """A warning when the sampled LE motion loop is poorly damped: the sliding-variable loop
+    s_{k+1} ~ (I - dt Mbar^{-1} K_v) s_k (tau held over the period) oscillates from
+    dt * eig(Mbar^{-1} K_v) = 1 and diverges from 2; checked at nominal_q with the URDF
+    parameters (a wrist joint's small inertia makes a scalar K_v too stiff)."""
+    if spec["controller.scheme"] == "ne":
+        return None
+    ref = Reference.from_spec(spec)
+    q0 = np.asarray(spec["robot.nominal_q"], float)
+    X = ref.X(q0)
+    Mbar = X.T @ ref.M(q0) @ X
+    lam = np.linalg.eigvals(np.linalg.solve(Mbar, gains(spec, ref).K_v)).real
+    worst = float(np.max(lam)) / float(spec["controller.rate"])
+    if worst < 1.0:
+        return None
+    return (f"gains.K_v: dt * eig(Mbar^-1 K_v) reaches {worst:.2f} at nominal_q; the sampled "
+            f"motion loop is poorly damped from 1 and diverges from 2; lower K_v for the "
+            f"light joints or raise controller.rate")

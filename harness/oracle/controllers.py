@@ -38,7 +38,6 @@ from codegen.spec import Spec
 
 from .reference import Reference
 
-
 # --- gains -----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)

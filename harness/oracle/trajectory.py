@@ -42,6 +42,14 @@ from .reference import Reference, surface_pi
 
 GOLDEN = (1.0 + 5.0 ** 0.5) / 2.0
 DEFAULT_FREQUENCY = 0.3                 # Hz, when the spec gives none
+# Surface-path inverse kinematics (Gauss-Newton on the contact point):
+IK_ITERATIONS = 100         # at most; quadratic convergence stops it in a handful
+IK_NULL_GAIN = 0.5          # fraction of the way towards nominal_q a step, in the null space
+IK_RCOND = 1e-8             # pseudo-inverse cut-off: a planar arm's out-of-plane row is zero
+IK_STEP_TOL = 1e-13         # rad, converged
+IK_REACH_TOL = 1e-6         # m, largest contact-point residual the arm can still correct
+PROJECT_ITERATIONS = 50     # projection on the surfaces (exact in one for one surface)
+PROJECT_TOL = 1e-14         # m
 
 
 def _rho(m: int) -> np.ndarray:
@@ -145,10 +153,10 @@ class Trajectory:
         """(3,) p projected on the surfaces along their normals (Gauss-Newton; exact in one step
         for one normalised plane, sphere or cylinder)."""
         p = np.array(p, float)
-        for _ in range(50):
+        for _ in range(PROJECT_ITERATIONS):
             surf = [surface_pi(s, p) for s in self.ref.surfaces]
             v, N = np.array([x for x, _, _ in surf]), np.array([g for _, g, _ in surf])
-            if np.max(np.abs(v)) < 1e-14:
+            if np.max(np.abs(v)) < PROJECT_TOL:
                 break
             p = p - N.T @ np.linalg.solve(N @ N.T, v)
         return p
@@ -159,16 +167,17 @@ class Trajectory:
         directions the arm can move, so a planar arm's out-of-plane row does no harm)."""
         ref = self.ref
         q = np.array(q, float)
-        for _ in range(100):
+        for _ in range(IK_ITERATIONS):
             J = ref.Jh(q)
             err = target - ref.h(q)
-            Jp = np.linalg.pinv(J, rcond=1e-8)
-            step = Jp @ err + 0.5 * (np.eye(ref.n) - Jp @ J) @ (q_rest - q)
+            Jp = np.linalg.pinv(J, rcond=IK_RCOND)
+            step = Jp @ err + IK_NULL_GAIN * (np.eye(ref.n) - Jp @ J) @ (q_rest - q)
             q = q + step
-            if np.linalg.norm(step) < 1e-13:
+            if np.linalg.norm(step) < IK_STEP_TOL:
                 break
         q = ref.complete(q[ref.ind], np.zeros(ref.m), None, q[ref.dep])[0]
-        if np.linalg.norm(np.linalg.pinv(ref.Jh(q), rcond=1e-8) @ (target - ref.h(q))) > 1e-6:
+        if np.linalg.norm(np.linalg.pinv(ref.Jh(q), rcond=IK_RCOND) @ (target - ref.h(q))) \
+                > IK_REACH_TOL:
             raise SpecError(f"spec field trajectory.amplitude: the surface-path stroke of "
                             f"half-length {self.half_length} m leaves the arm's reach; shorten it")
         return q

@@ -21,14 +21,14 @@ import numpy as np
 from codegen import spec as spec_mod
 from codegen.errors import SpecError
 from codegen.model import build as build_model
+from harness.oracle.controllers import make_controller
+from harness.oracle.loop import ideal_loop, sampled_ticks
+from harness.oracle.plant import Plant, Sensor
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import Trajectory
 
 from .build import read_manifest, shared_library
 from .cload import CLibrary, ControllerError
-from .controllers import make_controller
-from .plant import Plant, Sensor
-from .reference import Reference
-from .simulate import _ideal_solve
-from .trajectory import Trajectory
 
 TOL_FUNCTION = 1e-9
 TOL_STEP = 1e-9
@@ -154,34 +154,33 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
 
 
 def closed_loop(s: Setup, controller, steps: int) -> dict:
-    """A sampled run in the reference plant, torque held over each period (RK4 substeps);
-    starts on the desired trajectory at rest, with the Python law's ideal-mode torque held before
-    the first sample (as harness.simulate does), the same for both controllers."""
+    """`steps` ticks of the sampled loop (harness.oracle.loop) in the reference plant; starts on
+    the desired trajectory at rest, with the Python law's ideal-mode torque held before the first
+    sample (as `ahc simulate` does), the same for both controllers. A run that leaves the
+    workspace stops early; "stopped" says why (None: it ran to the end)."""
     spec = s.spec
     plant = Plant(spec, s.ref.robot, s.ref.surfaces, s.ref.dep, s.ref.ind)
-    sens = Sensor(spec, "sampled")
     d0 = s.traj.desired(0.0)
     q0, dq0, _ = s.ref.complete(d0["q2"], np.zeros(s.model.m), None, d0["q"][s.ref.dep])
-    x = plant.initial_state(q0, dq0)
     twin = make_controller(spec, s.ref, s.traj)
-    tau_prev = _ideal_solve(twin, plant.response(q0, dq0), 0.0, q0, dq0, twin.theta)[0]
+    tau0 = ideal_loop(twin, plant.response(q0, dq0), 0.0, q0, dq0, twin.theta)[0]
     out = {"q": [], "dq": [], "tau": [], "theta": []}
+    stopped = None
+    ticks = sampled_ticks(plant, Sensor(spec, "sampled"), controller, plant.initial_state(q0, dq0),
+                          tau0, s.dt, int(spec["sim.substeps"]), steps - 1)
     try:
-        for k in range(steps):
-            t = k * s.dt
-            q, dq = plant.full(x)
-            _, f = plant.accel_and_force(q, dq, tau_prev)
-            qm, dqm, fm = sens.measure(q, dq, f)
-            tau = np.asarray(controller.step(t, qm, dqm, fm), float)
-            if not np.all(np.abs(tau) < DIVERGED_TORQUE):
+        for tick in ticks:
+            if not np.all(np.abs(tick.tau) < DIVERGED_TORQUE):
+                stopped = f"|tau| above {DIVERGED_TORQUE:g} N m at t = {tick.t:.3f} s"
                 break
-            for key, v in (("q", q), ("dq", dq), ("tau", tau), ("theta", controller.theta)):
+            for key, v in (("q", tick.q), ("dq", tick.dq), ("tau", tick.tau),
+                           ("theta", controller.theta)):
                 out[key].append(np.array(v, float))
-            x = plant.step_rk4(x, tau, s.dt, int(spec["sim.substeps"]))
-            tau_prev = tau
-    except (SpecError, ControllerError, np.linalg.LinAlgError):
-        pass    # the run left the workspace: compare what both runs have
-    return {k: np.array(v) for k, v in out.items()}
+    except (SpecError, ControllerError, np.linalg.LinAlgError) as e:
+        stopped = str(e).splitlines()[0]      # the run left the workspace
+    res = {k: np.array(v) for k, v in out.items()}
+    res["stopped"] = stopped
+    return res
 
 
 def check_closed_loop(s: Setup, duration: float) -> list[Check]:
@@ -199,9 +198,10 @@ def check_closed_loop(s: Setup, duration: float) -> list[Check]:
               for k in ("q", "dq", "tau", "theta")]
     checks.append(Check("closed loop length (steps)", float(abs(n_py - n_c)), 0.0,
                         max(n_py, n_c)))
-    if n_py < steps:
-        print(f"  note: the Python {s.spec['controller.scheme']} run diverged after {n_py} of "
-              f"{steps} samples; compared over those")
+    for who, run in (("Python", py), ("C", c)):
+        if run["stopped"]:
+            print(f"  note: the {who} {s.spec['controller.scheme']} run stopped after "
+                  f"{len(run['q'])} of {steps} samples ({run['stopped']}); compared over those")
     return checks
 
 
