@@ -1,27 +1,32 @@
-"""The control step of each scheme as ONE CasADi Function (THEORY 4-7), plus the model functions
-the generated C exports by role. The Python reference controllers (harness/controllers.py)
-compute the same discrete rule from Pinocchio, never from these graphs.
+"""The control step of each scheme as ONE CasADi Function (THEORY 4-7, 10), plus the model
+functions the generated C exports by role. The Python reference controllers
+(harness/oracle/controllers.py) compute the same discrete rule from Pinocchio, never from these
+graphs.
 
 The step: inputs q (n), dq (n), f (r, measured normal force, N), ref = [q2d; dq2d; ddq2d; f_d]
-(3m + r), theta-hat (P = 2p split, p shared), z (r, the integral of lambda - lambda_d) and, for
-le-desired, the table row Yd (n, p; the regressor along the desired trajectory, dense or with
-its structural zeros dropped) and Ed (r, m). Outputs: tau (n), theta_next (P), phi(q) (r),
-sigma_min(Phi1) (1), z_next (r). The C wrapper checks phi and sigma_min before it commits
-theta_next and z_next.
+(3m + r), theta-hat (P = 2p split, p shared), z (r, the integral of lambda - lambda_d), for
+le-desired the table row Yd (n, p; the regressor along the desired trajectory, dense or with
+its structural zeros dropped) and Ed (r, m), and with gains.gamma_f > 0 the composite state
+comp (codegen.composite). Outputs: tau (n), theta_next (P), phi(q) (r), sigma_min(Phi1) (1),
+z_next (r)[, comp_next]. The C wrapper checks phi and sigma_min before it commits the state.
 
 Signals (THEORY 4): q2~ = q2 - q2d, dq2r = dq2d - k_r q2~, ddq2r = ddq2d - k_r (dq2 - dq2d),
 s = dq2 - dq2r; (C1) dqr = X dq2r, ddqr = X ddq2r + dX dq2r; lambda = Phi1^T f,
 kappa = K_f (lambda - lambda_d) - lambda + K_fi z (K_fi = 0: the paper's (3.7)).
-Discrete rule: tau_k uses theta_k and z_k; theta_{k+1} = theta_k + dt theta_dot_k and
-z_{k+1} = z_k + dt (lambda_k - lambda_d,k) (explicit Euler, dt = 1 / controller.rate).
+
+Discrete rule (THEORY 10): the adaptation vector g_k (omega s, plus gamma_f W1^T eps) depends on
+the measured state only; theta_{k+1} = update(theta_k, g_k) (codegen.adaptation: gradient or
+physical), and tau_k is built with theta_{k+1} ("update, then use"); z_{k+1} = z_k + dt
+(lambda_k - lambda_d,k) and tau_k uses z_k. dt = 1 / controller.rate.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
-from . import constraint, dynamics, ne
+from . import adaptation, composite, constraint, dynamics, estimates, ne
 from .model import Model
 
 SX = ca.SX
@@ -66,59 +71,78 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     # (3.7), plus the integral term K_fi z (0 by default: the paper's kappa)
     kappa = _diag(model, "gains.K_f") @ (lam - lam_d) - lam + _diag(model, "gains.K_fi") @ z
     return {"q2t": q2t, "s": s, "dqr": dqr, "ddqr": ddqr, "kappa": kappa, "E": E, "X": cq["X"],
-            "phi": cq["phi"], "sv": constraint.phi1_min_sv(cq["Phi1"]), "dz": lam - lam_d}
+            "phi": cq["phi"], "sv": constraint.phi1_min_sv(cq["Phi1"]), "dz": lam - lam_d,
+            "lam": lam}
 
 
 def _assemble(model: Model, sig: dict, top: SX, bottom: SX, E: SX) -> SX:
-    """tau in URDF order: rows dep = top + kappa, rows ind = bottom - E^T kappa - K_v s - K_p q2~."""
-    kappa, s, q2t = sig["kappa"], sig["s"], sig["q2t"]
-    tau1 = top + kappa
-    tau2 = (bottom - E.T @ kappa - _diag(model, "gains.K_v") @ s
-            - _diag(model, "gains.K_p") @ q2t)
-    return constraint.scatter_rows(model.part, tau1, tau2)
+    """tau in URDF order: rows dep = top + kappa, rows ind = bottom - E^T kappa."""
+    kappa = sig["kappa"]
+    return constraint.scatter_rows(model.part, top + kappa, bottom - E.T @ kappa)
 
 
-def _le(model: Model, sig: dict, Y: SX, theta: SX, E_adapt: SX, extra_damping: SX | None):
-    """LE laws (3.6)-(3.8) and (3.9)-(3.11): tau and theta_dot from a regressor Y (n, p).
-    Split: tau1 = Y1 theta1, tau2 = Y2 theta2, theta1_dot = -Gamma^-1 Y1^T E s,
-    theta2_dot = -Gamma^-1 Y2^T s. Shared: Y theta and -Gamma^-1 Y^T X s."""
-    part, p = model.part, model.p
-    s = sig["s"]
-    ginv = ca.DM(1.0 / model.gain("gains.Gamma"))
+def _halves(model: Model, theta: SX) -> tuple[SX, SX]:
+    """(theta1, theta2): the estimates behind rows dep and rows ind (the same when shared)."""
+    p = model.p
+    return (theta[:p], theta[p:]) if theta.shape[0] == 2 * p else (theta, theta)
+
+
+def _le(model: Model, sig: dict, Y: SX, E_adapt: SX, extra_damping: SX | None):
+    """LE laws (3.6)-(3.8) and (3.9)-(3.11) from a regressor Y (n, p): (g, torque(theta)).
+    Split: tau1 = Y1 theta1, tau2 = Y2 theta2, g = [Y1^T E s; Y2^T s]. Shared: Y theta and
+    g = Y1^T E s + Y2^T s = Y^T X s. tau2 also gets -K_v s - K_p q2~ (and the damping)."""
+    part, s = model.part, sig["s"]
     Y1, Y2 = Y[part.dep, :], Y[part.ind, :]
-    if theta.shape[0] == 2 * p:
-        th1, th2 = theta[:p], theta[p:]
-        top, bottom = Y1 @ th1, Y2 @ th2
-        dth = ca.vertcat(-ginv * (Y1.T @ (E_adapt @ s)), -ginv * (Y2.T @ s))
-    else:
-        top, bottom = Y1 @ theta, Y2 @ theta
-        dth = -ginv * (Y1.T @ (E_adapt @ s) + Y2.T @ s)     # Y^T X s with X = [E; I]
-    if extra_damping is not None:
-        bottom = bottom - extra_damping
-    return _assemble(model, sig, top, bottom, sig["E"]), dth
+    g1, g2 = Y1.T @ (E_adapt @ s), Y2.T @ s
+    split = model.spec["controller.estimates"] == "split"
+
+    def torque(theta):
+        th1, th2 = _halves(model, theta)
+        bottom = (Y2 @ th2 - _diag(model, "gains.K_v") @ s
+                  - _diag(model, "gains.K_p") @ sig["q2t"])
+        if extra_damping is not None:
+            bottom = bottom - extra_damping
+        return _assemble(model, sig, Y1 @ th1, bottom, sig["E"])
+    return (ca.vertcat(g1, g2) if split else g1 + g2), torque
 
 
-def _ne(model: Model, q: SX, dq: SX, sig: dict, theta: SX):
-    """NE law (C1)-(C3): tau_r by the recursion at the estimates, per-link adaptation
-    theta_j_dot = -(1/sigma_j) W_j^T v~_j. Split: rows dep of tau_r from theta1 with e = (E s in
-    rows dep), rows ind from theta2 with e = (s in rows ind); shared: e = X s."""
-    rob, part, p, m = model.robot, model.part, model.p, model.m
-    mu = model.spec["gains.mu"]
-    dqr, ddqr, s = sig["dqr"], sig["ddqr"], sig["s"]
-    sinv = ca.DM(1.0 / model.gain("gains.sigma_j"))
-
-    if theta.shape[0] == 2 * p:
+def _ne(model: Model, q: SX, dq: SX, sig: dict):
+    """NE law (C1)-(C3): (g, torque(theta)). tau_r by the recursion at the estimates, per-link
+    adaptation vectors W_j^T v~_j (the rate 1/sigma_j is the update's). Split: rows dep of tau_r
+    from theta1 with e = (E s in rows dep), rows ind from theta2 with e = (s in rows ind);
+    shared: e = X s. One forward pass serves both halves, the torque and the adaptation."""
+    rob, part, m = model.robot, model.part, model.m
+    s = sig["s"]
+    links = ne.forward(rob, q, dq, sig["dqr"], sig["ddqr"], model.spec["gains.mu"])
+    if model.spec["controller.estimates"] == "split":
         e1 = constraint.scatter_rows(part, sig["E"] @ s, SX.zeros(m, 1))
         e2 = constraint.scatter_rows(part, SX.zeros(model.r, 1), s)
-        (tr1, tr2), ws = ne.ne_terms(rob, q, dq, dqr, ddqr, mu, [theta[:p], theta[p:]], [e1, e2])
-        top, bottom = tr1[part.dep], tr2[part.ind]
+        g = ca.vertcat(ne.adaptation(links, e1), ne.adaptation(links, e2))
     else:
-        (tr,), ws = ne.ne_terms(rob, q, dq, dqr, ddqr, mu, [theta], [sig["X"] @ s])
-        top, bottom = tr[part.dep], tr[part.ind]
-    dth = ca.vertcat(*[-sinv * w for w in ws])
-    # (C3): tau = tau_r + [kappa; -E^T kappa]; the PD terms of (3.7) are not part of the NE law.
-    kappa = sig["kappa"]
-    return constraint.scatter_rows(part, top + kappa, bottom - sig["E"].T @ kappa), dth
+        g = ne.adaptation(links, sig["X"] @ s)
+
+    def torque(theta):
+        th1, th2 = _halves(model, theta)
+        top = dynamics.joint_torques(links, th1)[part.dep]
+        bottom = dynamics.joint_torques(links, th2)[part.ind]
+        # (C3): tau = tau_r + [kappa; -E^T kappa]; the PD terms of (3.7) are not in the NE law
+        return _assemble(model, sig, top, bottom, sig["E"])
+    return g, torque
+
+
+def adaptation_data(model: Model) -> dict:
+    """The numbers of the update for the estimate vector as the controller holds it (P,):
+    mode, rate (P,), and for physical mode metric (10 x 10), floor and logdet0, one a link
+    of each half."""
+    spec, urdf = model.spec, model.robot.theta_vector()
+    halves = model.n_estimates // model.p
+    out = {"mode": spec["controller.adaptation"],
+           "rate": np.tile(estimates.rates(spec, model.p), halves)}
+    if out["mode"] == "physical":
+        out["floor"] = np.tile(estimates.floors(spec, urdf), halves)
+        out["metric"] = np.concatenate([estimates.metrics(spec, urdf)] * halves)
+        out["logdet0"] = np.tile(estimates.logdets(spec, urdf), halves)
+    return out
 
 
 def table_regressor(model: Model) -> ca.Function:
@@ -135,30 +159,45 @@ def table_regressor(model: Model) -> ca.Function:
 
 def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | None]:
     """The one step Function of the spec's scheme; see the module docstring for its I/O."""
-    spec = model.spec
-    n, r, m, P = model.n, model.r, model.m, model.n_estimates
+    spec, rob, part = model.spec, model.robot, model.part
+    n, r, m, p, P = model.n, model.r, model.m, model.p, model.n_estimates
     scheme = spec["controller.scheme"]
+    dt = 1.0 / spec["controller.rate"]
     q, dq, f = SX.sym("q", n), SX.sym("dq", n), SX.sym("f", r)
     ref, theta, z = SX.sym("ref", 3 * m + r), SX.sym("theta", P), SX.sym("z", r)
     sig = _signals(model, q, dq, f, ref, z)
     ins, names = [q, dq, f, ref, theta, z], ["q", "dq", "f", "ref", "theta", "z"]
     table_sp = None
     if scheme == "le-online":
-        Y = dynamics.regressor(model.robot, q, dq, sig["dqr"], sig["ddqr"])
-        tau, dth = _le(model, sig, Y, theta, sig["E"], None)
+        Y = dynamics.regressor(rob, q, dq, sig["dqr"], sig["ddqr"])
+        g, torque = _le(model, sig, Y, sig["E"], None)
     elif scheme == "le-desired":
         # sparse storage keeps only Y's structural nonzeros; dense and float32 keep all n p
         table_sp = (table_regressor(model).sparsity_out(0) if spec["table.storage"] == "sparse"
-                    else ca.Sparsity.dense(n, model.p))
+                    else ca.Sparsity.dense(n, p))
         Yd, Ed = SX.sym("Yd", table_sp), SX.sym("Ed", r, m)
         ins, names = ins + [Yd, Ed], names + ["Yd", "Ed"]
         damping = spec["gains.sigma"] * ca.sumsqr(sig["q2t"]) * sig["s"]
-        tau, dth = _le(model, sig, ca.densify(Yd), theta, Ed, damping)
+        g, torque = _le(model, sig, ca.densify(Yd), Ed, damping)
     else:
-        tau, dth = _ne(model, q, dq, sig, theta)
-    dt = 1.0 / spec["controller.rate"]
-    outs = ca.cse([tau, theta + dt * dth, sig["phi"], sig["sv"], z + dt * sig["dz"]])
-    fn = ca.Function(name, ins, outs, names, ["tau", "theta_next", "phi", "phi1_sv", "z_next"])
+        g, torque = _ne(model, q, dq, sig)
+    outs_extra, names_extra = [], []
+    if spec["gains.gamma_f"] > 0:
+        comp = SX.sym("comp", composite.state_size(r, p))
+        ins, names = ins + [comp], names + ["comp"]
+        Y_P, Y_R = composite.energy_regressors(rob, part.dep, q, dq)
+        W1, eps, filters = composite.step(comp, Y_P, Y_R, sig["lam"], theta[:p], spec["gains.a_f"],
+                                          dt, r, p)
+        g = ca.vertcat(g[:p] + spec["gains.gamma_f"] * (W1.T @ eps), g[p:])
+    data = adaptation_data(model)
+    theta_next, _ = adaptation.update(theta, g, data["rate"], dt, data["mode"],
+                                      data.get("metric"), data.get("floor"), data.get("logdet0"))
+    tau = torque(theta_next)
+    if spec["gains.gamma_f"] > 0:
+        outs_extra, names_extra = [composite.pack(tau[part.dep], filters)], ["comp_next"]
+    outs = ca.cse([tau, theta_next, sig["phi"], sig["sv"], z + dt * sig["dz"]] + outs_extra)
+    fn = ca.Function(name, ins, outs, names,
+                     ["tau", "theta_next", "phi", "phi1_sv", "z_next"] + names_extra)
     return fn, table_sp
 
 

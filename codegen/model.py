@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from . import constraint, dynamics, ne
+from . import constraint, dynamics, estimates, ne
 from .errors import SpecError
 from .robot import Robot, load_robot
 from .spec import Spec
@@ -50,9 +50,9 @@ class Model:
         return _vector(self.spec, key, self.n, self.r)
 
     def theta0(self) -> np.ndarray:
-        """Initial estimates per controller.theta0, stacked as the controller holds them."""
-        t0 = self.spec["controller.theta0"]
-        base = {"urdf": 1.0, "zero": 0.0}.get(t0, t0) * self.robot.theta_vector()
+        """Initial estimates per controller.theta0 (codegen.estimates), stacked as the
+        controller holds them."""
+        base = estimates.initial(self.spec, self.robot.theta_vector())
         return np.tile(base, 2) if self.spec["controller.estimates"] == "split" else base
 
     def functions(self) -> dict:

@@ -25,38 +25,31 @@ from .robot import Robot
 SX = ca.SX
 
 
-def _links(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu) -> list[Link]:
+def forward(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu) -> list[Link]:
     """The forward pass at the joint acceleration ddqr - mu (dq - dqr): in every link the
-    reference acceleration becomes a_j - mu v~_j, since the pass is linear in it."""
+    reference acceleration becomes a_j - mu v~_j, since the pass is linear in it. It does not
+    depend on the estimates: the step evaluates it once for both estimate halves, the torque
+    and the adaptation."""
     return forward_pass(robot, q, dq, dqr, ddqr - mu * (dq - dqr))
 
 
 def ne_torque(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX, mu) -> SX:
     """(n,) tau_r of (C2) with the estimates theta."""
-    return joint_torques(_links(robot, q, dq, dqr, ddqr, mu), theta)
-
-
-def _inertia_pairing(w: tuple, a: tuple) -> SX:
-    """(10,) d/dtheta of w . (I(theta) a), for motions w, a: the pairing of a motion with an
-    inertia times a motion, written as a row of the 10 parameters (m, mc, Ixx..Izz)."""
-    (wv, ww), (av, aw) = w, a
-    return ca.vertcat(
-        ca.dot(wv, av),
-        sp.cross(wv, aw) + sp.cross(av, ww),
-        ww[0] * aw[0], ww[0] * aw[1] + ww[1] * aw[0], ww[1] * aw[1],
-        ww[0] * aw[2] + ww[2] * aw[0], ww[1] * aw[2] + ww[2] * aw[1], ww[2] * aw[2])
+    return joint_torques(forward(robot, q, dq, dqr, ddqr, mu), theta)
 
 
 def link_adaptation(link: Link, w: tuple) -> SX:
     """(10,) W_j^T w for F_j = I (a - 1/2 v x vr) + 1/2 [v x* (I vr) + vr x* (I v)]
     (dynamics.link_force), using w . (u x* F) = -(u x w) . F."""
     v, vr = link.v, link.vr
-    return (_inertia_pairing(w, link.a_mix)
-            - 0.5 * _inertia_pairing(sp.motion_cross_motion(v, w), vr)
-            - 0.5 * _inertia_pairing(sp.motion_cross_motion(vr, w), v))
+    return (sp.inertia_pairing(w, link.a_mix)
+            - 0.5 * sp.inertia_pairing(sp.motion_cross_motion(v, w), vr)
+            - 0.5 * sp.inertia_pairing(sp.motion_cross_motion(vr, w), v))
 
 
-def _adaptation(links: list[Link], e: SX) -> SX:
+def adaptation(links: list[Link], e: SX) -> SX:
+    """(10 n,) W_j^T (J_j e), j = 1..n, stacked, from the forward pass. With e = dq - dqr, J_j e is
+    link j's velocity error v~_j; the split law passes e zero outside the joints it adapts for."""
     out, w = [], (SX.zeros(3), SX.zeros(3))
     for j, lk in enumerate(links):
         w = sp.add(sp.motion_to_child(lk.R, lk.p, w), sp.scale(e[j], lk.S))   # J_j e
@@ -65,19 +58,8 @@ def _adaptation(links: list[Link], e: SX) -> SX:
 
 
 def ne_adaptation(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, e: SX) -> SX:
-    """(10 n,) W_j^T (J_j e), j = 1..n, stacked; W_j at the arguments of ne_torque. With
-    e = dq - dqr, J_j e is link j's velocity error v~_j; the split law passes e zero outside
-    the joints it adapts for."""
-    return _adaptation(_links(robot, q, dq, dqr, ddqr, mu), e)
-
-
-def ne_terms(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, thetas: list[SX],
-             es: list[SX]) -> tuple[list[SX], list[SX]]:
-    """tau_r (n,) for each estimate vector in thetas and W^T J e (10 n,) for each e in es, all
-    from one forward pass: what the NE step (codegen.laws) computes, one of each for shared
-    estimates and two (theta1, theta2; e1, e2) for split ones."""
-    links = _links(robot, q, dq, dqr, ddqr, mu)
-    return [joint_torques(links, th) for th in thetas], [_adaptation(links, e) for e in es]
+    """(10 n,) `adaptation` at the arguments of ne_torque."""
+    return adaptation(forward(robot, q, dq, dqr, ddqr, mu), e)
 
 
 FUNCTIONS = {
@@ -87,5 +69,6 @@ FUNCTIONS = {
 
 
 def functions(robot: Robot) -> dict[str, ca.Function]:
-    """'ne_torque' -> tau_r (n,), 'ne_adaptation' -> w (10 n,), as casadi Functions with the named inputs listed in FUNCTIONS."""
+    """'ne_torque' -> tau_r (n,), 'ne_adaptation' -> w (10 n,), as casadi Functions with the
+    named inputs listed in FUNCTIONS."""
     return make_functions(robot, FUNCTIONS)

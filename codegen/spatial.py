@@ -89,6 +89,17 @@ def inertia_times(theta: SX, m_):
     return (m * v + cross(w, mc), cross(mc, v) + I3 @ w)
 
 
+def inertia_pairing(w: tuple, a: tuple) -> SX:
+    """(10,) d/dtheta of w . (I(theta) a), for motions w, a: the pairing of a motion with an
+    inertia times a motion, as a row of the 10 parameters (m, mc, Ixx, Ixy, Iyy, Ixz, Iyz, Izz)."""
+    (wv, ww), (av, aw) = w, a
+    return ca.vertcat(
+        ca.dot(wv, av),
+        cross(wv, aw) + cross(av, ww),
+        ww[0] * aw[0], ww[0] * aw[1] + ww[1] * aw[0], ww[1] * aw[1],
+        ww[0] * aw[2] + ww[2] * aw[0], ww[1] * aw[2] + ww[2] * aw[1], ww[2] * aw[2])
+
+
 def dot(a, b) -> SX:
     """Pairing of a motion with a force (power), or of two 6-vectors stored as pairs."""
     return ca.dot(a[0], b[0]) + ca.dot(a[1], b[1])

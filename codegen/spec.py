@@ -76,6 +76,13 @@ FIELDS: tuple[Field, ...] = (
     Field("controller.newton_iterations", "int", 8,
           "fixed Newton iterations of Omega(q2): 4 reach 1e-12 from a guess within 0.1 rad "
           "on the built-in examples (measured); 8 leave a margin"),
+    Field("controller.adaptation", "choice", "physical",
+          "physical: every link's estimate stays a physical body (log-det natural adaptation, "
+          "update then use) | gradient: the paper's law (explicit Euler, update then use)",
+          ("physical", "gradient")),
+    Field("controller.mass_floor", "pos", 0.02,
+          "physical: each link's estimated mass stays above this fraction of its URDF mass "
+          "(1e-3 of the mean link mass for a massless link)"),
     Field("gains.k_r", "pos", 5.0, "reference velocity gain of (3.4), 1/s"),
     Field("gains.K_p", "num_or_nums", 100.0, "position gain, scalar or one per q2 joint"),
     Field("gains.K_v", "num_or_nums", 20.0, "sliding-variable gain, scalar or one per q2 joint"),
@@ -84,12 +91,19 @@ FIELDS: tuple[Field, ...] = (
           "integral force gain, 1/s, scalar or one per constraint (beyond the paper): kappa gets "
           "+ K_fi z, z = the integral of lambda - lambda_d; it removes the steady force error "
           "that the motion-driven adaptation cannot; 0: the paper's law"),
+    Field("gains.gamma_f", "nonneg", 0.0,
+          "composite force learning (beyond the paper): the adaptation also descends the "
+          "prediction error of the force equation (2.9), 1/(N m s); 0: the paper's law"),
+    Field("gains.a_f", "pos", 20.0,
+          "bandwidth a of the composite law's filter a/(s + a), 1/s"),
     Field("gains.Gamma", "num_or_nums", 100.0,
-          "the paper's Gamma of (3.8)/(3.11); the adaptation rate is its inverse"),
+          "the paper's Gamma of (3.8)/(3.11), scalar or one per link or parameter: the "
+          "adaptation rate is its inverse (physical: the rate of each link's mass at theta0)"),
     Field("gains.sigma", "nonneg", 1.0, "nonlinear damping of (3.10), le-desired only"),
     Field("gains.mu", "nonneg", 10.0, "NE inertia-weighted damping of (C2), 1/s"),
     Field("gains.sigma_j", "num_or_nums", 100.0,
-          "NE adaptation gains of (C2), scalar or one per link"),
+          "NE adaptation gains of (C2), scalar or one per link or parameter: the rate is "
+          "1/sigma_j (physical: of each link's mass at theta0)"),
     Field("trajectory.kind", "choice", "sinusoids", "sinusoids | surface-path",
           ("sinusoids", "surface-path")),
     Field("trajectory.center", "nums", None, "q2 centre, rad; default: q2 of nominal_q"),

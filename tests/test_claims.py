@@ -17,7 +17,8 @@ from codegen import spec as specmod
 from harness.sim import analysis, simulate
 from harness.studies import boundary
 
-FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1", "gains.K_fi=0.0"]   # the paper's law
+FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1", "gains.K_fi=0.0", "gains.gamma_f=0.0",
+        'controller.adaptation="gradient"']                        # the paper's law
 
 
 def planar3(*sets: str):

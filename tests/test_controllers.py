@@ -6,7 +6,9 @@ paper's laws, with the plant's true dynamics (Pinocchio at the true parameters) 
   (Thm 3.1 (1b)); kappa never reaches the reduced motion (X^T A^T = 0);
 - Lemma 4.1 (NE tau_r from Pinocchio at the estimates = the regressor form) and the per-link
   adaptation = the LE gradient with block-diagonal Gamma;
-- split with theta1 = theta2 equals shared; the discrete rule of `step`.
+- split with theta1 = theta2 equals shared; the discrete rule of `step` (update, then use);
+- the physical update keeps every link's pseudo-inertia positive definite; the composite
+  law's regressors satisfy the force equation (2.9) in its momentum form.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import pytest
 
 from codegen import spec as specmod
 from codegen.errors import SpecError
+from harness.oracle.adaptation import physical
 from harness.oracle.controllers import Controller, make_controller, signals
 from harness.oracle.plant import Plant
 from harness.oracle.reference import Reference
@@ -24,9 +27,11 @@ SCHEMES = ("le-online", "le-desired", "ne")
 
 
 def setup(name: str, scheme: str, estimates: str = "split", extra=()):
+    """The paper's law (gradient update, no composite term) unless `extra` says otherwise."""
     s = specmod.load(name).with_overrides([f'controller.scheme="{scheme}"',
                                            f'controller.estimates="{estimates}"',
-                                           "gains.K_f=1.7", *extra])
+                                           "gains.K_f=1.7", "gains.gamma_f=0.0",
+                                           'controller.adaptation="gradient"', *extra])
     ref = Reference.from_spec(s)
     traj = Trajectory(s, ref)
     plant = Plant(s, ref.robot, ref.surfaces, ref.dep, ref.ind)
@@ -44,10 +49,15 @@ def random_case(ref: Reference, ctrl: Controller, seed: int):
     return float(rng.uniform(0.5, 3.0)), q, dq, theta
 
 
+def state(ctrl: Controller, theta) -> np.ndarray:
+    """The controller's continuous state with estimates theta (no composite filters)."""
+    return np.concatenate([theta, ctrl.z])
+
+
 def closed_loop(ctrl: Controller, plant: Plant, t, q, dq, theta):
     """Exact ideal loop: tau, f, ddq."""
     resp = plant.response(q, dq)
-    tau0, B, _ = ctrl.affine(t, q, dq, theta)
+    tau0, B = ctrl.affine(t, q, dq, state(ctrl, theta))
     f = np.linalg.solve(np.eye(B.shape[1]) - resp.B_f @ B, resp.f0 + resp.B_f @ tau0)
     tau = tau0 + B @ f
     ddq, f_check = resp(tau)
@@ -118,12 +128,9 @@ def test_kappa_does_not_reach_the_motion(scheme):
     """tau is affine in the measured force, and X^T B = 0: the force loop does not move q2."""
     s, ref, traj, ctrl, plant = setup("panda-plane", scheme)
     t, q, dq, theta = random_case(ref, ctrl, 3)
-    tau0, B, _ = ctrl.affine(t, q, dq, theta)
+    tau0, B = ctrl.affine(t, q, dq, state(ctrl, theta))
     assert np.abs(B).max() > 0.1                         # K_f = 1.7: the loop is there
     np.testing.assert_allclose(ref.X(q).T @ B, 0.0, atol=1e-12)
-    f = np.array([7.3])
-    tau, _ = ctrl.evaluate(t, q, dq, f, theta)
-    np.testing.assert_allclose(tau, tau0 + B @ f, rtol=1e-13, atol=1e-12)
 
 
 @pytest.mark.parametrize("estimates", ["split", "shared"])
@@ -151,25 +158,30 @@ def test_ne_adaptation_per_link():
     sig = signals(ref, traj, ctrl.gains.k_r, t, q, dq)
     Y = ref.regressor(q, dq, sig.dqr, sig.ddqr - ctrl.gains.mu * (sig.X @ sig.s))
     grad = Y.T @ (sig.X @ sig.s)
-    got = ctrl.theta_dot(t, q, dq, theta)
+    got = ctrl.update.rate_of(theta, ctrl.terms(t, q, dq)[1])
     for j, sj in enumerate(sig_j):
         np.testing.assert_allclose(got[10 * j:10 * j + 10], -grad[10 * j:10 * j + 10] / sj,
                                    rtol=1e-12, atol=1e-14)
 
 
+def torque(ctrl: Controller, t, q, dq, theta, f) -> np.ndarray:
+    tau0, B = ctrl.terms(t, q, dq)[2](theta, ctrl.z)
+    return tau0 + B @ f
+
+
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_split_with_equal_estimates_is_shared(scheme):
-    """theta1 = theta2 = theta: the same torque, and the shared law's theta_dot is the sum of
-    the split law's two halves (omega^T = X^T Y)."""
+    """theta1 = theta2 = theta: the same torque, and the shared law's adaptation vector is the
+    sum of the split law's two halves (omega^T = X^T Y)."""
     _, ref, _, split, _ = setup("planar3-line", scheme, "split")
     _, _, _, shared, _ = setup("planar3-line", scheme, "shared")
     t, q, dq, theta = random_case(ref, shared, 11)
     f = np.array([4.0])
-    tau_sp, td_sp = split.evaluate(t, q, dq, f, np.concatenate([theta, theta]))
-    tau_sh, td_sh = shared.evaluate(t, q, dq, f, theta)
-    np.testing.assert_allclose(tau_sp, tau_sh, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(td_sp[:ref.p] + td_sp[ref.p:], td_sh, rtol=1e-10, atol=1e-12)
-    assert np.abs(td_sp[:ref.p] - td_sp[ref.p:]).max() > 1e-6   # the halves do differ
+    np.testing.assert_allclose(torque(split, t, q, dq, np.concatenate([theta, theta]), f),
+                               torque(shared, t, q, dq, theta, f), rtol=1e-12, atol=1e-12)
+    g_sp, g_sh = split.terms(t, q, dq)[1], shared.terms(t, q, dq)[1]
+    np.testing.assert_allclose(g_sp[:ref.p] + g_sp[ref.p:], g_sh, rtol=1e-10, atol=1e-12)
+    assert np.abs(g_sp[:ref.p] - g_sp[ref.p:]).max() > 1e-6   # the halves do differ
 
 
 def test_le_desired_on_the_trajectory_equals_le_online():
@@ -179,22 +191,32 @@ def test_le_desired_on_the_trajectory_equals_le_online():
     t = 1.7
     d = traj.desired(t)
     f = np.array([9.0])
-    tau_d, _ = des.evaluate(t, d["q"], d["dq"], f, des.theta)
-    tau_o, _ = onl.evaluate(t, d["q"], d["dq"], f, onl.theta)
-    np.testing.assert_allclose(tau_d, tau_o, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(torque(des, t, d["q"], d["dq"], des.theta, f),
+                               torque(onl, t, d["q"], d["dq"], onl.theta, f),
+                               rtol=1e-9, atol=1e-9)
 
 
-def test_discrete_rule():
-    """step: tau_k with theta_k, then theta_{k+1} = theta_k + dt theta_dot_k."""
-    _, ref, traj, ctrl, _ = setup("planar3-line", "le-online")
+@pytest.mark.parametrize("mode", ["gradient", "physical"])
+def test_discrete_rule(mode):
+    """step, update then use: theta_{k+1} = update(theta_k, g_k) (gradient: theta_k - dt R g_k),
+    tau_k with theta_{k+1} and z_k, then z_{k+1} = z_k + dt (lambda_k - lambda_d,k)."""
+    _, ref, traj, ctrl, _ = setup("planar3-line", "le-online",
+                                  extra=[f'controller.adaptation="{mode}"', "gains.K_fi=3.0"])
     t, q, dq, _ = random_case(ref, ctrl, 13)
-    th_k = ctrl.theta.copy()
+    ctrl.z = np.array([0.25])
+    th_k, z_k = ctrl.theta.copy(), ctrl.z.copy()
     f = np.array([10.5])
-    tau_want, td = ctrl.evaluate(t, q, dq, f, th_k)
+    g = ctrl.terms(t, q, dq)[1]
+    th_next = ctrl.update.step(th_k, g, ctrl.dt)
+    if mode == "gradient":
+        np.testing.assert_allclose(th_next, th_k - ctrl.dt * ctrl.update.rate * g, rtol=0,
+                                   atol=1e-15)
+    tau0, B = ctrl.terms(t, q, dq)[2](th_next, z_k)
     tau = ctrl.step(t, q, dq, f)
-    np.testing.assert_array_equal(tau, tau_want)
-    np.testing.assert_allclose(ctrl.theta, th_k + ctrl.dt * td, rtol=0, atol=1e-15)
-    assert ctrl.dt == 1.0 / 1000.0 and np.abs(td).max() > 0
+    np.testing.assert_allclose(tau, tau0 + B @ f, rtol=1e-14, atol=1e-13)
+    np.testing.assert_array_equal(ctrl.theta, th_next)
+    np.testing.assert_allclose(ctrl.z, z_k + ctrl.dt * ref.Phi1(q).T @ (f - traj.force_d(t)))
+    assert ctrl.dt == 1.0 / 1000.0 and np.abs(th_next - th_k).max() > 0
 
 
 def test_theta0_and_gain_sizes():
@@ -209,4 +231,46 @@ def test_theta0_and_gain_sizes():
     with pytest.raises(SpecError, match="gains.Gamma"):
         Controller(s.with_overrides(["gains.Gamma=[1.0, 2.0]"]), ref, traj)
     per_link = Controller(s.with_overrides(["gains.Gamma=[1.0, 2.0, 4.0]"]), ref, traj)
-    np.testing.assert_allclose(per_link.gains.rate, np.repeat([1.0, 0.5, 0.25], 10))
+    np.testing.assert_allclose(per_link.update.rate, np.repeat([1.0, 0.5, 0.25], 10))
+    # physical mode: a zero initial estimate becomes small physical bodies, one a link
+    zp = Controller(s.with_overrides(['controller.theta0="zero"',
+                                      'controller.adaptation="physical"']), ref, traj)
+    assert physical(zp.theta, zp.update.floor) and np.all(zp.theta[0::10] > 0)
+
+
+def test_physical_update_stays_physical():
+    """physical: from estimates on the edge of the physical set, driven hard outwards by
+    random adaptation vectors for many steps, every link's pseudo-inertia (less its mass floor)
+    stays positive definite; the gradient law's same steps leave the set."""
+    _, ref, traj, ctrl, _ = setup("panda-plane", "ne", "shared",
+                                  ['controller.adaptation="physical"'])
+    _, _, _, grad, _ = setup("panda-plane", "ne", "shared")
+    rng = np.random.default_rng(17)
+    th_p = th_g = ctrl.theta.copy()
+    left = False
+    for _ in range(300):
+        g = 50.0 * rng.standard_normal(th_p.size)
+        th_p = ctrl.update.step(th_p, g, ctrl.dt)
+        th_g = grad.update.step(th_g, g, grad.dt)
+        assert physical(th_p, ctrl.update.floor)
+        left = left or not physical(th_g)
+    assert left and np.abs(th_p - ctrl.theta).max() > 1e-3    # it did move
+
+
+def test_energy_regressors_give_the_force_equation():
+    """d/dt (Y_P theta) + Y_R theta = rows dep of M ddq + C dq + G (= tau1 + lambda) along a
+    motion (Pinocchio; d/dt by central differences, h = 1e-6): what the composite law uses."""
+    _, ref, traj, ctrl, plant = setup("panda-plane", "ne")
+    tr = plant.ref_true
+    rng = np.random.default_rng(19)
+    q0 = np.asarray(ctrl.spec["robot.nominal_q"], float)
+    q, dq = q0 + 0.2 * rng.standard_normal(ref.n), rng.standard_normal(ref.n)
+    ddq = rng.standard_normal(ref.n)
+    h = 1e-6
+
+    def P(t):
+        return tr.energy_regressors(q + t * dq + 0.5 * t * t * ddq, dq + t * ddq)[0] @ tr.theta
+    dP = (P(h) - P(-h)) / (2 * h)
+    Y_R = tr.energy_regressors(q, dq)[1]
+    want = tr.rnea(q, dq, ddq)[ref.dep]
+    np.testing.assert_allclose(dP + Y_R @ tr.theta, want, rtol=1e-7, atol=1e-7)

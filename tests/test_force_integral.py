@@ -16,7 +16,9 @@ from harness.studies import boundary
 
 
 def planar3(*sets):
-    return specmod.load("planar3-line").with_overrides(list(sets))
+    """The paper's law (gradient update, no composite term) plus K_fi."""
+    return specmod.load("planar3-line").with_overrides(
+        ['controller.adaptation="gradient"', "gains.gamma_f=0.0", *sets])
 
 
 # Ideal: kappa never reaches the reduced motion (X^T A^T = 0). Sampled: tau is held while q moves

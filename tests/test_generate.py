@@ -13,6 +13,7 @@ from codegen.emit import EXAMPLES, generate_c, render_files
 from codegen.emit import generate as gen
 from codegen.emit.cformat import comment, real
 from codegen.emit.generate import renamed
+from codegen.emit.manifest import STATUS
 from codegen.errors import SpecError
 from codegen.model import build
 from harness.cli import main
@@ -58,7 +59,7 @@ def test_every_file_has_the_banner_and_the_manifest_is_complete(regenerated):
     assert man["spec"]["name"] == "panda_plane_le_desired"
     assert man["table"]["samples"] == 251 and man["bytes"]["table"] < 2_000_000
     assert man["bytes"]["table"] == 251 * (7 * 70 + 6) * 8
-    assert set(man["status"]) == {str(c) for c in range(0, -9, -1)}
+    assert set(man["status"]) == {str(c) for c in STATUS}
 
 
 def _planar(scheme="ne", **sets) -> spec.Spec:

@@ -92,12 +92,13 @@ def test_adaptation_is_the_power_gradient(laws, name):
 
 
 def test_ne_terms_share_one_forward_pass(laws):
-    """tau_r and the adaptation vector from ne_terms equal the separate functions, with fewer
+    """tau_r and the adaptation vector from one forward pass (ne.forward) equal the separate functions, with fewer
     instructions than the two together (one forward pass, not two)."""
     robot, tau_r, adapt, *_ = laws["panda"]
     s = dynamics.symbols(robot.n)
     q, dq, dqr, ddqr, mu, theta, e = (s[k] for k in ("q", "dq", "dqr", "ddqr", "mu", "theta", "e"))
-    (t,), (w,) = ne.ne_terms(robot, q, dq, dqr, ddqr, mu, [theta], [e])
+    links = ne.forward(robot, q, dq, dqr, ddqr, mu)
+    t, w = dynamics.joint_torques(links, theta), ne.adaptation(links, e)
     law = ca.Function("terms", [q, dq, dqr, ddqr, theta, mu, e], [t, w])
     rng = np.random.default_rng(15)
     qv, dqv, dqrv, ddqrv, ev = random_state(rng, robot.n, 5)
@@ -117,7 +118,9 @@ def test_ne_terms_for_the_split_law(laws):
     q, dq, dqr, ddqr, mu = (s[k] for k in ("q", "dq", "dqr", "ddqr", "mu"))
     th = [ca.SX.sym(f"theta{k}", 10 * n) for k in (1, 2)]
     es = [ca.SX.sym(f"e{k}", n) for k in (1, 2)]
-    taus, ws = ne.ne_terms(robot, q, dq, dqr, ddqr, mu, th, es)
+    links = ne.forward(robot, q, dq, dqr, ddqr, mu)
+    taus = [dynamics.joint_torques(links, t) for t in th]
+    ws = [ne.adaptation(links, e) for e in es]
     f = ca.Function("terms", [q, dq, dqr, ddqr, mu] + th + es, taus + ws)
     rng = np.random.default_rng(16)
     x = random_state(rng, n, 4)

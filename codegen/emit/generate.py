@@ -13,7 +13,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from .. import __version__
+from .. import __version__, estimates
 from ..errors import SpecError
 from ..laws import Law, build_law
 from ..model import Model, build
@@ -38,6 +38,9 @@ def _context(law: Law, table: TableData) -> dict:
         "dt": 1.0 / sp["controller.rate"],
         "phi_tol": sp["controller.phi_tol"], "phi1_min_sv": sp["controller.phi1_min_sv"],
         "k_fi": sp["gains.K_fi"],
+        "n_comp": manifest.composite_size(mdl),
+        "physical": sp["controller.adaptation"] == "physical",
+        "floors": np.tile(estimates.floors(sp, rob.theta_vector()), mdl.n_estimates // mdl.p),
         "theta0": mdl.theta0(),
         "joints": [comment(j) for j in rob.joint_names],
         "dep": [comment(rob.joint_names[i]) for i in mdl.part.dep],

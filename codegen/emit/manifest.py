@@ -9,7 +9,7 @@ import json
 
 import casadi as ca
 
-from .. import __version__
+from .. import __version__, composite
 from ..laws import REF_PARTS, Law
 from ..model import flops
 from ..robot import BUILTIN_MODELS
@@ -28,6 +28,9 @@ STATUS = {  # code -> (macro suffix, message); the C status_str and the Python s
     -6: ("ERR_END_OF_TABLE", "the embedded trajectory / regressor table has no further sample"),
     -7: ("ERR_NONFINITE_OUTPUT", "the computed torque or estimate is not finite"),
     -8: ("ERR_CASADI", "the CasADi function failed or its work sizes differ from the header"),
+    -9: ("ERR_NONPHYSICAL", "an estimate given to init or set_theta is not a physical body "
+                            "(a link's pseudo-inertia is not positive definite above its mass "
+                            "floor, in physical adaptation)"),
 }
 
 
@@ -39,14 +42,21 @@ def _io(f: ca.Function, out: bool) -> list:
              "nnz": sps[i].nnz()} for i in range(n)]
 
 
+def composite_size(mdl) -> int:
+    """Length of the composite law's state (0 without it: gains.gamma_f = 0)."""
+    return composite.state_size(mdl.r, mdl.p) if mdl.spec["gains.gamma_f"] > 0 else 0
+
+
 def state_layout(law: Law, table: TableData) -> dict:
     """Members of NAME_state and their counts; the C struct is emitted from this, so the byte
     count below equals sizeof(NAME_state) on LP64 (checked against the library in the tests)."""
     mdl, f = law.model, law.step
     row = table.rows.shape[1] if table.rows is not None else 0
+    comp = composite_size(mdl)
     return {
         "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
-                   ("z", mdl.r), ("z_next", mdl.r),
+                   ("z", mdl.r), ("z_next", mdl.r), ("comp", max(comp, 1)),
+                   ("comp_next", max(comp, 1)),
                    ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("ref", 3 * mdl.m + mdl.r),
                    ("row", max(row, 1)), ("w", max(f.sz_w(), 1))],
         "pointer": [("arg", max(f.sz_arg(), 1)), ("res", max(f.sz_res(), 1))],

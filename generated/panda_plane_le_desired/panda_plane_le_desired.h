@@ -44,6 +44,7 @@ extern "C" {
 #define panda_plane_le_desired_ERR_END_OF_TABLE (-6)   /* the embedded trajectory / regressor table has no further sample */
 #define panda_plane_le_desired_ERR_NONFINITE_OUTPUT (-7)   /* the computed torque or estimate is not finite */
 #define panda_plane_le_desired_ERR_CASADI (-8)   /* the CasADi function failed or its work sizes differ from the header */
+#define panda_plane_le_desired_ERR_NONPHYSICAL (-9)   /* an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation) */
 
 /* The state: estimates, the trajectory clock and the CasADi work memory (sizes from CasADi,
  * checked at init). Members are public so the state can be placed statically; treat them as
@@ -53,12 +54,14 @@ typedef struct panda_plane_le_desired_state {
     double theta_next[140];
     double z[1];
     double z_next[1];
+    double comp[1];
+    double comp_next[1];
     double tau[7];
     double phi[1];
     double sv[1];
     double ref[19];
     double row[496];
-    double w[657];
+    double w[888];
     const double *arg[8];
     double *res[5];
     long sample;
@@ -66,7 +69,7 @@ typedef struct panda_plane_le_desired_state {
     int initialised;
 } panda_plane_le_desired_state;
 
-/* sizeof(panda_plane_le_desired_state): 11824 bytes on LP64. */
+/* sizeof(panda_plane_le_desired_state): 13688 bytes on LP64. */
 size_t panda_plane_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

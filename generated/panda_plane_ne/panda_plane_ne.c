@@ -2,7 +2,7 @@
  * for spec panda_plane_ne (sha256 8bf5e3d3c45b896e). Do not edit: regenerate instead. */
 /* panda_plane_ne: the checked control step around the CasADi function panda_plane_ne_law.
  * Functions exported by panda_plane_ne_casadi.c (role, symbol, instructions):
- *   step        panda_plane_ne_law (5264)
+ *   step        panda_plane_ne_law (13130)
  *   regressor   panda_plane_ne_regressor (5134)
  *   constraint  panda_plane_ne_constraint (67)
  *   E           panda_plane_ne_E (119)
@@ -20,27 +20,27 @@
 /* controller.theta0 of the spec, NP numbers. */
 static const double panda_plane_ne_theta0[140] = {
     2.485342, 0.00963070025, 0.0051719967020000005, -0.11835198604000001, 0.3573316845003617, -8.954148722025e-05,
-    0.35897824053869354, 0.0038446139459050004, 0.009830790482949239, 0.004606581888605612, 0.323463, -0.001015997283,
-    -0.009289857359999999, 0.0011305031849999998, 0.004251755812010775, -0.00199167944196776, 0.014062142356097478, 0.005130550910504085,
-    0.0003844680514732, 0.013267495950845103, 1.614302, 0.044422362436, 0.063364582104, -0.107354311604,
-    0.028247463007035414, -0.004124166570337872, 0.026439190999803054, -0.0027438240532811275, -0.0021886285609197913, 0.009124601146260056,
+    0.35897824053869354, 0.0038446139459050004, 0.009830790482949239, 0.004606581888605612, 0.333813816, -0.001015997283,
+    -0.009289857359999999, 0.0011305031849999998, 0.004253825975210775, -0.00199167944196776, 0.014064212519297478, 0.005130550910504085,
+    0.0003844680514732, 0.013269566114045103, 1.627216416, 0.044422362436, 0.063364582104, -0.107354311604,
+    0.028250045890235415, -0.004124166570337872, 0.026441773883003054, -0.0027438240532811275, -0.0021886285609197913, 0.009127184029460056,
     1.7939475, -0.09538418857499997, 0.18732220400249994, 0.04925103466499998, 0.033838635125429936, 0.013857921586812918,
     0.016199715212225657, 0.0019526775131380484, -0.0008222437886846318, 0.038793074526269775, 0.612973, -0.007326866269,
     0.025171736245, -0.023560843201, 0.01971378547901776, -0.0007576222366635151, 0.015730186162630194, -0.0023001227587815527,
-    0.0010820260260490649, 0.0054347553814142815, 0.8332775, 0.050120808347500004, -0.0117633784675, -0.008763579467500001,
-    0.001240230179085395, 0.0007620554514416575, 0.005283883066553476, -5.187945860934246e-05, 4.67845486573025e-05, 0.005897280115119475,
+    0.0010820260260490649, 0.0054347553814142815, 0.85994238, 0.050120808347500004, -0.0117633784675, -0.008763579467500001,
+    0.0012455631550853951, 0.0007620554514416575, 0.005289216042553476, -5.187945860934246e-05, 4.67845486573025e-05, 0.005902613091119475,
     0.7477609999999999, 0.0012868026856691027, 0.0010172199793308985, 0.075138974317, 0.015816671595474792, 0.00019569564084212396,
     0.01460619970621418, -0.000482652584959556, -0.0006277682991364491, 0.003342075983680473, 2.485342, 0.00963070025,
     0.0051719967020000005, -0.11835198604000001, 0.3573316845003617, -8.954148722025e-05, 0.35897824053869354, 0.0038446139459050004,
-    0.009830790482949239, 0.004606581888605612, 0.323463, -0.001015997283, -0.009289857359999999, 0.0011305031849999998,
-    0.004251755812010775, -0.00199167944196776, 0.014062142356097478, 0.005130550910504085, 0.0003844680514732, 0.013267495950845103,
-    1.614302, 0.044422362436, 0.063364582104, -0.107354311604, 0.028247463007035414, -0.004124166570337872,
-    0.026439190999803054, -0.0027438240532811275, -0.0021886285609197913, 0.009124601146260056, 1.7939475, -0.09538418857499997,
+    0.009830790482949239, 0.004606581888605612, 0.333813816, -0.001015997283, -0.009289857359999999, 0.0011305031849999998,
+    0.004253825975210775, -0.00199167944196776, 0.014064212519297478, 0.005130550910504085, 0.0003844680514732, 0.013269566114045103,
+    1.627216416, 0.044422362436, 0.063364582104, -0.107354311604, 0.028250045890235415, -0.004124166570337872,
+    0.026441773883003054, -0.0027438240532811275, -0.0021886285609197913, 0.009127184029460056, 1.7939475, -0.09538418857499997,
     0.18732220400249994, 0.04925103466499998, 0.033838635125429936, 0.013857921586812918, 0.016199715212225657, 0.0019526775131380484,
     -0.0008222437886846318, 0.038793074526269775, 0.612973, -0.007326866269, 0.025171736245, -0.023560843201,
     0.01971378547901776, -0.0007576222366635151, 0.015730186162630194, -0.0023001227587815527, 0.0010820260260490649, 0.0054347553814142815,
-    0.8332775, 0.050120808347500004, -0.0117633784675, -0.008763579467500001, 0.001240230179085395, 0.0007620554514416575,
-    0.005283883066553476, -5.187945860934246e-05, 4.67845486573025e-05, 0.005897280115119475, 0.7477609999999999, 0.0012868026856691027,
+    0.85994238, 0.050120808347500004, -0.0117633784675, -0.008763579467500001, 0.0012455631550853951, 0.0007620554514416575,
+    0.005289216042553476, -5.187945860934246e-05, 4.67845486573025e-05, 0.005902613091119475, 0.7477609999999999, 0.0012868026856691027,
     0.0010172199793308985, 0.075138974317, 0.015816671595474792, 0.00019569564084212396, 0.01460619970621418, -0.000482652584959556,
     -0.0006277682991364491, 0.003342075983680473
 };
@@ -61,6 +61,7 @@ const char *panda_plane_ne_status_str(int status)
     case panda_plane_ne_ERR_END_OF_TABLE: return "the embedded trajectory / regressor table has no further sample";
     case panda_plane_ne_ERR_NONFINITE_OUTPUT: return "the computed torque or estimate is not finite";
     case panda_plane_ne_ERR_CASADI: return "the CasADi function failed or its work sizes differ from the header";
+    case panda_plane_ne_ERR_NONPHYSICAL: return "an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation)";
     default: return "unknown status";
     }
 }
@@ -80,17 +81,51 @@ static void zero(double *x, int n)
     for (i = 0; i < n; ++i) x[i] = 0.0;
 }
 
+/* controller.adaptation = "physical": each link's mass floor (kg), one a link of every half. */
+static const double panda_plane_ne_floor[14] = {
+    0.09941368, 0.01293852, 0.06457208, 0.0717579, 0.02451892, 0.0333311,
+    0.029910439999999996, 0.09941368, 0.01293852, 0.06457208, 0.0717579, 0.02451892,
+    0.0333311, 0.029910439999999996
+};
+
+/* Whether every link of theta is a physical body above its mass floor: the pseudo-inertia
+ * J - floor e4 e4^T = [[tr(I)/2 1 - I, h], [h^T, m - floor]] has positive LDL^T pivots. */
+static int physical(const double *theta)
+{
+    int k, i, j, l;
+    for (k = 0; k < 14; ++k) {
+        const double *t = theta + 10 * k;
+        double a[4][4], d[4];
+        double tr = 0.5 * (t[4] + t[6] + t[9]);
+        a[0][0] = tr - t[4]; a[1][1] = tr - t[6]; a[2][2] = tr - t[9]; a[3][3] = t[0] - panda_plane_ne_floor[k];
+        a[0][1] = a[1][0] = -t[5]; a[0][2] = a[2][0] = -t[7]; a[1][2] = a[2][1] = -t[8];
+        a[0][3] = a[3][0] = t[1]; a[1][3] = a[3][1] = t[2]; a[2][3] = a[3][2] = t[3];
+        for (j = 0; j < 4; ++j) {
+            d[j] = a[j][j];
+            for (l = 0; l < j; ++l) d[j] -= a[j][l] * a[j][l] * d[l];
+            if (!(d[j] > 0.0)) return 0;
+            for (i = j + 1; i < 4; ++i) {
+                double v = a[i][j];
+                for (l = 0; l < j; ++l) v -= a[i][l] * a[j][l] * d[l];
+                a[i][j] = v / d[j];
+            }
+        }
+    }
+    return 1;
+}
+
 int panda_plane_ne_init(panda_plane_ne_state *s, const double *theta0)
 {
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return panda_plane_ne_ERR_NULL;
     memset(s, 0, sizeof(*s));
     if (panda_plane_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 6
-        || n_res > 5 || n_iw > 1 || n_w > 276) {
+        || n_res > 5 || n_iw > 1 || n_w > 529) {
         return panda_plane_ne_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_ne_theta0;
     if (!all_finite(theta0, 140)) return panda_plane_ne_ERR_NONFINITE_INPUT;
+    if (!physical(theta0)) return panda_plane_ne_ERR_NONPHYSICAL;
     memcpy(s->theta, theta0, sizeof(s->theta));
     s->sample = 0;
     s->initialised = panda_plane_ne_INIT_MAGIC;
@@ -108,6 +143,7 @@ int panda_plane_ne_set_theta(panda_plane_ne_state *s, const double theta[panda_p
     if (s == NULL || theta == NULL) return panda_plane_ne_ERR_NULL;
     if (s->initialised != panda_plane_ne_INIT_MAGIC) return panda_plane_ne_ERR_NOT_INIT;
     if (!all_finite(theta, panda_plane_ne_NP)) return panda_plane_ne_ERR_NONFINITE_INPUT;
+    if (!physical(theta)) return panda_plane_ne_ERR_NONPHYSICAL;
     memcpy(s->theta, theta, sizeof(s->theta));
     return panda_plane_ne_OK;
 }
@@ -140,8 +176,8 @@ static void panda_plane_ne_interpolate(long k, double *ref)
     }
 }
 
-int panda_plane_ne_step(panda_plane_ne_state *s, const double q[panda_plane_ne_NQ], const double dq[panda_plane_ne_NQ],
-                    const double force[panda_plane_ne_NC], const double *ref, double tau[panda_plane_ne_NQ])
+static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_NQ], const double dq[panda_plane_ne_NQ],
+                        const double force[panda_plane_ne_NC], const double *ref, double tau[panda_plane_ne_NQ])
 {
     const double *r = ref;
     int i, status = panda_plane_ne_OK;
@@ -184,4 +220,11 @@ int panda_plane_ne_step(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     memcpy(s->z, s->z_next, sizeof(s->z));
     memcpy(tau, s->tau, sizeof(s->tau));
     return panda_plane_ne_OK;
+}
+
+int panda_plane_ne_step(panda_plane_ne_state *s, const double q[panda_plane_ne_NQ], const double dq[panda_plane_ne_NQ],
+                    const double force[panda_plane_ne_NC], const double *ref, double tau[panda_plane_ne_NQ])
+{
+    int status = step_checked(s, q, dq, force, ref, tau);
+    return status;
 }

@@ -2,7 +2,7 @@
  * for spec planar3_line_ne (sha256 cabd6d28511d13b7). Do not edit: regenerate instead. */
 /* planar3_line_ne: the checked control step around the CasADi function planar3_line_ne_law.
  * Functions exported by planar3_line_ne_casadi.c (role, symbol, instructions):
- *   step        planar3_line_ne_law (811)
+ *   step        planar3_line_ne_law (2847)
  *   regressor   planar3_line_ne_regressor (298)
  *   constraint  planar3_line_ne_constraint (38)
  *   E           planar3_line_ne_E (65)
@@ -47,6 +47,7 @@ const char *planar3_line_ne_status_str(int status)
     case planar3_line_ne_ERR_END_OF_TABLE: return "the embedded trajectory / regressor table has no further sample";
     case planar3_line_ne_ERR_NONFINITE_OUTPUT: return "the computed torque or estimate is not finite";
     case planar3_line_ne_ERR_CASADI: return "the CasADi function failed or its work sizes differ from the header";
+    case planar3_line_ne_ERR_NONPHYSICAL: return "an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation)";
     default: return "unknown status";
     }
 }
@@ -66,17 +67,49 @@ static void zero(double *x, int n)
     for (i = 0; i < n; ++i) x[i] = 0.0;
 }
 
+/* controller.adaptation = "physical": each link's mass floor (kg), one a link of every half. */
+static const double planar3_line_ne_floor[6] = {
+    0.04, 0.03, 0.02, 0.04, 0.03, 0.02
+};
+
+/* Whether every link of theta is a physical body above its mass floor: the pseudo-inertia
+ * J - floor e4 e4^T = [[tr(I)/2 1 - I, h], [h^T, m - floor]] has positive LDL^T pivots. */
+static int physical(const double *theta)
+{
+    int k, i, j, l;
+    for (k = 0; k < 6; ++k) {
+        const double *t = theta + 10 * k;
+        double a[4][4], d[4];
+        double tr = 0.5 * (t[4] + t[6] + t[9]);
+        a[0][0] = tr - t[4]; a[1][1] = tr - t[6]; a[2][2] = tr - t[9]; a[3][3] = t[0] - planar3_line_ne_floor[k];
+        a[0][1] = a[1][0] = -t[5]; a[0][2] = a[2][0] = -t[7]; a[1][2] = a[2][1] = -t[8];
+        a[0][3] = a[3][0] = t[1]; a[1][3] = a[3][1] = t[2]; a[2][3] = a[3][2] = t[3];
+        for (j = 0; j < 4; ++j) {
+            d[j] = a[j][j];
+            for (l = 0; l < j; ++l) d[j] -= a[j][l] * a[j][l] * d[l];
+            if (!(d[j] > 0.0)) return 0;
+            for (i = j + 1; i < 4; ++i) {
+                double v = a[i][j];
+                for (l = 0; l < j; ++l) v -= a[i][l] * a[j][l] * d[l];
+                a[i][j] = v / d[j];
+            }
+        }
+    }
+    return 1;
+}
+
 int planar3_line_ne_init(planar3_line_ne_state *s, const double *theta0)
 {
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return planar3_line_ne_ERR_NULL;
     memset(s, 0, sizeof(*s));
     if (planar3_line_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 6
-        || n_res > 5 || n_iw > 1 || n_w > 65) {
+        || n_res > 5 || n_iw > 1 || n_w > 173) {
         return planar3_line_ne_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = planar3_line_ne_theta0;
     if (!all_finite(theta0, 60)) return planar3_line_ne_ERR_NONFINITE_INPUT;
+    if (!physical(theta0)) return planar3_line_ne_ERR_NONPHYSICAL;
     memcpy(s->theta, theta0, sizeof(s->theta));
     s->sample = 0;
     s->initialised = planar3_line_ne_INIT_MAGIC;
@@ -94,6 +127,7 @@ int planar3_line_ne_set_theta(planar3_line_ne_state *s, const double theta[plana
     if (s == NULL || theta == NULL) return planar3_line_ne_ERR_NULL;
     if (s->initialised != planar3_line_ne_INIT_MAGIC) return planar3_line_ne_ERR_NOT_INIT;
     if (!all_finite(theta, planar3_line_ne_NP)) return planar3_line_ne_ERR_NONFINITE_INPUT;
+    if (!physical(theta)) return planar3_line_ne_ERR_NONPHYSICAL;
     memcpy(s->theta, theta, sizeof(s->theta));
     return planar3_line_ne_OK;
 }
@@ -126,8 +160,8 @@ static void planar3_line_ne_interpolate(long k, double *ref)
     }
 }
 
-int planar3_line_ne_step(planar3_line_ne_state *s, const double q[planar3_line_ne_NQ], const double dq[planar3_line_ne_NQ],
-                    const double force[planar3_line_ne_NC], const double *ref, double tau[planar3_line_ne_NQ])
+static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne_NQ], const double dq[planar3_line_ne_NQ],
+                        const double force[planar3_line_ne_NC], const double *ref, double tau[planar3_line_ne_NQ])
 {
     const double *r = ref;
     int i, status = planar3_line_ne_OK;
@@ -170,4 +204,11 @@ int planar3_line_ne_step(planar3_line_ne_state *s, const double q[planar3_line_n
     memcpy(s->z, s->z_next, sizeof(s->z));
     memcpy(tau, s->tau, sizeof(s->tau));
     return planar3_line_ne_OK;
+}
+
+int planar3_line_ne_step(planar3_line_ne_state *s, const double q[planar3_line_ne_NQ], const double dq[planar3_line_ne_NQ],
+                    const double force[planar3_line_ne_NC], const double *ref, double tau[planar3_line_ne_NQ])
+{
+    int status = step_checked(s, q, dq, force, ref, tau);
+    return status;
 }

@@ -44,6 +44,7 @@ extern "C" {
 #define planar3_line_ne_ERR_END_OF_TABLE (-6)   /* the embedded trajectory / regressor table has no further sample */
 #define planar3_line_ne_ERR_NONFINITE_OUTPUT (-7)   /* the computed torque or estimate is not finite */
 #define planar3_line_ne_ERR_CASADI (-8)   /* the CasADi function failed or its work sizes differ from the header */
+#define planar3_line_ne_ERR_NONPHYSICAL (-9)   /* an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation) */
 
 /* The state: estimates, the trajectory clock and the CasADi work memory (sizes from CasADi,
  * checked at init). Members are public so the state can be placed statically; treat them as
@@ -53,12 +54,14 @@ typedef struct planar3_line_ne_state {
     double theta_next[60];
     double z[1];
     double z_next[1];
+    double comp[1];
+    double comp_next[1];
     double tau[3];
     double phi[1];
     double sv[1];
     double ref[7];
     double row[1];
-    double w[65];
+    double w[173];
     const double *arg[6];
     double *res[5];
     long sample;
@@ -66,7 +69,7 @@ typedef struct planar3_line_ne_state {
     int initialised;
 } planar3_line_ne_state;
 
-/* sizeof(planar3_line_ne_state): 1704 bytes on LP64. */
+/* sizeof(planar3_line_ne_state): 2584 bytes on LP64. */
 size_t planar3_line_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

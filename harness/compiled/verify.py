@@ -18,9 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from codegen import estimates
 from codegen import spec as spec_mod
 from codegen.errors import SpecError
 from codegen.model import build as build_model
+from harness.oracle.adaptation import physical
 from harness.oracle.controllers import make_controller
 from harness.oracle.loop import ideal_loop, sampled_ticks
 from harness.oracle.plant import Plant, Sensor
@@ -78,9 +80,19 @@ class Setup:
         self.decimation = self.spec["table.decimation"]
 
     def random_theta(self, rng) -> np.ndarray:
-        """(10 n,) physical: each link's URDF parameters scaled by one factor in [0.5, 1.5]."""
-        th = self.model.robot.theta * rng.uniform(0.5, 1.5, (self.model.n, 1))
-        return th.reshape(-1)
+        """(10 n,) physical (above the mass floors the physical update keeps): each link's
+        initial estimate (codegen.estimates: the URDF's, made physical) scaled by one factor in
+        [0.5, 1.5], drawn again for a link the scaling makes non-physical."""
+        base = estimates.initial(self.spec, self.model.robot.theta_vector()).reshape(-1, 10)
+        floor = estimates.floors(self.spec, self.model.robot.theta_vector())
+        out = []
+        for th, fl in zip(base, floor):
+            while True:
+                cand = th * rng.uniform(0.5, 1.5)
+                if physical(cand, [fl]):
+                    break
+            out.append(cand)
+        return np.concatenate(out)
 
     def random_config(self, rng, spread: float = 0.3) -> np.ndarray:
         return self.model.nominal_q + spread * rng.standard_normal(self.model.n)
@@ -163,7 +175,8 @@ def closed_loop(s: Setup, controller, steps: int) -> dict:
     d0 = s.traj.desired(0.0)
     q0, dq0, _ = s.ref.complete(d0["q2"], np.zeros(s.model.m), None, d0["q"][s.ref.dep])
     twin = make_controller(spec, s.ref, s.traj)
-    tau0 = ideal_loop(twin, plant.response(q0, dq0), 0.0, q0, dq0, twin.theta)[0]
+    tau0 = ideal_loop(twin, plant.response(q0, dq0), 0.0, q0, dq0,
+                      twin.state(0.0, q0, dq0))[0]
     out = {"q": [], "dq": [], "tau": [], "theta": []}
     stopped = None
     ticks = sampled_ticks(plant, Sensor(spec, "sampled"), controller, plant.initial_state(q0, dq0),

@@ -20,10 +20,16 @@ Estimates: `split` (the paper's theta1, theta2; 2p numbers: tau rows dep from th
 from theta2) or `shared` (p numbers, omega^T = X^T Y). `theta` is stored as [theta1; theta2]
 (split) or theta (shared).
 
-THE DISCRETE RULE (the generated C follows it too): at control tick k, tau_k is computed with
-theta_k, then theta_{k+1} = theta_k + dt theta_dot_k (explicit Euler, dt = 1 / rate).
-`step` applies it; `evaluate` / `affine` are the continuous-time law with theta given, for the
-ideal-sensor simulation where theta is part of the ODE state.
+THE DISCRETE RULE (the generated C follows it too, THEORY 10): at control tick k the adaptation
+vector g_k (omega s, plus gamma_f W1^T eps with the composite law) comes from the measurement,
+theta_{k+1} = update(theta_k, g_k) (harness.oracle.adaptation: gradient or physical), and tau_k
+is computed with theta_{k+1} and z_k; then z_{k+1} = z_k + dt (lambda_k - lambda_d,k).
+`step` applies it. The continuous-time law (the ideal-sensor simulation) integrates the
+controller state x = [theta; z; F^u; F^P; F^R] (`state`, `affine`, `derivative`).
+
+Composite force learning (gains.gamma_f > 0, beyond the paper; codegen/composite.py states the
+law): filters of Y_P = [M dq]_dep, Y_R = [G - C^T dq]_dep and u = tau1 + lambda, here from
+Pinocchio (Reference.energy_regressors).
 
 Shapes: n joints, r constraints, m = n - r, p = 10 n; q, dq, tau (n,); f (r,) newtons.
 """
@@ -33,9 +39,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from codegen import estimates
 from codegen.errors import SpecError
 from codegen.spec import Spec
 
+from .adaptation import Update
 from .reference import Reference
 
 # --- gains -----------------------------------------------------------------------------------
@@ -47,34 +55,40 @@ class Gains:
     K_v: np.ndarray       # (m, m)
     K_f: np.ndarray       # (r, r)
     K_fi: np.ndarray      # (r, r) integral force gain (0: the paper's kappa)
-    rate: np.ndarray      # (p,) the adaptation rate Gamma^{-1} (LE) or 1/sigma_j (NE) a parameter
     sigma: float          # nonlinear damping of (3.10), le-desired
     mu: float             # NE damping of (C2)
+    gamma_f: float        # composite force learning gain (0: the paper's law)
+    a_f: float            # its filter bandwidth, 1/s
 
 
 def gains(spec: Spec, ref: Reference) -> Gains:
-    r, m, p = ref.r, ref.m, ref.p
-    if spec["controller.scheme"] == "ne":
-        rate = 1.0 / spec.vector("gains.sigma_j", p, repeat=10)
-    else:
-        rate = 1.0 / spec.vector("gains.Gamma", p, repeat=10)
+    r, m = ref.r, ref.m
     return Gains(
         k_r=spec["gains.k_r"],
         K_p=np.diag(spec.vector("gains.K_p", m)),
         K_v=np.diag(spec.vector("gains.K_v", m)),
         K_f=np.diag(spec.vector("gains.K_f", r)),
         K_fi=np.diag(spec.vector("gains.K_fi", r)),
-        rate=rate, sigma=spec["gains.sigma"], mu=spec["gains.mu"])
+        sigma=spec["gains.sigma"], mu=spec["gains.mu"],
+        gamma_f=spec["gains.gamma_f"], a_f=spec["gains.a_f"])
+
+
+def update_rule(spec: Spec, ref: Reference, halves: int) -> Update:
+    """The parameter update of the spec (codegen.estimates gives its numbers) for an estimate
+    vector of `halves` x p numbers."""
+    urdf = ref.robot.theta_vector()
+    rate = np.tile(estimates.rates(spec, ref.p), halves)
+    if spec["controller.adaptation"] == "gradient":
+        return Update("gradient", rate)
+    return Update("physical", rate, np.concatenate([estimates.metrics(spec, urdf)] * halves),
+                  np.tile(estimates.floors(spec, urdf), halves),
+                  np.tile(estimates.logdets(spec, urdf), halves))
 
 
 def initial_theta(spec: Spec, ref: Reference) -> np.ndarray:
-    """theta0 (p,) from controller.theta0: the URDF values, zeros, or a scale of the URDF."""
-    t0, urdf = spec["controller.theta0"], ref.robot.theta_vector()
-    if t0 == "urdf":
-        return urdf
-    if t0 == "zero":
-        return np.zeros_like(urdf)
-    return float(t0) * urdf
+    """theta0 (p,) from controller.theta0: the URDF values, zeros, or a scale of the URDF (in
+    physical mode moved inside the physical set where it is not: codegen.estimates)."""
+    return estimates.initial(spec, ref.robot.theta_vector())
 
 
 # --- signals (THEORY 4) ----------------------------------------------------------------------
@@ -159,8 +173,8 @@ class _StoredTrajectory:
 
 class Controller:
     """One reference controller. `theta` holds the current estimates ([theta1; theta2] or
-    theta); `step` is the sampled law with the discrete rule; `affine`/`evaluate` the
-    continuous law."""
+    theta), `z` the force integral, `comp` the composite filters; `step` is the sampled law
+    with the discrete rule; `state`/`affine`/`derivative` the continuous law."""
 
     def __init__(self, spec: Spec, ref: Reference, traj):
         self.spec, self.ref, self.traj = spec, ref, traj
@@ -168,9 +182,12 @@ class Controller:
         self.split = spec["controller.estimates"] == "split"
         self.dt = 1.0 / spec["controller.rate"]
         self.gains = gains(spec, ref)
+        self.update = update_rule(spec, ref, 2 if self.split else 1)
         th0 = initial_theta(spec, ref)
         self.theta = np.concatenate([th0, th0]) if self.split else th0
         self.z = np.zeros(ref.r)    # integral of lambda - lambda_d (used when K_fi != 0)
+        self.comp = None            # composite filters: None until the first sample
+        self.tau1_prev = None       # the torque of the dependent rows held since the last tick
         self._stored = None
         if self.scheme == "le-desired" and spec["table.decimation"] > 1:
             self._stored = StoredSamples(spec["table.decimation"], self.dt)
@@ -211,61 +228,125 @@ class Controller:
             tau[rows] = (est.M(q) @ a + est.C(q, dq) @ sig.dqr + est.G(q))[rows]
         return tau
 
-    # --- the law --------------------------------------------------------------------------
-    def affine(self, t: float, q: np.ndarray, dq: np.ndarray, theta: np.ndarray,
-               z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """tau = tau0 + B f_meas, and theta_dot. tau0 (n,), B (n, r), theta_dot like theta.
-        The force enters only through kappa = (K_f - I) Phi1^T f - K_f Phi1^T f_d + K_fi z
-        (z: the force integral, default the controller's own)."""
+    # --- the law, in pieces -----------------------------------------------------------------
+    def terms(self, t: float, q: np.ndarray, dq: np.ndarray):
+        """(sig, g, torque): the signals, the motion's adaptation vector g (like theta: omega s,
+        [Y1^T E s; Y2^T s] split, their sum shared) and torque(theta, z) -> (tau0 (n,),
+        B (n, r)), the torque affine in the measured force: tau = tau0 + B f."""
         ref, g = self.ref, self.gains
         q, dq = np.asarray(q, float), np.asarray(dq, float)
         sig = signals(ref, self.traj, g.k_r, t, q, dq)
         Y, Ea = self.regressor(t, q, dq, sig)
-        th1, th2 = self.estimates(theta)
-        if self.scheme == "ne":
-            tau = self._tau_ne(q, dq, sig, theta)
-        else:
-            tau = np.empty(ref.n)
-            tau[ref.dep] = Y[ref.dep] @ th1
-            tau[ref.ind] = Y[ref.ind] @ th2
-            tau[ref.ind] -= g.K_v @ sig.s + g.K_p @ sig.q2e
-            if self.scheme == "le-desired":
-                tau[ref.ind] -= g.sigma * float(sig.q2e @ sig.q2e) * sig.s
-        # theta_dot = -Gamma^{-1} omega s, omega s = [Y1^T E s; Y2^T s] (split) or Y^T X s
         v1 = Y[ref.dep].T @ (Ea @ sig.s)
         v2 = Y[ref.ind].T @ sig.s
-        theta_dot = (-np.concatenate([g.rate * v1, g.rate * v2]) if self.split
-                     else -g.rate * (v1 + v2))
+        grad = np.concatenate([v1, v2]) if self.split else v1 + v2
         lam_d = sig.Phi1.T @ sig.f_d
-        z = self.z if z is None else z
-        tau0 = tau - sig.A.T @ (g.K_f @ lam_d - g.K_fi @ z)
         B = sig.A.T @ (g.K_f - np.eye(ref.r)) @ sig.Phi1.T
-        return tau0, B, theta_dot
 
-    def lambda_error(self, t: float, q: np.ndarray, f: np.ndarray) -> np.ndarray:
-        """(r,) lambda - lambda_d = Phi1^T (f - f_d): the rate of the force integral z."""
-        Phi1 = self.ref.Phi(np.asarray(q, float))[:, self.ref.dep]
-        return Phi1.T @ (np.atleast_1d(np.asarray(f, float))
-                         - np.atleast_1d(self.traj.force_d(t)))
+        def torque(theta, z):
+            th1, th2 = self.estimates(theta)
+            if self.scheme == "ne":
+                tau = self._tau_ne(q, dq, sig, theta)
+            else:
+                tau = np.empty(ref.n)
+                tau[ref.dep] = Y[ref.dep] @ th1
+                tau[ref.ind] = Y[ref.ind] @ th2 - g.K_v @ sig.s - g.K_p @ sig.q2e
+                if self.scheme == "le-desired":
+                    tau[ref.ind] -= g.sigma * float(sig.q2e @ sig.q2e) * sig.s
+            return tau - sig.A.T @ (g.K_f @ lam_d - g.K_fi @ z), B
+        return sig, grad, torque
 
-    def evaluate(self, t: float, q: np.ndarray, dq: np.ndarray, f_meas: np.ndarray,
-                 theta: np.ndarray, z: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(tau (n,), theta_dot) of the continuous law at the given estimates."""
-        tau0, B, theta_dot = self.affine(t, q, dq, theta, z)
-        return tau0 + B @ np.atleast_1d(np.asarray(f_meas, float)), theta_dot
+    def _composite(self, q, dq, lam, theta1, filters, valid: bool, continuous: bool):
+        """(W1^T eps (p,), the filters' next value or derivative) at one sample (discrete) or
+        instant (continuous); filters = (F^u, F^P, F^R). See codegen/composite.py."""
+        g = self.gains
+        Y_P, Y_R = self.ref.energy_regressors(q, dq)
+        if continuous:
+            Fu, Fp, Fr = filters
+            W1 = g.a_f * (Y_P - Fp) + Fr
+            return W1.T @ (W1 @ theta1 - Fu), (Y_P, Y_R)    # and the filters' inputs
+        if not valid:
+            return np.zeros(theta1.size), (Y_R @ theta1, Y_P, Y_R)
+        al = -np.expm1(-g.a_f * self.dt)
+        Fu, Fp, Fr = filters
+        u = self.tau1_prev + lam
+        Fr_new, Fu_new = Fr + al * (Y_R - Fr), Fu + al * (u - Fu)
+        W1 = (al / self.dt) * (Y_P - Fp) + Fr_new
+        eps = W1 @ theta1 - Fu_new
+        return W1.T @ eps, (Fu_new, Fp + al * (Y_P - Fp), Fr_new)
 
-    def theta_dot(self, t: float, q: np.ndarray, dq: np.ndarray,
-                  theta: np.ndarray | None = None) -> np.ndarray:
-        """The adaptation law at the given (default: current) estimates."""
-        return self.affine(t, q, dq, self.theta if theta is None else theta)[2]
-
+    # --- the discrete law ---------------------------------------------------------------------
     def step(self, t: float, q: np.ndarray, dq: np.ndarray, f_meas: np.ndarray) -> np.ndarray:
-        """One control tick: tau_k with theta_k and z_k, then theta_{k+1} = theta_k +
-        dt theta_dot_k and z_{k+1} = z_k + dt (lambda_k - lambda_d,k)."""
-        tau, theta_dot = self.evaluate(t, q, dq, f_meas, self.theta)
-        self.theta = self.theta + self.dt * theta_dot
-        self.z = self.z + self.dt * self.lambda_error(t, q, f_meas)
+        """One control tick (the module docstring's discrete rule)."""
+        f = np.atleast_1d(np.asarray(f_meas, float))
+        sig, grad, torque = self.terms(t, q, dq)
+        p = self.ref.p
+        if self.gains.gamma_f > 0:
+            lam = sig.Phi1.T @ f
+            valid = self.comp is not None and self.tau1_prev is not None
+            learn, self.comp = self._composite(q, dq, lam, self.theta[:p], self.comp, valid,
+                                               False)
+            grad = grad.copy()
+            grad[:p] += self.gains.gamma_f * learn
+        self.theta = self.update.step(self.theta, grad, self.dt)
+        tau0, B = torque(self.theta, self.z)
+        tau = tau0 + B @ f
+        self.z = self.z + self.dt * (sig.Phi1.T @ (f - sig.f_d))
+        self.tau1_prev = tau[self.ref.dep].copy()
         return tau
+
+    def reset_composite(self) -> None:
+        """Forget the filters and the held torque (after a rejected sample: the torque applied
+        is then unknown); the next tick starts them again."""
+        self.comp, self.tau1_prev = None, None
+
+    # --- the continuous law -------------------------------------------------------------------
+    def state(self, t: float = 0.0, q=None, dq=None) -> np.ndarray:
+        """x = [theta; z; F^u; F^P; F^R] (the filters only with gamma_f > 0, started from the
+        state (q, dq) as at rest, like the discrete law's first sample)."""
+        parts = [self.theta, self.z]
+        if self.gains.gamma_f > 0:
+            Y_P, Y_R = self.ref.energy_regressors(q, dq)
+            parts += [Y_R @ self.theta[:self.ref.p], Y_P.reshape(-1), Y_R.reshape(-1)]
+        return np.concatenate(parts)
+
+    def _unpack(self, x: np.ndarray):
+        P, r, p = self.theta.size, self.ref.r, self.ref.p
+        theta, z = x[:P], x[P:P + r]
+        if self.gains.gamma_f == 0:
+            return theta, z, None
+        k = P + r
+        return theta, z, (x[k:k + r], x[k + r:k + r + r * p].reshape(r, p),
+                          x[k + r + r * p:].reshape(r, p))
+
+    def set_state(self, x: np.ndarray) -> None:
+        theta, z, _ = self._unpack(x)
+        self.theta, self.z = theta.copy(), z.copy()
+
+    def affine(self, t: float, q: np.ndarray, dq: np.ndarray,
+               x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """tau = tau0 + B f_meas at controller state x: (tau0 (n,), B (n, r)). The force enters
+        only through kappa = (K_f - I) Phi1^T f - K_f Phi1^T f_d + K_fi z."""
+        theta, z, _ = self._unpack(x)
+        return self.terms(t, q, dq)[2](theta, z)
+
+    def derivative(self, t: float, q: np.ndarray, dq: np.ndarray, x: np.ndarray,
+                   tau: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """dx/dt of the continuous law at the closed loop's (tau, f)."""
+        theta, z, filters = self._unpack(x)
+        sig, grad, _ = self.terms(t, q, dq)
+        lam = sig.Phi1.T @ np.atleast_1d(f)
+        out_f = []
+        if filters is not None:
+            p, a = self.ref.p, self.gains.a_f
+            learn, (Y_P, Y_R) = self._composite(q, dq, lam, theta[:p], filters, True, True)
+            grad = grad.copy()
+            grad[:p] += self.gains.gamma_f * learn
+            Fu, Fp, Fr = filters
+            u = np.asarray(tau, float)[self.ref.dep] + lam
+            out_f = [a * (u - Fu), (a * (Y_P - Fp)).reshape(-1), (a * (Y_R - Fr)).reshape(-1)]
+        return np.concatenate([self.update.rate_of(theta, grad), lam - sig.Phi1.T @ sig.f_d]
+                              + out_f)
 
     # --- diagnostics ----------------------------------------------------------------------
     def prediction_error(self, t: float, q: np.ndarray, dq: np.ndarray, theta: np.ndarray,

@@ -16,16 +16,14 @@ from typing import Iterator
 import numpy as np
 
 
-def ideal_loop(ctrl, resp, t: float, q: np.ndarray, dq: np.ndarray, theta: np.ndarray,
-               z: np.ndarray | None = None):
-    """(tau, f, ddq, theta_dot) at one instant: the controller's affine law (ctrl.affine) closed
-    exactly with the plant's Response at (q, dq); z the force integral (default the
-    controller's own)."""
-    tau0, B, theta_dot = ctrl.affine(t, q, dq, theta, z)
+def ideal_loop(ctrl, resp, t: float, q: np.ndarray, dq: np.ndarray, x: np.ndarray):
+    """(tau, f, ddq) at one instant: the controller's affine law (ctrl.affine at its state x)
+    closed exactly with the plant's Response at (q, dq)."""
+    tau0, B = ctrl.affine(t, q, dq, x)
     r = B.shape[1]
     f = np.linalg.solve(np.eye(r) - resp.B_f @ B, resp.f0 + resp.B_f @ tau0)
     tau = tau0 + B @ f
-    return tau, f, resp.ddq0 + resp.B_ddq @ tau, theta_dot
+    return tau, f, resp.ddq0 + resp.B_ddq @ tau
 
 
 @dataclass

@@ -210,6 +210,24 @@ class Reference:
         return self.Yp(q, z, ddqr) + 0.5 * (self.Yp(q, dq + dqr, z) - self.Yp(q, dq, z)
                                             - self.Yp(q, dqr, z) + self.Yp(q, z, z))
 
+    def energy_regressors(self, q, dq) -> tuple[np.ndarray, np.ndarray]:
+        """(Y_P, Y_R), each (r, p): rows dep of the regressors of M dq and of G - C^T dq
+        (composite force learning, THEORY 10). M dq from Pinocchio's regressor at zero velocity
+        with dq as the acceleration; row i of C^T dq is dq^T C e_i, the Christoffel C e_i
+        from the Slotine-Li regressor with dqr = e_i (polarisation, as `regressor`)."""
+        z = np.zeros(self.n)
+        dq = np.asarray(dq, float)
+        Yg = self.Yp(q, z, z)
+        Y_P = (self.Yp(q, z, dq) - Yg)[self.dep]
+        Yq = self.Yp(q, dq, z)
+        rows = []
+        for i in self.dep:
+            e = np.zeros(self.n)
+            e[i] = 1.0
+            Ce = 0.5 * (self.Yp(q, dq + e, z) - Yq - self.Yp(q, e, z) + Yg)    # C(q, dq) e_i
+            rows.append(Yg[i] - dq @ Ce)
+        return Y_P, np.array(rows)
+
     def M(self, q: np.ndarray) -> np.ndarray:
         """(n, n) joint-space inertia matrix."""
         if not self.physical:

@@ -126,3 +126,46 @@ def motion_loop_warning(spec: Spec) -> str | None:
     return (f"gains.K_v: dt * eig(Mbar^-1 K_v) reaches {worst:.2f} at nominal_q; the sampled "
             f"motion loop is poorly damped from 1 and diverges from 2; lower K_v for the "
             f"light joints or raise controller.rate")
+
+
+# --- the composite force-learning term ---------------------------------------------------------
+
+COMPOSITE_WELL = 1.0        # dt gamma_f lambda_max below it: well behaved
+COMPOSITE_STABLE = 2.0      # at or above it the sampled update diverges
+COMPOSITE_SAMPLES = 40      # points along the desired trajectory
+
+
+def composite_number(spec: Spec, ref: Reference | None = None, traj=None) -> float:
+    """max over the desired trajectory of dt gamma_f lambda_max(W1 R W1^T): the sampled
+    composite update theta~ <- (I - dt gamma_f R W1^T W1) theta~ diverges from 2 and is well
+    behaved below 1 (THEORY 10). W1 ~ Y_R + d/dt Y_P at the desired motion (the filter H only
+    lowers it), R = diag(rate) of theta1 (the physical update's projection only slows it)."""
+    from harness.oracle.controllers import make_controller
+    from harness.oracle.trajectory import Trajectory
+    if spec["gains.gamma_f"] == 0:
+        return 0.0
+    ref = ref or Reference.from_spec(spec)
+    traj = traj or Trajectory(spec, ref)
+    ctrl = make_controller(spec, ref, traj)
+    R = np.diag(ctrl.update.rate[:ref.p])
+    dt, h = 1.0 / spec["controller.rate"], 1e-4
+    worst = 0.0
+    for t in np.linspace(0.0, traj.duration, COMPOSITE_SAMPLES):
+        d0, d1 = traj.desired(t), traj.desired(t + h)
+        Y_P0, Y_R = ref.energy_regressors(d0["q"], d0["dq"])
+        Y_P1, _ = ref.energy_regressors(d1["q"], d1["dq"])
+        W1 = Y_R + (Y_P1 - Y_P0) / h
+        worst = max(worst, float(np.linalg.eigvalsh(W1 @ R @ W1.T).max()))
+    return dt * spec["gains.gamma_f"] * worst
+
+
+def composite_warning(spec: Spec) -> str | None:
+    """A warning when gains.gamma_f makes the sampled composite update unstable or rough."""
+    b = composite_number(spec)
+    if b < COMPOSITE_WELL:
+        return None
+    what = "unstable" if b >= COMPOSITE_STABLE else "poorly damped"
+    return (f"gains.gamma_f = {spec['gains.gamma_f']:g}: dt gamma_f |W1|^2_R reaches {b:.2f} "
+            f"along the trajectory, the sampled composite update is {what} (diverges from "
+            f"{COMPOSITE_STABLE:g}, well behaved below {COMPOSITE_WELL:g}); lower gamma_f to "
+            f"{spec['gains.gamma_f'] * 0.5 / b:.3g} or less")

@@ -158,8 +158,17 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
     ref = Reference.from_spec(spec)
     traj = Trajectory(spec, ref)
     check_trajectory(spec, ref, traj)
-    plant = Plant(spec, ref.robot, ref.surfaces, ref.dep, ref.ind, formulation)
     sens = Sensor(spec)
+    if formulation == "compiled":
+        if sens.ideal:
+            raise SpecError("--formulation compiled: the compiled plant steps a sampled loop; "
+                            "use --sensor sampled")
+        from codegen.model import build as build_model
+
+        from .compiled_plant import CompiledPlant
+        plant = CompiledPlant(spec, build_model(spec))
+    else:
+        plant = Plant(spec, ref.robot, ref.surfaces, ref.dep, ref.ind, formulation)
     if controller == "python":
         ctrl = make_controller(spec, ref, traj)
     elif controller == "c":
@@ -222,32 +231,34 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
 
 
 def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
-    """The ODE state is [plant state, theta, z]: estimates and force integral in continuous
-    time, integrated with the plant."""
+    """The ODE state is [plant state, controller state] (harness.oracle.controllers: estimates,
+    force integral, composite filters) in continuous time, integrated with the plant."""
     ns, P = x0.size, np.size(ctrl.theta)
-    theta0 = np.concatenate([np.array(ctrl.theta, float), ctrl.z])
+    q_start, dq_start = plant.full(x0)
+    xc0 = ctrl.state(0.0, q_start, dq_start)
 
     def parts(x, accept=False):
         q, dq = plant.full(x[:ns], accept)
-        return q, dq, x[ns:ns + P], x[ns + P:]
+        return q, dq, x[ns:]
 
     def rhs(t, x):
         # No bound checks here: trial stages of a rejected step may be wild; the recorded
         # samples are checked.
-        q, dq, theta, z = parts(x)
-        tau, f, ddq, theta_dot = ideal_loop(ctrl, plant.response(q, dq), t, q, dq, theta, z)
+        q, dq, xc = parts(x)
+        tau, f, ddq = ideal_loop(ctrl, plant.response(q, dq), t, q, dq, xc)
         xd = (np.concatenate([dq[plant.ind], ddq[plant.ind]]) if plant.formulation == "reduced"
               else np.concatenate([dq, ddq]))
-        return np.concatenate([xd, theta_dot, ctrl.lambda_error(t, q, f)])
+        return np.concatenate([xd, ctrl.derivative(t, q, dq, xc, tau, f)])
 
     def sample(t, x):
-        q, dq, theta, z = parts(x, accept=True)
-        tau, f, _, _ = ideal_loop(ctrl, plant.response(q, dq), t, q, dq, theta, z)
+        q, dq, xc = parts(x, accept=True)
+        tau, f, _ = ideal_loop(ctrl, plant.response(q, dq), t, q, dq, xc)
+        theta = xc[:P]
         check_bounds(t, q=q, dq=dq, theta=theta, tau=tau, force=f,
                      constraint=plant.ref_true.phi(q))
         record(t, q, dq, tau, f, theta)
 
-    x = np.concatenate([x0, theta0])
+    x = np.concatenate([x0, xc0])
     n_rec = int(round(T * record_rate))
     t_rec = np.linspace(0.0, T, n_rec + 1)
     sample(0.0, x)
@@ -265,7 +276,7 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
         x = sol.y[:, -1] if sol.t.size and abs(sol.t[-1] - t1) < 1e-12 else x
         t0 = t1
         bar.update(t0)
-    ctrl.theta, ctrl.z = x[ns:ns + P].copy(), x[ns + P:].copy()
+    ctrl.set_state(x[ns:])
 
 
 def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):
@@ -274,7 +285,7 @@ def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):
     Python run start alike)."""
     dt = 1.0 / float(spec["controller.rate"])
     q, dq = plant.full(x0)
-    tau0 = ideal_loop(twin, plant.response(q, dq), 0.0, q, dq, twin.theta)[0]
+    tau0 = ideal_loop(twin, plant.response(q, dq), 0.0, q, dq, twin.state(0.0, q, dq))[0]
 
     def check(t, q, dq, f):
         check_bounds(t, q=q, dq=dq, force=f, constraint=plant.ref_true.phi(q))
@@ -382,8 +393,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override one spec field, e.g. gains.K_f=2.0 (repeatable)")
     p.add_argument("--controller", choices=("python", "c"), default="python",
                    help="the reference controller or the compiled C one (sampled mode)")
-    p.add_argument("--formulation", choices=("reduced", "kkt"), default="reduced",
-                   help="plant formulation")
+    p.add_argument("--formulation", choices=("reduced", "kkt", "compiled"), default="reduced",
+                   help="plant formulation (compiled: the KKT form as compiled C, sampled runs, "
+                        "about 15x faster)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -26,7 +26,8 @@ IMG = DOCS / "img"
 SCHEMES = ("le-online", "le-desired", "ne")
 # The runs' choices (stated in the document): LE adaptation rate 10 (Gamma = 0.1), NE rate 50
 # (sigma_j = 0.02), everything else from the built-in specs; start 0.1 rad off in every q2 joint.
-GAINS = ["gains.Gamma=0.1", "gains.sigma_j=0.02", "gains.K_fi=0.0"]   # the paper's law
+GAINS = ["gains.Gamma=0.1", "gains.sigma_j=0.02", "gains.K_fi=0.0", "gains.gamma_f=0.0",
+         'controller.adaptation="gradient"']                        # the paper's law
 OFFSET = 0.1
 ROBOTS = {"planar3-line": 10.0, "panda-plane": 5.0}       # spec -> duration, s
 RANK_TOL = (1e-1, 1e-2)         # singular value / largest: strongly, moderately excited
