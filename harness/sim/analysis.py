@@ -169,3 +169,24 @@ def composite_warning(spec: Spec) -> str | None:
             f"along the trajectory, the sampled composite update is {what} (diverges from "
             f"{COMPOSITE_STABLE:g}, well behaved below {COMPOSITE_WELL:g}); lower gamma_f to "
             f"{spec['gains.gamma_f'] * 0.5 / b:.3g} or less")
+
+
+# --- what the final estimate has learned --------------------------------------------------------
+
+MODEL_FORCE_RATE = 50.0     # Hz, samples of the desired trajectory for model_force_error_rms
+
+
+def model_force_error_rms(ref: Reference, traj, ref_true: Reference, friction: np.ndarray,
+                          theta1: np.ndarray) -> float:
+    """RMS over the whole desired trajectory of the force (N) that the estimate theta1 (the one
+    behind the dependent rows: theta1, or the shared theta) mispredicts in the ideal-mode force
+    equation: Phi1^{-T} (rows dep of the true M ddq_d + C dq_d + G + D dq_d - Y(q_d, dq_d, dq_d,
+    ddq_d) theta1). The force error of the ideal loop is K_f^{-1} times it."""
+    errs = []
+    for t in np.arange(0.0, traj.duration + 1e-9, 1.0 / MODEL_FORCE_RATE):
+        d = traj.desired(t)
+        q, dq, ddq = d["q"], d["dq"], d["ddq"]
+        true = (ref_true.rnea(q, dq, ddq) + friction * dq)[ref.dep]
+        model = (ref.regressor(q, dq, dq, ddq) @ theta1)[ref.dep]
+        errs.append(np.linalg.solve(ref.Phi1(q).T, true - model))
+    return float(np.sqrt(np.mean(np.sum(np.square(errs), axis=1))))

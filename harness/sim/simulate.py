@@ -31,6 +31,7 @@ from threadpoolctl import threadpool_limits
 
 from codegen.errors import SpecError
 from codegen.spec import Spec, load
+from harness.oracle.adaptation import physical
 from harness.oracle.controllers import make_controller
 from harness.oracle.loop import ideal_loop, sampled_ticks
 from harness.oracle.plant import Plant, Sensor
@@ -227,6 +228,9 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                     dep=ref.dep, ind=ref.ind, K_f=spec["gains.K_f"],
                     wall_time_s=time.perf_counter() - wall)
     res.summary = summarise(res, div)
+    if res.theta.shape[0]:
+        res.summary["model_force_error_rms"] = analysis.model_force_error_rms(
+            ref, traj, plant.ref_true, spec.vector("plant.friction", n), res.theta[-1][:ref.p])
     return res
 
 
@@ -332,6 +336,10 @@ def summarise(res: Result, div: Diverged | None) -> dict:
         diverged=div is not None, diverged_at=None if div is None else div.t,
         diverged_quantity=None if div is None else div.quantity,
         simulated_s=end, samples=int(t.size), wall_time_s=res.meta.get("wall_time_s"),
+        nonphysical_fraction=(float(np.mean([not physical(th) for th in res.theta]))
+                              if res.theta.shape[0] else None),
+        theta_norm_first=float(np.linalg.norm(res.theta[0])) if res.theta.shape[0] else None,
+        theta_norm_last=float(np.linalg.norm(res.theta[-1])) if res.theta.shape[0] else None,
     )
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
             for k, v in s.items()}
@@ -342,7 +350,8 @@ def summary_table(res: Result) -> str:
     rows = [("spec", res.meta["name"]), ("scheme", f"{res.meta['scheme']} "
             f"({res.meta['estimates']})"), ("sensor", res.meta["sensor"])]
     units = {"position": "rad", "velocity": "rad/s", "force": "N", "prediction": "N m",
-             "constraint": "m", "torque": "N m", "wall": "s", "simulated": "s"}
+             "constraint": "m", "torque": "N m", "wall": "s", "simulated": "s",
+             "model_force": "N"}
     for k, v in res.summary.items():
         unit = next((u for key, u in units.items() if k.startswith(key)), "")
         if "decay" in k:
