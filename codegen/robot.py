@@ -11,7 +11,9 @@ Conventions (Pinocchio's, so the oracle compares one to one):
 """
 from __future__ import annotations
 
+import math
 import sysconfig
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -100,6 +102,74 @@ def resolve_urdf(name: str, base_dir: str | None = None) -> Path:
     return path
 
 
+# Sanity ceilings of URDF inertial values (kg, kg m^2): finite but absurd values (1e300) would
+# turn into estimates that overflow in the controller.
+MASS_MAX = 1e6
+INERTIA_MAX = 1e6
+_INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+
+
+def check_inertials(path: Path) -> None:
+    """SpecError naming the link for a non-physical <inertial> in the URDF's XML: a mass that is
+    not a finite number >= 0 (0 is a massless link such as a tool flange), an inertia that is not
+    finite, or whose principal moments are negative or break the triangle inequality
+    (I1 <= I2 + I3), or a non-finite COM origin. Read from the XML itself: urdfdom drops an
+    inertial with mass="nan" without a word, and Pinocchio takes a negative mass."""
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as e:
+        raise SpecError(f"spec field robot.urdf: {path} could not be parsed: {e}") from None
+    for link in root.iter("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        where = f"spec field robot.urdf: link {link.get('name')!r} of {path.name}"
+
+        def number(elem, attr: str, default=None) -> float:
+            raw = None if elem is None else elem.get(attr)
+            tag = "<inertial>" if elem is None else f"<{elem.tag}>"
+            if raw is None:
+                if default is None:
+                    raise SpecError(f"{where}: {tag} has no {attr}")
+                return default
+            try:
+                x = float(raw)
+            except ValueError:
+                raise SpecError(f"{where}: {tag} {attr}={raw!r} is not a number") from None
+            if not math.isfinite(x):
+                raise SpecError(f"{where}: {tag} {attr}={raw!r} is not finite")
+            return x
+
+        if inertial.find("mass") is None:
+            raise SpecError(f"{where}: <inertial> has no <mass>")
+        mass = number(inertial.find("mass"), "value")
+        if mass < 0 or mass > MASS_MAX:
+            raise SpecError(f"{where}: mass {mass!r} kg is not physical (0 to {MASS_MAX:g} kg; "
+                            f"0 for a massless link)")
+        origin = inertial.find("origin")
+        for attr in ("xyz", "rpy"):
+            raw = "0 0 0" if origin is None else origin.get(attr, "0 0 0")
+            try:
+                vals = [float(x) for x in raw.split()]
+            except ValueError:
+                vals = []
+            if len(vals) != 3 or not all(math.isfinite(x) for x in vals):
+                raise SpecError(f"{where}: inertial origin {attr}={raw!r} is not 3 finite numbers")
+        elem = inertial.find("inertia")
+        v = {k: number(elem, k, 0.0) for k in _INERTIA_KEYS}
+        I = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
+                      [v["ixz"], v["iyz"], v["izz"]]])
+        if np.max(np.abs(I)) > INERTIA_MAX:
+            raise SpecError(f"{where}: inertia entries above {INERTIA_MAX:g} kg m^2 are not "
+                            f"physical")
+        e = np.linalg.eigvalsh(I)                      # ascending principal moments
+        tol = 1e-6 * max(abs(e[-1]), 0.0) + 1e-12      # URDF values are rounded
+        if e[0] < -tol or e[2] > e[0] + e[1] + tol:
+            raise SpecError(f"{where}: the inertia is not physical: principal moments "
+                            f"{', '.join(f'{x:.6g}' for x in e)} kg m^2 must be >= 0 and each at "
+                            f"most the sum of the other two")
+
+
 def _joint_kind(jm) -> tuple[str, np.ndarray, bool]:
     name = jm.shortname()
     if name in _REVOLUTE:
@@ -126,9 +196,30 @@ def _snap(R: np.ndarray) -> np.ndarray:
     return out
 
 
+def _frame_id(model: pin.Model, frame: str, path: Path) -> int:
+    """The frame robot.frame names. It names a link, so among frames of that name the BODY one
+    is taken: vendor URDFs often give a fixed joint the name of its child link, and Pinocchio's
+    getFrameId then fails with 'Several frames match the filter'."""
+    ids = [i for i, f in enumerate(model.frames) if f.name == frame]
+    if not ids:
+        names = list(dict.fromkeys(f.name for f in model.frames[1:]))
+        raise SpecError(f"spec field robot.frame: no frame {frame!r} in {path.name} "
+                        f"(frames: {', '.join(names)})")
+    if len(ids) == 1:
+        return ids[0]
+    body = [i for i in ids if model.frames[i].type == pin.FrameType.BODY]
+    if len(body) == 1:
+        return body[0]
+    kinds = ", ".join(f"{str(model.frames[i].type).rsplit('.', 1)[-1]} (parent joint "
+                      f"{model.names[model.frames[i].parentJoint]!r})" for i in ids)
+    raise SpecError(f"spec field robot.frame: {frame!r} names {len(ids)} frames of {path.name} "
+                    f"and not exactly one link: {kinds}; rename one in the URDF")
+
+
 def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
                base_dir: str | None = None) -> Robot:
     path = resolve_urdf(urdf, base_dir)
+    check_inertials(path)
     try:
         full = pin.buildModelFromUrdf(str(path))
     except Exception as e:  # Pinocchio raises plain RuntimeError/ValueError on bad XML
@@ -165,11 +256,7 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
     for jm in model.joints[1:]:
         k, ax, c = _joint_kind(jm)
         kinds.append(k), axes.append(ax), cont.append(c)
-    frames = [f.name for f in model.frames]
-    if frame not in frames:
-        raise SpecError(f"spec field robot.frame: no frame {frame!r} in {path.name} "
-                        f"(frames: {', '.join(frames[1:])})")
-    fr = model.frames[model.getFrameId(frame)]
+    fr = model.frames[_frame_id(model, frame, path)]
     if fr.parentJoint == 0:
         raise SpecError(f"spec field robot.frame: {frame!r} is fixed to the base; choose a frame "
                         f"on the moving chain")

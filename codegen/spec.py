@@ -21,13 +21,45 @@ import numpy as np
 
 from .errors import SpecError
 
-C_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,39}$")
-C_KEYWORDS = {
+# The controller name prefixes every generated symbol and names the CasADi functions
+# (NAME_law, ...), so it must pass CasADi's Function::check_name (a letter, then letters, digits
+# and single underscores; not null, jac, hess), also with a suffix appended: hence no trailing
+# underscore. That rules out C's reserved identifiers too (a leading underscore, a double
+# underscore). fullmatch, not match: "$" would accept a trailing newline.
+C_IDENT = re.compile(r"[A-Za-z](?:[A-Za-z0-9]|_(?=[A-Za-z0-9])){0,39}")
+NAME_MAX = 40
+C_KEYWORDS = {   # C99's keywords (the _-ones fail C_IDENT), and CasADi's reserved names
     "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
     "enum", "extern", "float", "for", "goto", "if", "inline", "int", "long", "register",
     "restrict", "return", "short", "signed", "sizeof", "static", "struct", "switch", "typedef",
-    "union", "unsigned", "void", "volatile", "while", "casadi",
+    "union", "unsigned", "void", "volatile", "while", "casadi", "null", "jac", "hess",
 }
+# Last words that would make NAME declare what a controller named by the rest declares:
+# "pa_traj" has the include guard PA_TRAJ_H of pa's trajectory header, "pa_hal" that of pa's
+# HAL header, "pa_set" the symbol pa_set_theta. Other suffixes share at most a file name
+# (pa_casadi.h, pa_loop.c) in another directory (tests/test_hardening.py checks both).
+RESERVED_LAST_WORDS = ("traj", "hal", "set")
+
+
+def check_name(v) -> str | None:
+    """Why `v` cannot be a controller name (None: it can)."""
+    if not isinstance(v, str) or not v:
+        return "expected a non-empty string"
+    if len(v) > NAME_MAX:
+        return f"at most {NAME_MAX} characters"
+    if not C_IDENT.fullmatch(v):
+        return ("letters, digits and single underscores, starting with a letter and not ending "
+                "with an underscore (CasADi's function-name rule; C reserves leading and double "
+                "underscores)")
+    if v.lower() in C_KEYWORDS:
+        return "a C/C++ keyword or a name CasADi reserves"
+    last = v.rsplit("_", 1)[-1].lower() if "_" in v else None
+    if last in RESERVED_LAST_WORDS:
+        return (f"ending in _{last}: its generated files or symbols would clash with those of "
+                f"a controller named {v.rsplit('_', 1)[0]!r}")
+    return None
+
+
 SCHEMES = ("le-online", "le-desired", "ne")
 NONNEGATIVE_GAINS = {"gains.K_fi"}     # 0 switches the term off
 SURFACES = ("plane", "sphere", "cylinder")
@@ -128,6 +160,48 @@ FIELDS: tuple[Field, ...] = (
           "le-desired table: store every k-th sample and interpolate linearly between them"),
 )
 FIELD_BY_KEY = {f.key: f for f in FIELDS}
+
+# Inclusive bounds (None: open) of the fields that size the work: every one of them once ran
+# for minutes into gigabytes (rate 1e9, duration 1e6, harmonics 1e9, newton_iterations 1e6) or
+# emitted nonsense (rate 1e-300: DT 1e300). Checked in parse, shown in the README's spec table;
+# element-wise for lists. The sizes they lead to are budgeted again where the work is done
+# (the table at generate-c, the recorded series at simulate).
+RANGES: dict[str, tuple] = {
+    "controller.rate": (1.0, 1e5),
+    "controller.newton_iterations": (1, 50),
+    "trajectory.duration": (None, 3600.0),
+    "trajectory.ramp": (None, 3600.0),
+    "trajectory.frequency": (None, 10.0),
+    "trajectory.harmonics": (1, 8),
+    "sim.substeps": (1, 100),
+    "sim.delay": (0, 1000),
+    "table.decimation": (1, 1000),
+}
+
+
+def _bound(x) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
+def range_text(key: str) -> str:
+    """'from 1 to 100000', 'at most 3600', ... ('' for a field without a range)."""
+    if key not in RANGES:
+        return ""
+    lo, hi = RANGES[key]
+    if lo is None:
+        return f"at most {_bound(hi)}"
+    if hi is None:
+        return f"at least {_bound(lo)}"
+    return f"from {_bound(lo)} to {_bound(hi)}"
+
+
+def _check_range(key: str, v) -> None:
+    if v is None or key not in RANGES:
+        return
+    lo, hi = RANGES[key]
+    for x in (v if isinstance(v, list) else [v]):
+        if (lo is not None and x < lo) or (hi is not None and x > hi):
+            raise SpecError(f"spec field {key}: {x!r} is out of range ({range_text(key)})")
 SECTIONS = sorted({f.key.split(".")[0] for f in FIELDS if "." in f.key})
 CONSTRAINT_KEYS = {
     "plane": {"point": "vec3", "normal": "vec3"},
@@ -212,9 +286,9 @@ def _check(f: Field, v):
     where = f"spec field {f.key}"
     k = f.kind
     if k == "ident":
-        if not isinstance(v, str) or not C_IDENT.match(v) or v.lower() in C_KEYWORDS:
-            raise SpecError(f"{where}: {v!r} is not a usable C identifier (letters, digits, _; "
-                            f"not starting with a digit; at most 40 characters; not a keyword)")
+        why = check_name(v)
+        if why is not None:
+            raise SpecError(f"{where}: {v!r} is not a usable controller name: {why}")
         return v
     if k == "str":
         if not isinstance(v, str) or not v:
@@ -352,6 +426,7 @@ def parse(raw: dict, text: str = "", source: str = "<spec>") -> Spec:
         tbl = raw.get(sec, {}) if sec else raw
         if name in tbl:
             values[f.key] = _check(f, tbl[name])
+            _check_range(f.key, values[f.key])
         elif f.default is REQUIRED:
             raise SpecError(f"spec field {f.key}: missing ({f.doc})")
         else:   # defaults take the canonical form of given values (force.desired: a table)
@@ -377,7 +452,8 @@ def fields_markdown() -> str:
     for f in FIELDS:
         d = ("required" if f.default is REQUIRED else "—" if f.default is None
              else repr(f.default).replace("'", '"'))
-        rows.append(f"| `{f.key}` | {d} | {f.doc} |")
+        rng = range_text(f.key)
+        rows.append(f"| `{f.key}` | {d} | {f.doc}{'; ' + rng if rng else ''} |")
     return "\n".join(rows)
 
 

@@ -28,7 +28,7 @@ def test_every_example_parses_and_round_trips(capsys):
                                     "panda-sphere"}
     for name in spec.examples():
         s = spec.load(name)
-        assert spec.C_IDENT.match(s.name)
+        assert spec.check_name(s.name) is None
         code, out, _ = run_cli(capsys, "example", name)
         assert code == 0 and tomllib.loads(out) == s.raw
 

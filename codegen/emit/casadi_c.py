@@ -1,12 +1,15 @@
 """CasADi's C export of a controller's Functions: one CodeGenerator, `casadi_int` = int and
 `casadi_real` = double set explicitly, internal symbols prefixed with the controller name.
 
-CasADi 3.8 leaves two things that clash with our conventions (STYLE 4, 8), fixed here:
+CasADi 3.8 leaves three things that clash with our conventions (STYLE 4, 8), fixed here:
 - a few math helpers (casadi_sq, casadi_fabs, ...) are emitted without `static`; they are
   prefixed by CASADI_PREFIX, but nothing outside the file needs them, so they become static;
 - every generated function takes (arg, res, iw, w, mem) and many use none of iw, w, mem, which
   -Wextra reports as unused parameters; one diagnostic pragma silences exactly that warning
-  in this file (GCC and clang both read it)."""
+  in this file (GCC and clang both read it);
+- it exports NAME_casadi_version, which is NAME_version of a controller named NAME_casadi: two
+  such controllers would not link into one program. It becomes NAME_casadi_version_numbers
+  (no tail of it is a suffix of our API)."""
 from __future__ import annotations
 
 import re
@@ -16,6 +19,8 @@ from pathlib import Path
 import casadi as ca
 
 _NON_STATIC_HELPER = re.compile(r"^(casadi_real|casadi_int|void|int) (casadi_\w+)\(", re.M)
+_VERSION_FN = "casadi_version"
+VERSION_FN = "casadi_version_numbers"
 _PRAGMA = ('#if defined(__GNUC__)\n'
            '/* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */\n'
            '#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
@@ -37,6 +42,8 @@ def export(name: str, functions: list[ca.Function]) -> tuple[str, str]:
         c = Path(tmp, f"{name}_casadi.c").read_text()
         h = Path(tmp, f"{name}_casadi.h").read_text()
     c = _NON_STATIC_HELPER.sub(r"static \1 \2(", c)
+    old_fn = re.compile(rf"\b{name}_{_VERSION_FN}\(")
+    c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
     c = c.replace("#include <math.h>\n", "#include <math.h>\n\n" + _PRAGMA, 1)
     return _tidy(c), _tidy(h)
 

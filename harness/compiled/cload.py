@@ -38,7 +38,7 @@ API = {
     "version": (C.c_char_p, []),
     "casadi_int_size": (C.c_int, []),
     "casadi_real_size": (C.c_int, []),
-    "casadi_version": (None, [_I, _I, _I]),
+    "casadi_version_numbers": (None, [_I, _I, _I]),     # codegen.emit.casadi_c.VERSION_FN
 }
 # <symbol>_<suffix> of every exported CasADi function ("" is the function itself)
 CASADI = {
@@ -143,7 +143,7 @@ class CLibrary:
                 a["casadi_real_size"]() != C.sizeof(C.c_double):
             raise RuntimeError(f"{self.name}: casadi_int / casadi_real are not int / double")
         v = [C.c_int() for _ in range(3)]
-        a["casadi_version"](*[C.byref(x) for x in v])
+        a["casadi_version_numbers"](*[C.byref(x) for x in v])
         cv = ".".join(str(x.value) for x in v)
         if cv != self.manifest["casadi_version"] or cv != ca.__version__:
             raise RuntimeError(f"{self.name}: built with CasADi {cv}, manifest says "

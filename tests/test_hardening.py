@@ -1,0 +1,228 @@
+"""Issue 12, generator and CLI hardening: names, ranges and budgets, URDF checks, output paths,
+generated directories as simulate input. Bad input is one line naming what is wrong, exit 2."""
+from __future__ import annotations
+
+import random
+import re
+import subprocess
+from pathlib import Path
+
+import casadi as ca
+import pinocchio as pin
+import pytest
+
+from codegen import spec
+from codegen.emit import render_files
+from codegen.emit.generate import renamed
+from codegen.errors import SpecError
+from codegen.model import build
+from codegen.robot import _frame_id, load_robot, resolve_urdf
+from harness.cli import main
+
+PLANAR3_URDF = resolve_urdf("planar3").read_text()
+
+
+def run_cli(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def one_line_error(code, err, *words):
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ahc "), err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def planar3(*sets) -> spec.Spec:
+    return spec.load("planar3-line").with_overrides(list(sets))
+
+
+# --- 4. controller names ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad", ["_z1", "z1_", "a__b", "_Bool", "abc\n", "9lives", "static",
+                                 "null", "a" * 41, "pa_traj", "pa_hal", "pa_set", "", "a-b"])
+def test_unusable_names_are_refused(bad):
+    with pytest.raises(SpecError, match="name"):
+        renamed(planar3(), bad)
+
+
+def test_name_rule_is_casadis_function_name_rule():
+    """Every name we accept passes CasADi's Function::check_name, also as NAME_law; every name
+    CasADi accepts so is ours unless a keyword or a reserved last word (seeded random names)."""
+    rng = random.Random(0)
+    alphabet = "aZ0_"
+    names = {"".join(rng.choice(alphabet) for _ in range(rng.randint(1, 6))) for _ in range(3000)}
+    names |= {"pa", "pa_casadi", "x1_y2", "A", "jac", "hess", "null"}
+    for n in names:
+        ours = spec.check_name(n) is None
+        theirs = ca.Function.check_name(n) and ca.Function.check_name(n + "_law")
+        if ours:
+            assert theirs, n
+        elif theirs:
+            assert n.lower() in spec.C_KEYWORDS or \
+                n.rsplit("_", 1)[-1].lower() in spec.RESERVED_LAST_WORDS, n
+
+
+def test_bad_name_on_the_command_line_is_one_line(capsys, tmp_path):
+    for bad in ("z1_", "_Bool", "a__b"):
+        code, _, err = run_cli(capsys, "generate-c", "planar3-line", "--name", bad, "-o",
+                               tmp_path / "x")
+        one_line_error(code, err, "name")
+    assert not (tmp_path / "x").exists()
+
+
+def _declared(files: dict[str, str], name: str) -> set[str]:
+    """Identifiers of a controller's namespace in its headers (functions, arrays, types, macros,
+    include guards), and its file names."""
+    pat = re.compile(rf"\b(?:{name}|{name.upper()})(?:_\w+)?\b")
+    out = {f"file:{f}" for f in files if f.startswith(name)}
+    for f, text in files.items():
+        if f.endswith(".h"):
+            code = re.sub(r"^#include .*$", " ", re.sub(r"/\*.*?\*/", " ", text, flags=re.S),
+                          flags=re.M)
+            out |= set(pat.findall(code))
+    return out
+
+
+def test_prefix_names_share_no_identifier(monkeypatch):
+    """A controller named pa_<word> declares nothing that pa declares (headers, guards), except
+    the file name pa_casadi.c/.h (separate directories); the reserved last words do clash, which
+    is why they are refused."""
+    base = build(planar3())
+    files = {}
+
+    def files_of(name):
+        if name not in files:
+            monkeypatch.setattr(spec, "check_name", lambda v: None)    # render refused names too
+            sp = renamed(base.spec, name)
+            monkeypatch.undo()
+            files[name] = render_files(build(sp))
+        return files[name]
+
+    pa = _declared(files_of("pa"), "pa")
+    for word in ("casadi", "loop", "law", "table", "state", "status", "theta", "E", "omega"):
+        clash = pa & _declared(files_of(f"pa_{word}"), f"pa_{word}")
+        allowed = {"file:pa_casadi.c", "file:pa_casadi.h"} if word == "casadi" else \
+            {"file:pa_loop.c"} if word == "loop" else set()
+        assert clash <= allowed, (word, clash)
+    for word in spec.RESERVED_LAST_WORDS:
+        clash = {c for c in pa & _declared(files_of(f"pa_{word}"), f"pa_{word}")
+                 if not c.startswith("file:")}
+        assert clash, word
+
+
+_BOTH = r"""
+#include <stdio.h>
+#include "pa.h"
+#include "pa_casadi.h"
+int main(void)
+{
+    static pa_state a;
+    static pa_casadi_state b;
+    if (pa_init(&a, NULL) != pa_OK || pa_casadi_init(&b, NULL) != pa_casadi_OK) return 1;
+    printf("%s\n%s\n", pa_version(), pa_casadi_version());
+    return 0;
+}
+"""
+
+
+def test_pa_and_pa_casadi_link_into_one_program(tmp_path):
+    """pa's CasADi file once exported pa_casadi_version, the NAME_version of pa_casadi."""
+    from codegen.emit import generate_c
+    from harness.compiled.build import CFLAGS, build as cbuild
+    mdl = build(planar3())
+    libs = {}
+    for name in ("pa", "pa_casadi"):
+        d = generate_c(build(renamed(mdl.spec, name)), tmp_path / name)
+        libs[name] = cbuild(d)
+    (tmp_path / "both.c").write_text(_BOTH)
+    exe = tmp_path / "both"
+    # pa_casadi's directory first: "pa_casadi.h" is also pa's CasADi header (README)
+    res = subprocess.run(["gcc", *CFLAGS, "-I", str(tmp_path / "pa_casadi"), "-I",
+                          str(tmp_path / "pa"), str(tmp_path / "both.c"),
+                          str(libs["pa"].static), str(libs["pa_casadi"].static), "-lm",
+                          "-o", str(exe)], capture_output=True, text=True)
+    assert res.returncode == 0 and not res.stderr, res.stderr
+    res = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.count("ahc ") == 2, res.stdout
+
+
+# --- 3. a fixed joint named like its link ----------------------------------------------------
+
+def test_frame_named_by_a_link_and_a_fixed_joint(tmp_path):
+    urdf = tmp_path / "dup.urdf"
+    urdf.write_text(PLANAR3_URDF.replace('<joint name="tip_joint"', '<joint name="tip"'))
+    model = pin.buildModelFromUrdf(str(urdf))
+    with pytest.raises(ValueError, match="Several frames"):
+        model.getFrameId("tip")                  # what the user saw before
+    rob = load_robot(str(urdf), {}, "tip", [0.0, 0.0, 0.0])
+    ref = load_robot("planar3", {}, "tip", [0.0, 0.0, 0.0])
+    assert rob.contact_joint == ref.contact_joint
+    assert (rob.contact_p == ref.contact_p).all()
+
+
+def test_frame_matching_several_non_links_is_one_clear_error():
+    model = pin.buildModelFromUrdf(str(resolve_urdf("planar3")))
+    for kind in (pin.FrameType.OP_FRAME, pin.FrameType.SENSOR):
+        model.addFrame(pin.Frame("probe", 3, 0, pin.SE3.Identity(), kind))
+    with pytest.raises(SpecError, match="robot.frame: 'probe' names 2 frames") as e:
+        _frame_id(model, "probe", Path("x.urdf"))
+    assert "OP_FRAME" in str(e.value) and "\n" not in str(e.value)
+
+
+# --- 9. URDF inertial values -----------------------------------------------------------------
+
+@pytest.mark.parametrize("old, new, words", [
+    ('<mass value="2"/>', '<mass value="nan"/>', ("link1", "not finite")),
+    ('<mass value="2"/>', '<mass value="-5"/>', ("link1", "mass -5.0")),
+    ('<mass value="1"/>', '<mass value="1e300"/>', ("link3", "not physical")),
+    ('ixx="0.002"', 'ixx="1e300"', ("link1", "inertia")),
+    ('iyy="0.02"', 'iyy="-0.02"', ("link2", "principal moments")),
+    ('iyy="0.02"', 'iyy="0.5"', ("link2", "sum of the other two")),
+    ('ixx="0.001"', 'ixx="x"', ("link3", "not a number")),
+])
+def test_non_physical_inertials_are_refused(tmp_path, capsys, old, new, words):
+    urdf = tmp_path / "bad.urdf"
+    assert old in PLANAR3_URDF
+    urdf.write_text(PLANAR3_URDF.replace(old, new, 1))
+    toml = spec.example_text("planar3-line").replace('urdf = "planar3"', 'urdf = "bad.urdf"')
+    (tmp_path / "s.toml").write_text(toml)
+    code, _, err = run_cli(capsys, "generate-c", tmp_path / "s.toml", "-o", tmp_path / "out")
+    one_line_error(code, err, "robot.urdf", *words)
+    assert not (tmp_path / "out").exists()
+
+
+def test_massless_link_stays_allowed(tmp_path):
+    urdf = tmp_path / "flange.urdf"
+    flange = ('<link name="tip"><inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" '
+              'iyy="0" iyz="0" izz="0"/></inertial></link>')
+    urdf.write_text(PLANAR3_URDF.replace('<link name="tip"/>', flange))
+    assert load_robot(str(urdf), {}, "tip", [0.0, 0.0, 0.0]).n == 3
+
+
+# --- 5. ranges -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("pair", ["controller.rate=1e9", "controller.rate=1e-300",
+                                  "trajectory.duration=1e6", "trajectory.duration=1e300",
+                                  "controller.newton_iterations=1000000",
+                                  "trajectory.harmonics=1000000000", "sim.delay=1000000000000",
+                                  "trajectory.frequency=[0.3, 1e6]", "sim.substeps=100000"])
+def test_fields_that_size_the_work_have_ranges(capsys, pair):
+    code, _, err = run_cli(capsys, "model", "planar3-line", "--set", pair)
+    one_line_error(code, err, pair.split("=")[0], "out of range")
+
+
+def test_simulate_duration_out_of_range(capsys):
+    code, _, err = run_cli(capsys, "simulate", "planar3-line", "--duration", "1e300", "--quiet")
+    one_line_error(code, err, "trajectory.duration", "out of range")
+
+
+def test_ranges_are_in_the_readme_table():
+    assert set(spec.RANGES) <= set(spec.FIELD_BY_KEY)
+    table = spec.fields_markdown()
+    for key in spec.RANGES:
+        row = next(line for line in table.splitlines() if line.startswith(f"| `{key}`"))
+        assert spec.range_text(key) in row
