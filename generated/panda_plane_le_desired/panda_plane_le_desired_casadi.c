@@ -82,7 +82,7 @@ static casadi_real casadi_fabs(casadi_real x) {
 }
 
 /* Configuration this file was compiled with */
-CASADI_SYMBOL_EXPORT void panda_plane_le_desired_casadi_version(int* major, int* minor, int* patch) {
+CASADI_SYMBOL_EXPORT void panda_plane_le_desired_casadi_version_numbers(int* major, int* minor, int* patch) {
   *major = 3;
   *minor = 8;
   *patch = 2;

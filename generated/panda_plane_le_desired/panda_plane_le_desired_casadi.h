@@ -127,7 +127,7 @@ int panda_plane_le_desired_omega_work_bytes(casadi_int *sz_arg, casadi_int* sz_r
 #define panda_plane_le_desired_omega_SZ_RES 1
 #define panda_plane_le_desired_omega_SZ_IW 0
 #define panda_plane_le_desired_omega_SZ_W 0
-void panda_plane_le_desired_casadi_version(int* major, int* minor, int* patch);
+void panda_plane_le_desired_casadi_version_numbers(int* major, int* minor, int* patch);
 int panda_plane_le_desired_casadi_int_size(void);
 int panda_plane_le_desired_casadi_real_size(void);
 #ifdef __cplusplus

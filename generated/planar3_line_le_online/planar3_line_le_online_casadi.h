@@ -127,7 +127,7 @@ int planar3_line_le_online_omega_work_bytes(casadi_int *sz_arg, casadi_int* sz_r
 #define planar3_line_le_online_omega_SZ_RES 1
 #define planar3_line_le_online_omega_SZ_IW 0
 #define planar3_line_le_online_omega_SZ_W 0
-void planar3_line_le_online_casadi_version(int* major, int* minor, int* patch);
+void planar3_line_le_online_casadi_version_numbers(int* major, int* minor, int* patch);
 int planar3_line_le_online_casadi_int_size(void);
 int planar3_line_le_online_casadi_real_size(void);
 #ifdef __cplusplus

@@ -77,7 +77,7 @@ static casadi_real casadi_fabs(casadi_real x) {
 }
 
 /* Configuration this file was compiled with */
-CASADI_SYMBOL_EXPORT void planar3_line_ne_casadi_version(int* major, int* minor, int* patch) {
+CASADI_SYMBOL_EXPORT void planar3_line_ne_casadi_version_numbers(int* major, int* minor, int* patch) {
   *major = 3;
   *minor = 8;
   *patch = 2;
