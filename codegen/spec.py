@@ -254,6 +254,11 @@ class Spec:
                         f"{size}{also}")
 
     @property
+    def steps(self) -> int:
+        """N: control steps t_k = k / rate, k = 0..N-1, covering [0, trajectory.duration]."""
+        return desired_steps(self.values["trajectory.duration"], self.values["controller.rate"])
+
+    @property
     def hash(self) -> str:
         return hashlib.sha256(self.text.encode()).hexdigest()[:16]
 
@@ -275,6 +280,11 @@ class Spec:
         out = parse(raw, text=self.text + "\n# overrides: " + " ".join(pairs), source=self.source)
         out.extra.update(self.extra)  # base_dir: a relative robot.urdf stays resolvable
         return out
+
+
+def desired_steps(duration: float, rate: float) -> int:
+    """Samples t_k = k / rate for k = 0..N-1 covering [0, duration]."""
+    return int(np.floor(duration * rate + 1e-9)) + 1
 
 
 def _num(x) -> bool:

@@ -238,7 +238,7 @@ def test_decimated_table_interpolates_linearly(tmp_path, cache):
     des = sample_desired(mdl, 0.05)
     b = cached_build(generate_c(mdl, tmp_path / "dec", des), cache)
     lib = CLibrary(b.directory, b.shared)
-    assert lib.manifest["table"]["steps"] == 49
+    assert lib.manifest["table"]["steps"] == 51
     ref_all = np.hstack([des.q2d, des.dq2d, des.ddq2d, des.f_d])
     k = 6                                   # between stored samples 4 and 8, halfway
     want = ref_all[4] + 0.5 * (ref_all[8] - ref_all[4])

@@ -91,8 +91,11 @@ def test_sparse_and_float32_tables():
     assert f32.table_bytes * 2 == dense.table_bytes
     dec = gen.build_table(gen.build_law(build(_planar("le-desired", **{
         "table.decimation": 4}))), des)
-    assert dec.samples == 13 and dec.steps == 49
-    np.testing.assert_array_equal(dec.rows, dense.rows[::4][:13])
+    # 51 steps: 0, 4, ..., 48 and the end sample 50, whose row is placed one interval on
+    assert dec.samples == 14 and dec.steps == 51
+    np.testing.assert_array_equal(dec.rows[:13], dense.rows[::4][:13])
+    np.testing.assert_allclose(dec.rows[13], dense.rows[48] + 2.0 * (dense.rows[50]
+                                                                     - dense.rows[48]))
 
 
 def test_bad_name_and_escaping_output_write_nothing(tmp_path):

@@ -226,3 +226,89 @@ def test_ranges_are_in_the_readme_table():
     for key in spec.RANGES:
         row = next(line for line in table.splitlines() if line.startswith(f"| `{key}`"))
         assert spec.range_text(key) in row
+
+
+# --- 11. table.decimation keeps the end sample -----------------------------------------------
+
+def test_decimated_table_keeps_the_end_sample(tmp_path):
+    """decimation 7 over 101 steps (100 = 14 x 7 + 2): every step is covered, the end sample is
+    exact, and the C step equals the reference controller (StoredSamples) on the short last
+    interval."""
+    import numpy as np
+
+    from codegen.emit import generate_c
+    from harness.compiled import verify
+    from harness.compiled.build import build as cbuild
+    from harness.compiled.generate import sample_desired
+    from harness.oracle.controllers import make_controller
+    sp = planar3('controller.scheme="le-desired"', "table.decimation=7",
+                 "trajectory.duration=0.1", 'name="planar3_dec7"')
+    mdl = build(sp)
+    des = sample_desired(mdl)
+    assert len(des) == 101
+    b = cbuild(generate_c(mdl, tmp_path / sp.name, des))
+    s = verify.Setup(b.directory, b.shared.parent)
+    assert s.man["table"] == dict(s.man["table"], samples=16, steps=101)
+    ref_all = np.hstack([des.q2d, des.dq2d, des.ddq2d, des.f_d])
+    rng = np.random.default_rng(3)
+    py = make_controller(s.spec, s.ref, s.traj)
+    c = s.lib.controller(ref=s.ref, traj=s.traj)
+    for k in (97, 98, 99, 100):                 # the last interval: steps 98 .. 100
+        t, q, dq, f = verify.random_state(s, rng, k)
+        theta = np.tile(s.random_theta(rng), 2)
+        py.theta, c.theta = theta.copy(), theta
+        tau_py = py.step(t, q, dq, f)
+        c.seek(k)
+        st, tau_c = c.step_raw(q, dq, f, None)
+        assert st == 0
+        assert verify.rel(tau_c, tau_py) < 1e-9, k
+        assert verify.rel(c.theta, py.theta) < 1e-9, k
+    # the end sample itself: the stored reference interpolates to it exactly (to rounding)
+    a, e = s.lib.controller(), s.lib.controller()
+    a.seek(100)
+    e.seek(100)                                  # the same table row, the exact ref given
+    q, dq, f = mdl.nominal_q, np.zeros(3), np.array([10.0])
+    st_a, tau_a = a.step_raw(q, dq, f, None)
+    st_e, tau_e = e.step_raw(q, dq, f, ref_all[100])
+    np.testing.assert_allclose(tau_a, tau_e, rtol=1e-12, atol=1e-12)
+    assert a.seek(101) == -6                     # past the end: ERR_END_OF_TABLE
+
+
+# --- 5. the size budget of generate-c --------------------------------------------------------
+
+def test_table_budget_refuses_before_sampling(capsys, tmp_path, monkeypatch):
+    import harness.compiled.generate as hgen
+
+    def never(*a, **k):
+        raise AssertionError("sampled the trajectory before checking its size")
+
+    monkeypatch.setattr(hgen, "sample_desired", never)
+    code, _, err = run_cli(capsys, "generate-c", "panda-plane", "--set",
+                           'controller.scheme="le-desired"', "--set", "trajectory.duration=5.0",
+                           "-o", tmp_path / "p")
+    one_line_error(code, err, "20.6 MB", "budget of 8 MB", "--max-table-mb")
+    assert not (tmp_path / "p").exists()
+    code, _, err = run_cli(capsys, "generate-c", "panda-plane", "--max-table-mb", "nan", "-o",
+                           tmp_path / "p")
+    one_line_error(code, err, "--max-table-mb")
+
+
+def test_table_estimate_matches_what_is_written(capsys, tmp_path):
+    import json
+
+    from codegen.emit.generate import estimate_sizes
+    from codegen.laws import build_law
+    sets = ('--set', 'controller.scheme="le-desired"', "--set", "trajectory.duration=0.5",
+            "--set", 'table.storage="sparse"')
+    code, _, err = run_cli(capsys, "generate-c", "planar3-line", *sets, "--max-table-mb", "0.01",
+                           "-o", tmp_path / "p")
+    one_line_error(code, err, "budget of 0.01 MB")
+    code, _, err = run_cli(capsys, "generate-c", "planar3-line", *sets, "-o", tmp_path / "p")
+    assert code == 0, err
+    man = json.loads((tmp_path / "p" / "manifest.json").read_text())
+    sp = planar3(*sets[1::2])
+    est = estimate_sizes(build_law(build(sp)), sp.steps)
+    assert est.samples == man["table"]["samples"] == 501
+    assert est.array_bytes == man["bytes"]["trajectory"] + man["bytes"]["table"]
+    actual = (tmp_path / "p" / "planar3_line_traj.c").stat().st_size
+    assert 0.3 * est.c_bytes_max < actual <= est.c_bytes_max

@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -17,10 +18,61 @@ from .. import __version__
 from ..errors import SpecError
 from ..laws import Law, build_law
 from ..model import Model, build
-from ..spec import Spec, load, parse
+from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps re-exported)
 from . import casadi_c, manifest, render
 from .cformat import comment
-from .table import Desired, TableData, build_table
+from .table import Desired, TableData, build_table, stored_count
+
+# What generate-c may embed (the desired trajectory, and le-desired's regressor table), in MB of
+# array data (1 MB = 1e6 bytes), checked before the samples are computed. A 5 s Panda le-desired
+# table is 20 MB (36 MB of C); the largest Cortex-M7 parts have 2 MB of flash. Override with
+# `ahc generate-c --max-table-mb`.
+MAX_TABLE_MB = 8.0
+# The longest C literal of one number with its ", ": repr of a double is at most 24 characters
+# (-1.2345678901234567e-308), a float32 with its f suffix at most 15 (-1.17549435e-38f).
+_DOUBLE_TEXT, _SINGLE_TEXT, _INDEX_TEXT = 26, 17, 8
+
+
+@dataclass(frozen=True)
+class SizeEstimate:
+    """What the arrays of NAME_traj.c will hold, known before any sample is computed."""
+    steps: int              # control steps covered
+    samples: int            # stored rows S
+    ref_numbers: int        # S (3m + r)
+    table_numbers: int      # S x row (le-desired), plus the sparse index
+    array_bytes: int        # ref and table in memory (= manifest bytes.trajectory + table)
+    c_bytes_max: int        # upper bound of NAME_traj.c's size
+
+    def text(self) -> str:
+        return (f"{self.samples} stored samples: {self.array_bytes / 1e6:.3g} MB of arrays, "
+                f"NAME_traj.c up to {self.c_bytes_max / 1e6:.3g} MB")
+
+
+def estimate_sizes(law: Law, steps: int) -> SizeEstimate:
+    mdl, sp = law.model, law.model.spec
+    S = stored_count(steps, sp["table.decimation"])
+    nref = 3 * mdl.m + mdl.r
+    ref = S * nref
+    table = index = 0
+    single = False
+    if sp["controller.scheme"] == "le-desired":
+        nnz = law.table_sparsity.nnz()
+        table = S * (nnz + mdl.r * mdl.m)
+        index = nnz if sp["table.storage"] == "sparse" else 0
+        single = sp["table.storage"] == "float32"
+    array = 8 * ref + (4 if single else 8) * table + 4 * index
+    text = _DOUBLE_TEXT * ref + (_SINGLE_TEXT if single else _DOUBLE_TEXT) * table \
+        + _INDEX_TEXT * index + 16 * S + 4096      # row braces and newlines, banner, headers
+    return SizeEstimate(steps, S, ref, table + index, array, text)
+
+
+def check_budget(est: SizeEstimate, max_table_mb: float = MAX_TABLE_MB) -> None:
+    """SpecError when the embedded arrays exceed max_table_mb (before any work on them)."""
+    if est.array_bytes > max_table_mb * 1e6:
+        raise SpecError(f"the embedded trajectory and table would take {est.text()}, above the "
+                        f"budget of {max_table_mb:g} MB: shorten trajectory.duration, raise "
+                        f"table.decimation, choose table.storage = \"sparse\" or \"float32\", "
+                        f"or raise the budget (generate-c --max-table-mb)")
 
 
 def _context(law: Law, table: TableData) -> dict:
@@ -52,10 +104,21 @@ def _context(law: Law, table: TableData) -> dict:
     }
 
 
-def render_files(spec_or_model: Spec | Model, desired: Desired | None = None) -> dict[str, str]:
-    """file name -> text of the generated directory (nothing written)."""
+DesiredSource = Desired | Callable[[], Desired] | None
+
+
+def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
+                 max_table_mb: float = MAX_TABLE_MB) -> dict[str, str]:
+    """file name -> text of the generated directory (nothing written). `desired`: the samples, or
+    a function that computes them (called only once the sizes are within max_table_mb; it must
+    cover trajectory.duration)."""
     mdl = spec_or_model if isinstance(spec_or_model, Model) else build(spec_or_model)
     law = build_law(mdl)
+    if desired is not None:
+        steps = len(desired) if isinstance(desired, Desired) else mdl.spec.steps
+        check_budget(estimate_sizes(law, steps), max_table_mb)
+        if not isinstance(desired, Desired):
+            desired = desired()
     table = build_table(law, desired)
     name = mdl.spec.name
     c, h = casadi_c.export(name, list(law.functions.values()))
@@ -128,14 +191,15 @@ def write_atomic(files: dict[str, str], out: Path) -> None:
         raise
 
 
-def generate_c(spec: Spec | Model, out_dir: str | Path, desired: Desired | None = None,
-               root: str | Path | None = None) -> Path:
+def generate_c(spec: Spec | Model, out_dir: str | Path, desired: DesiredSource = None,
+               root: str | Path | None = None, max_table_mb: float = MAX_TABLE_MB) -> Path:
     """Emit the C controller of a spec into out_dir: created, or replaced as a whole when it is
     empty or an earlier generated controller (`owned`); any other existing directory is refused
-    with a SpecError and left untouched. `desired`: the desired samples at the control rate
-    (required for le-desired). Returns the directory."""
+    with a SpecError and left untouched. `desired`: the desired samples at the control rate, or a
+    function computing them (required for le-desired; see render_files). The embedded arrays
+    must fit max_table_mb (SpecError before they are computed). Returns the directory."""
     out = resolve_output(out_dir, root)
-    files = render_files(spec, desired)
+    files = render_files(spec, desired, max_table_mb)
     write_atomic(files, resolve_output(out_dir, root))    # checked again: the work took a while
     return out
 
@@ -179,7 +243,3 @@ def generate_all(root: str | Path, sampler: Callable[[Model], Desired]) -> list[
         out.append(generate_c(mdl, Path(root) / dirname, sampler(mdl)))
     return out
 
-
-def desired_steps(duration: float, rate: float) -> int:
-    """Samples t_k = k / rate for k = 0..N-1 covering [0, duration]."""
-    return int(np.floor(duration * rate + 1e-9)) + 1

@@ -4,7 +4,11 @@ the memory the paper warns about).
 Samples arrive at the control rate (t_k = k dt, k = 0..N-1) from the caller; codegen does not
 build trajectories (harness.trajectory does) so the pipeline keeps its direction. With
 table.decimation = k every k-th sample is stored and the C step interpolates linearly between
-stored samples; the table then covers steps 0..(S-1) k, S the stored count.
+stored samples, S = ceil((N - 1) / k) + 1 of them covering all N steps. When k does not divide
+N - 1 the last interval is shorter: the C step interpolates on a uniform grid, so the last stored
+row is placed on the line through the sample before it and the end sample N - 1, one interval
+on (`_keep_end`); the end sample is then reproduced and the last interval interpolated between
+its true ends (harness.oracle.controllers.StoredSamples does the same).
 
 A table row is [Yd nonzeros; vec(Ed)], Yd = Y(q_d, dq_d, dq_d, ddq_d) (n, p) in CasADi's
 column-major nonzero order, Ed = E(q_d) (r, m) column-major. Storage (table.storage): dense (all
@@ -61,6 +65,28 @@ class TableData:
         return int(self.rows.size * (4 if self.single else 8) + idx)
 
 
+def stored_count(steps: int, k: int) -> int:
+    """S, the rows that cover `steps` control steps at decimation k (0 for no steps)."""
+    return 0 if steps <= 0 else -(-(steps - 1) // k) + 1
+
+
+def sample_indices(steps: int, k: int) -> np.ndarray:
+    """The control steps whose samples the S rows are made of: 0, k, 2k, ... and the end."""
+    S = stored_count(steps, k)
+    return np.minimum(np.arange(S) * k, steps - 1)
+
+
+def _keep_end(rows: np.ndarray, steps: int, k: int) -> np.ndarray:
+    """rows (S, w) at sample_indices; the last replaced by its uniform-grid stand-in."""
+    S = rows.shape[0]
+    if S < 2 or (steps - 1) % k == 0:
+        return rows
+    span = steps - 1 - (S - 2) * k        # length of the last, shorter interval (< k)
+    out = rows.copy()
+    out[-1] = rows[-2] + (k / span) * (rows[-1] - rows[-2])
+    return out
+
+
 def build_table(law: Law, desired: Desired | None) -> TableData:
     mdl = law.model
     sp = mdl.spec
@@ -73,7 +99,7 @@ def build_table(law: Law, desired: Desired | None) -> TableData:
                             "[trajectory])")
         return TableData(0, k, 0, np.zeros((0, nref)), None, None, 0, False)
     N = len(desired)
-    keep = np.arange(0, (N - 1) // k * k + 1, k)
+    keep = sample_indices(N, k)
     ref = np.hstack([np.asarray(desired.q2d, float).reshape(N, -1),
                      np.asarray(desired.dq2d, float).reshape(N, -1),
                      np.asarray(desired.ddq2d, float).reshape(N, -1),
@@ -103,7 +129,8 @@ def build_table(law: Law, desired: Desired | None) -> TableData:
             rows[j, y_nnz:] = Ed[:, j * mdl.m:(j + 1) * mdl.m].reshape(-1, order="F")
         if sp["table.storage"] == "sparse":
             index = lin
+        rows = _keep_end(rows, N, k)
         if not np.all(np.isfinite(rows)):
             raise SpecError("trajectory: the regressor table along it is not finite")
-    return TableData(S, k, (S - 1) * k + 1, ref[keep], rows, index, y_nnz,
+    return TableData(S, k, N, _keep_end(ref[keep], N, k), rows, index, y_nnz,
                      sp["table.storage"] == "float32")

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from codegen import spec as spec_mod
+from codegen.errors import SpecError
 from codegen.emit import Desired, generate_all, generate_c
-from codegen.emit.generate import desired_steps, renamed, resolve_output
+from codegen.emit.generate import MAX_TABLE_MB, desired_steps, renamed, resolve_output
 from codegen.model import Model, build
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
@@ -53,9 +54,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--name", default=None, help="override the spec's name (a C identifier)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one spec field, e.g. controller.scheme=\"le-online\"")
+    p.add_argument("--max-table-mb", type=float, default=MAX_TABLE_MB, metavar="MB",
+                   help=f"largest embedded trajectory + regressor table, MB of arrays "
+                        f"(default {MAX_TABLE_MB:g}); refused above it before any sampling")
 
 
 def command(args) -> int:
+    if not 0 < args.max_table_mb < float("inf"):
+        raise SpecError(f"--max-table-mb: expected a positive number of MB, got "
+                        f"{args.max_table_mb!r}")
     sp = spec_mod.load(args.spec).with_overrides(args.set)
     if args.name:
         sp = renamed(sp, args.name)
@@ -65,7 +72,8 @@ def command(args) -> int:
     root = None if Path(out).is_absolute() else Path.cwd()
     resolve_output(out, root)
     model = build(sp)
-    path = generate_c(model, out, sample_desired(model), root=root)
+    path = generate_c(model, out, lambda: sample_desired(model), root=root,
+                      max_table_mb=args.max_table_mb)
     print(f"wrote {path}")
     return 0
 

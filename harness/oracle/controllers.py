@@ -121,22 +121,28 @@ def signals(ref: Reference, traj, k_r: float, t: float, q: np.ndarray,
 class StoredSamples:
     """Any function of time as the generated le-desired code sees it: sampled at every D-th
     control step (table.decimation) and linearly interpolated between, so the reference and
-    the C code agree for D > 1 too (D = 1: exact). Samples are cached by index."""
+    the C code agree for D > 1 too (D = 1: exact). With `steps` (N, the control steps the table
+    covers) the last interval ends at the end sample N - 1, shorter than D when D does not
+    divide N - 1, as codegen.emit.table keeps that sample. Samples are cached by step."""
 
-    def __init__(self, D: int, dt: float):
-        self.D, self.dt, self._cache = D, dt, {}
+    def __init__(self, D: int, dt: float, steps: int | None = None):
+        self.D, self.dt, self.steps, self._cache = D, dt, steps, {}
 
     def __call__(self, key: str, fn, t: float):
-        j, off = divmod(int(round(t / self.dt)), self.D)
+        k = int(round(t / self.dt))
+        j, off = divmod(k, self.D)
 
-        def at(i):
-            if (key, i) not in self._cache:
-                self._cache[(key, i)] = fn(i * self.D * self.dt)
-            return self._cache[(key, i)]
+        def at(step):
+            if (key, step) not in self._cache:
+                self._cache[(key, step)] = fn(step * self.dt)
+            return self._cache[(key, step)]
         if off == 0:
-            return at(j)
-        a = off / self.D
-        return tuple(lo + a * (hi - lo) for lo, hi in zip(at(j), at(j + 1)))
+            return at(k)
+        lo, hi = j * self.D, (j + 1) * self.D
+        if self.steps is not None and lo < self.steps - 1 < hi:
+            hi = self.steps - 1
+        a = off / (hi - lo)
+        return tuple(x + a * (y - x) for x, y in zip(at(lo), at(hi)))
 
 
 class _StoredTrajectory:
@@ -173,7 +179,7 @@ class Controller:
         self.z = np.zeros(ref.r)    # integral of lambda - lambda_d (used when K_fi != 0)
         self._stored = None
         if self.scheme == "le-desired" and spec["table.decimation"] > 1:
-            self._stored = StoredSamples(spec["table.decimation"], self.dt)
+            self._stored = StoredSamples(spec["table.decimation"], self.dt, spec.steps)
             self.traj = _StoredTrajectory(traj, self._stored)
 
     # --- estimates ------------------------------------------------------------------------
