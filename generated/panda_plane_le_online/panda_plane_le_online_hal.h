@@ -2,8 +2,8 @@
  * for spec panda_plane_le_online (sha256 163d941184147e88). Do not edit: regenerate instead. */
 /* panda_plane_le_online: the hardware abstraction the fixed-step loop (panda_plane_le_online_loop.c) runs on. Port it by
  * writing these seven functions for your robot; panda_plane_le_online_hal_host.c is the host implementation
- * (text samples over stdin/stdout or files). Return values: 0 = ok, 1 = no more input (stop
- * cleanly), negative = fault. */
+ * (one text sample a line over stdin/stdout or files). Return values: 0 = ok, 1 = no more input
+ * (stop cleanly), negative = error, already reported by the HAL (the loop then exits 2). */
 #ifndef PANDA_PLANE_LE_ONLINE_HAL_H
 #define PANDA_PLANE_LE_ONLINE_HAL_H
 

@@ -5,7 +5,8 @@
  * panda_plane_ne_hal.h. The reference comes from the embedded trajectory (panda_plane_ne_traj.c); the loop
  * ends when it or the input ends.
  * On a controller fault the safe torque (zeros) is written, the fault reported and the loop
- * stopped: exit status 1. Exit 0 after a clean end, 2 if the HAL cannot start or read. */
+ * stopped: exit status 1. Exit 0 after a clean end, 2 on a HAL error (an option, the input or
+ * the output; the HAL reports it). */
 #include <stddef.h>
 
 #include "panda_plane_ne.h"
@@ -17,7 +18,11 @@ int main(int argc, char **argv)
     double q[panda_plane_ne_NQ], dq[panda_plane_ne_NQ], force[panda_plane_ne_NC], tau[panda_plane_ne_NQ];
     int status, rc, exit_code = 0;
 
-    if (panda_plane_ne_hal_open(argc, argv) != 0) return 2;
+    rc = panda_plane_ne_hal_open(argc, argv);
+    if (rc != 0) {
+        panda_plane_ne_hal_close();
+        return rc == 1 ? 0 : 2;
+    }
     status = panda_plane_ne_init(&state, NULL);
     if (status != panda_plane_ne_OK) {
         panda_plane_ne_hal_report_fault(status, panda_plane_ne_status_str(status));

@@ -2,8 +2,8 @@
  * for spec planar3_line_le_desired (sha256 810ac3c40da239d8). Do not edit: regenerate instead. */
 /* planar3_line_le_desired: the hardware abstraction the fixed-step loop (planar3_line_le_desired_loop.c) runs on. Port it by
  * writing these seven functions for your robot; planar3_line_le_desired_hal_host.c is the host implementation
- * (text samples over stdin/stdout or files). Return values: 0 = ok, 1 = no more input (stop
- * cleanly), negative = fault. */
+ * (one text sample a line over stdin/stdout or files). Return values: 0 = ok, 1 = no more input
+ * (stop cleanly), negative = error, already reported by the HAL (the loop then exits 2). */
 #ifndef PLANAR3_LINE_LE_DESIRED_HAL_H
 #define PLANAR3_LINE_LE_DESIRED_HAL_H
 
