@@ -1,16 +1,24 @@
 """`ahc build DIR`: compile a generated directory with gcc (or clang): C99, -pedantic -Wall
 -Wextra -Werror -O2, never fast-math. Produces lib<NAME>.so (for ctypes), lib<NAME>.a and the
 loop executable in DIR/build (or another build directory). The generated Makefile and
-CMakeLists.txt do the same for users; this module needs neither make nor cmake."""
+CMakeLists.txt do the same for users; this module needs neither make nor cmake.
+
+`ahc build DIR --target cortex-m7`: the library sources only (not the host loop) cross-compiled
+for a Cortex-M7 with its double-precision FPU, warning-free under the same flags; reports the
+code size of each object (arm-none-eabi-size) and the worst-case stack of NAME_step (the frame
+sizes of -fstack-usage summed along the call graph of -fcallgraph-info) in
+DIR/build/cortex-m7/report.json."""
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from codegen.emit.generate import BUILD_SUBDIR
 from codegen.errors import SpecError
 
 CFLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2")
@@ -73,13 +81,138 @@ def build(directory: str | Path, build_dir: str | Path | None = None, cc: str = 
     return Built(name, src, shared, static, loop)
 
 
+# --- cross-compilation ---------------------------------------------------------------------
+
+# target -> (compiler, machine flags). Cortex-M7 with the double-precision FPU (fpv5-d16): the
+# generated code computes in double.
+TARGETS = {
+    "cortex-m7": ("arm-none-eabi-gcc",
+                  ("-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-d16", "-mfloat-abi=hard")),
+}
+CROSS_FLAGS = ("-ffunction-sections", "-fdata-sections", "-fstack-usage",
+               "-fcallgraph-info=su")
+_CI_NODE = re.compile(r'^node: \{ title: "([^"]+)" label: "([^"]*)"')
+_CI_EDGE = re.compile(r'^edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"')
+_CI_BYTES = re.compile(r"\\n(\d+) bytes \(([a-z, ]+)\)")
+
+
+SIZE_KEYS = ("code", "rodata", "data", "bss")
+
+
+def _sections(size_tool: str, obj: Path) -> dict:
+    """Bytes of an object by kind, from `size -A` (one line a section)."""
+    res = subprocess.run([size_tool, "-A", str(obj)], capture_output=True, text=True, check=True)
+    out = dict.fromkeys(SIZE_KEYS, 0)
+    for line in res.stdout.splitlines():
+        parts = line.split()
+        if len(parts) != 3 or not parts[1].isdigit():
+            continue
+        sec = parts[0]
+        kind = next((k for k, pre in (("code", ".text"), ("rodata", ".rodata"),
+                                      ("data", ".data"), ("bss", ".bss"))
+                     if sec == pre or sec.startswith(pre + ".")), None)
+        if kind:
+            out[kind] += int(parts[1])
+    return out
+
+
+def call_graph(ci_files: list[Path]) -> tuple[dict, dict, dict]:
+    """(frame bytes, qualifier, callees) by function, from GCC's -fcallgraph-info=su files
+    (VCG text). A function defined in none of them has no frame entry (a library call)."""
+    frame, kind, calls = {}, {}, {}
+    for path in ci_files:
+        for line in path.read_text().splitlines():
+            if m := _CI_NODE.match(line):
+                if b := _CI_BYTES.search(m.group(2)):
+                    frame[m.group(1)], kind[m.group(1)] = int(b.group(1)), b.group(2)
+            elif m := _CI_EDGE.match(line):
+                calls.setdefault(m.group(1), set()).add(m.group(2))
+    return frame, kind, calls
+
+
+def worst_stack(fn: str, frame: dict, calls: dict) -> tuple[int, list[str], set[str]]:
+    """(bytes, deepest path, library functions reached) of the deepest call chain from fn. The
+    generated code has no recursion (STYLE), so the graph is a DAG; a cycle raises."""
+    memo: dict[str, tuple[int, list[str]]] = {}
+    library: set[str] = set()
+
+    def deepest(f: str, seen: tuple) -> tuple[int, list[str]]:
+        if f in seen:
+            raise RuntimeError(f"recursion in the call graph: {' -> '.join(seen + (f,))}")
+        if f not in frame:
+            library.add(f)
+            return 0, []
+        if f not in memo:
+            best = max((deepest(g, seen + (f,)) for g in sorted(calls.get(f, ()))),
+                       default=(0, []), key=lambda x: x[0])
+            memo[f] = (frame[f] + best[0], [f] + best[1])
+        return memo[f]
+
+    total, path = deepest(fn, ())
+    return total, path, library
+
+
+def cross_build(directory: str | Path, target: str = "cortex-m7",
+                build_dir: str | Path | None = None) -> dict:
+    """Cross-compile NAME.c, NAME_casadi.c, NAME_traj.c for `target` (warnings are errors) and
+    write build_dir/report.json (default DIR/build/<target>): sizes and NAME_step's stack."""
+    if target not in TARGETS:
+        raise SpecError(f"--target: {target!r} is not one of host, {', '.join(TARGETS)}")
+    cc, machine = TARGETS[target]
+    size_tool = cc.replace("-gcc", "-size")
+    for tool in (cc, size_tool):
+        if shutil.which(tool) is None:
+            raise SpecError(f"--target {target}: {tool} not found (Debian: apt-get install "
+                            f"gcc-arm-none-eabi)")
+    src = Path(directory).resolve()
+    name = read_manifest(src)["name"]
+    out = Path(build_dir) if build_dir is not None else src / BUILD_SUBDIR / target
+    out.mkdir(parents=True, exist_ok=True)
+    flags = [*CFLAGS, *machine, *CROSS_FLAGS]
+    stems = (name, f"{name}_casadi", f"{name}_traj")
+    for stem in stems:
+        # GCC >= 11 writes <stem>.su and <stem>.ci beside the -o output
+        _run([cc, *flags, "-I", str(src), "-c", str(src / f"{stem}.c"), "-o",
+              str(out / f"{stem}.o")])
+    objects = {f"{s}.o": _sections(size_tool, out / f"{s}.o") for s in stems}
+    frame, kind, calls = call_graph([out / f"{s}.ci" for s in stems])
+    step = f"{name}_step"
+    total, path, library = worst_stack(step, frame, calls)
+    version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    report = {
+        "target": target, "name": name, "compiler": version.splitlines()[0],
+        "flags": " ".join(flags), "objects": objects,
+        "total": {k: sum(o[k] for o in objects.values()) for k in SIZE_KEYS},
+        "note": "bytes of the unlinked objects; code: .text, rodata: the constants (trajectory "
+                "and table arrays among them), data + bss: writable globals (none expected: "
+                "the state is the caller's)",
+        "stack": {"function": step, "frame_bytes": frame[step],
+                  "worst_case_bytes": total, "deepest_path": path,
+                  "qualifiers": sorted({kind[f] for f in path}),
+                  "library_calls_not_counted": sorted(library)},
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    report["path"] = str(out / "report.json")
+    return report
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("directory", help="a directory written by `ahc generate-c`")
-    p.add_argument("--build-dir", default=None, help="where to put the objects (default DIR/build)")
-    p.add_argument("--cc", default="gcc", help="the C compiler (gcc or clang)")
+    p.add_argument("--build-dir", default=None,
+                   help="where to put the objects (default DIR/build, DIR/build/TARGET)")
+    p.add_argument("--cc", default="gcc", help="the C compiler of a host build (gcc or clang)")
+    p.add_argument("--target", default="host", choices=("host", *TARGETS),
+                   help="host (default): shared and static library and the loop program; "
+                        "cortex-m7: cross-compile the library sources, report size and stack")
 
 
 def command(args) -> int:
+    if args.target != "host":
+        report = cross_build(args.directory, args.target, args.build_dir)
+        path = report.pop("path")
+        print(json.dumps(report, indent=1))
+        print(f"wrote {path}")
+        return 0
     b = build(args.directory, args.build_dir, args.cc)
     print(f"built {b.shared}\n      {b.static}\n      {b.loop}")
     return 0
