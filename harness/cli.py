@@ -1,5 +1,9 @@
 """The `ahc` console command. It lives in the harness because some commands (simulate, verify,
-bench) need the reference side; codegen never imports from here."""
+bench) need the reference side; codegen never imports from here.
+
+Errors a user can cause end as one line `ahc COMMAND: error: ...` and exit status 2: a
+SpecError (bad spec, URDF, option, budget), and an OSError from the file system (a path
+component that is a file, a name too long, a full disk) in any command."""
 from __future__ import annotations
 
 import argparse
@@ -7,6 +11,9 @@ import importlib
 import sys
 
 from codegen.errors import SpecError
+
+DESCRIPTION = ("ahc: adaptive hybrid position/force controllers (Jean & Fu) from a URDF and a "
+               "contact task, as verified standalone C99.")
 
 # command -> (module with add_arguments/command, one-line help)
 COMMANDS = {
@@ -58,7 +65,7 @@ LOCAL = {"examples": _examples, "example": _example, "model": _model}
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = argparse.ArgumentParser(prog="ahc", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="ahc", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)
     mod = None
@@ -77,8 +84,23 @@ def main(argv: list[str] | None = None) -> int:
             return LOCAL[args.command](args)
         return mod.regen_command(args) if args.command == "regen" else mod.command(args)
     except SpecError as e:
-        print(f"ahc {args.command}: error: {e}", file=sys.stderr)
+        print(f"ahc {args.command}: error: {_one_line(str(e))}", file=sys.stderr)
         return 2
+    except OSError as e:
+        print(f"ahc {args.command}: error: {_os_error(e)}", file=sys.stderr)
+        return 2
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split()) if "\n" in text else text
+
+
+def _os_error(e: OSError) -> str:
+    """`strerror: path` (both paths for a rename), as the shell tools put it."""
+    if e.strerror is None:
+        return _one_line(str(e))
+    names = [str(x) for x in (e.filename, e.filename2) if x is not None]
+    return _one_line(f"{e.strerror}: {' -> '.join(names)}" if names else e.strerror)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ summary and write the plots."""
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from codegen.model import build as build_model
 from harness.compiled.build import build
 from harness.compiled.generate import sample_desired
 from harness.sim.plots import plot
-from harness.sim.simulate import run, summary_table, write_json
+from harness.sim.simulate import after_run, run, summary_table, write_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,4 +42,6 @@ def command(args) -> int:
     plot(res, png)
     write_json(res, js)
     print(f"wrote {png} and {js}")
+    for line in after_run(res.summary):
+        print(f"ahc demo: {line}", file=sys.stderr)
     return 1 if res.summary["diverged"] else 0

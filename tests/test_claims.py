@@ -133,4 +133,5 @@ def test_sampled_motion_loop_warning_matches_a_divergence():
     assert analysis.motion_loop_warning(specmod.load("planar2-line")) is None
     res = simulate.run(panda.with_overrides(["sim.substeps=1"]), sensor="sampled",
                        duration=0.1, progress=False, diagnostics=False)
-    assert res.summary["diverged"] and res.summary["diverged_quantity"] in ("dq", "tau")
+    # (the physical limits see it first in the force: the contact pulls at t = 0.015 s)
+    assert res.summary["diverged"] and res.summary["diverged_quantity"] in ("dq", "tau", "force")

@@ -312,3 +312,194 @@ def test_table_estimate_matches_what_is_written(capsys, tmp_path):
     assert est.array_bytes == man["bytes"]["trajectory"] + man["bytes"]["table"]
     actual = (tmp_path / "p" / "planar3_line_traj.c").stat().st_size
     assert 0.3 * est.c_bytes_max < actual <= est.c_bytes_max
+
+
+# --- 6. output paths are checked before the work; OS errors are one line ---------------------
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    import harness.sim.simulate as sim
+
+    def never(*a, **k):
+        raise AssertionError("simulated before checking the output paths")
+
+    monkeypatch.setattr(sim, "run", never)
+
+
+def test_simulate_output_paths_checked_first(capsys, tmp_path, no_simulation):
+    (tmp_path / "file.txt").write_text("x")
+    cases = [
+        (("--plot", tmp_path / "x.txt"), ("--plot", "suffix")),
+        (("--plot", "/nonexistent/x.png"), ("--plot", "does not exist")),
+        (("--json", "/nonexistent/x.json"), ("--json", "does not exist")),
+        (("--json", tmp_path / "file.txt" / "x.json"), ("--json", "is not a directory")),
+        (("--json", tmp_path / ("a" * 300 + ".json")), ("--json", "longer than")),
+        (("--json", tmp_path), ("--json", "is a directory")),
+    ]
+    for args, words in cases:
+        code, out, err = run_cli(capsys, "simulate", "planar3-line", "--quiet", *args)
+        one_line_error(code, err, *words)
+        assert out == ""
+
+
+def test_os_errors_are_one_line_in_every_command(capsys, tmp_path):
+    (tmp_path / "file.txt").write_text("x")
+    for out in (tmp_path / "file.txt" / "sub", tmp_path / ("a" * 300)):
+        code, _, err = run_cli(capsys, "generate-c", "planar3-line", "-o", out)
+        one_line_error(code, err, "generate-c")
+    # an OSError the checks cannot foresee: the central handler
+    import harness.cli as cli
+
+    def raise_oserror(args):
+        raise OSError(28, "No space left on device", str(tmp_path / "x"))
+
+    code = None
+    try:
+        cli.LOCAL["examples"], saved = raise_oserror, cli.LOCAL["examples"]
+        code, _, err = run_cli(capsys, "examples")
+    finally:
+        cli.LOCAL["examples"] = saved
+    one_line_error(code, err, "No space left on device", str(tmp_path / "x"))
+
+
+# --- 7, 8. simulate a generated directory; a relative URDF from any directory ----------------
+
+def test_generated_directory_from_any_cwd(capsys, tmp_path, monkeypatch):
+    """A spec with a relative robot.urdf: generate-c from another directory, then verify and
+    simulate the generated directory (--controller c: its own build, no regeneration) from a
+    third one."""
+    import json
+
+    import codegen.emit
+    specdir, gen, third = tmp_path / "spec", tmp_path / "gen", tmp_path / "third"
+    for d in (specdir, gen, third):
+        d.mkdir()
+    (specdir / "arm.urdf").write_text(PLANAR3_URDF)
+    toml = spec.example_text("planar3-line").replace('urdf = "planar3"', 'urdf = "arm.urdf"')
+    (specdir / "arm.toml").write_text(toml)
+    monkeypatch.chdir(gen)
+    code, _, err = run_cli(capsys, "generate-c", "../spec/arm.toml", "-o", "out", "--set",
+                           "trajectory.duration=0.2")
+    assert code == 0, err
+    out = gen / "out"
+    monkeypatch.chdir(third)
+    code, printed, err = run_cli(capsys, "verify", out, "--samples", "5", "--steps", "4",
+                                 "--duration", "0.02")
+    assert code == 0 and "all checks passed" in printed, printed + err
+
+    def never(*a, **k):
+        raise AssertionError("regenerated instead of using the directory")
+
+    monkeypatch.setattr(codegen.emit, "generate_c", never)
+    code, printed, err = run_cli(capsys, "simulate", out, "--controller", "c", "--sensor",
+                                 "sampled", "--duration", "0.05", "--quiet", "--set",
+                                 "plant.payload_mass=0.5", "--json", "run.json")
+    assert code == 0, err
+    assert re.search(rf"controller\s+c \(compiled, {re.escape(str(out))}\)", printed)
+    doc = json.loads((third / "run.json").read_text())
+    assert doc["meta"]["controller"] == "c" and doc["meta"]["c_dir"] == str(out)
+    assert doc["summary"]["controller"] == "c"
+    code, _, err = run_cli(capsys, "simulate", out, "--controller", "c", "--sensor", "sampled",
+                           "--set", "gains.K_f=2.0")
+    one_line_error(code, err, "gains.K_f", "built into")
+    code, _, err = run_cli(capsys, "simulate", tmp_path, "--quiet")
+    one_line_error(code, err, "manifest.json")
+
+
+# --- 13. the smaller things ----------------------------------------------------------------
+
+def test_help_is_a_whole_sentence(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    from harness.cli import DESCRIPTION
+    assert DESCRIPTION in out and DESCRIPTION.endswith(".")
+
+
+def test_builtin_models_are_documented_as_in_the_code():
+    from codegen.robot import BUILTIN_MODELS
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    doc = spec.FIELD_BY_KEY["robot.urdf"].doc
+    listed = re.search(r"urdf = \"panda\"\s+# ([\w |]+), or a URDF path", readme).group(1)
+    assert set(listed.replace(" ", "").split("|")) == set(BUILTIN_MODELS)
+    assert set(re.search(r"\(([^)]*)\)", doc).group(1).replace(" ", "").split(",")) \
+        == set(BUILTIN_MODELS)
+
+
+def test_summary_says_grew_and_which_controller():
+    from harness.sim import simulate
+    res = simulate.run(planar3(), duration=0.1, progress=False, diagnostics=False)
+    table = simulate.summary_table(res)
+    assert re.search(r"controller\s+python \(reference\)", table)
+    summary = {"position_decay": 0.2, "position_error_rms_first_s": 1e-3,
+               "position_error_rms_last_s": 5e-3}
+    assert simulate._change(summary, "position_decay").startswith("grew 5x (RMS 0.001 -> 0.005")
+    summary["position_decay"] = 4.0
+    assert simulate._change(summary, "position_decay").startswith("fell 4x")
+    from harness.sim.plots import figure, plt
+    fig = figure(res)
+    try:
+        assert "Python reference" in fig._suptitle.get_text()
+        mass = fig.axes[2]
+        texts = [t.get_text() for a in mass.get_children() if hasattr(a, "get_texts")
+                 for t in a.get_texts()]
+        assert texts == ["link 1", "link 2", "link 3", "theta1", "theta2", "true"]
+    finally:
+        plt.close(fig)
+    res.meta["controller"] = "c"
+    fig = figure(res)
+    assert "C controller" in fig._suptitle.get_text()
+    plt.close(fig)
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere():
+    import io
+
+    from harness.sim.simulate import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream, tty in ((io.StringIO(), False), (Tty(), True)):
+        bar = Progress(2.0, True, "run", stream)
+        for k in range(201):
+            bar.update(k * 0.01)
+        bar.close()
+        text = stream.getvalue()
+        assert ("\r" in text) == tty
+        if not tty:
+            assert len(text.splitlines()) == 11 and text.splitlines()[-1].startswith("run: 100%")
+
+
+def test_pulling_and_unphysical_values_are_divergence(capsys):
+    """A force loop just past its boundary (K_f = 2.02) swings to +-100 N and pulls on the
+    surface within 0.5 s; the bounds of 1e6 N and 1e5 N m never saw it."""
+    import numpy as np
+
+    from harness.sim import simulate
+    res = simulate.run(planar3("gains.K_f=2.02", "sim.substeps=1"), sensor="sampled",
+                       duration=0.5, progress=False, diagnostics=False)
+    s = res.summary
+    assert s["diverged"] and s["diverged_quantity"] == "force" and "pulls" in s["diverged_reason"]
+    assert s["force_min"] >= -10.0 * 1.0001 and 0 < s["diverged_at"] < 0.5
+    lim = simulate.physical_limits(planar3(), load_robot("planar3", {}, "tip", [0, 0, 0]))
+    # 10 x the weight: 4.5 kg of links (true masses x plant.mass_scale) and the payload
+    assert lim.force_min == -10.0 and 10 * 4.5 * 9.81 < lim.force_max < 1000.0
+    with pytest.raises(simulate.Diverged, match="effort limit"):
+        lim.check(0.1, tau=np.array([0.0, 2001.0, 0.0]))
+    with pytest.raises(simulate.Diverged, match="weight"):
+        lim.check(0.1, f=np.array([600.0]))
+    lim.check(0.1, f=np.array([-9.0]), tau=np.array([1999.0, 0.0, 0.0]))   # within the limits
+
+
+def test_recorded_series_budget(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "simulate", "panda-plane", "--sensor", "sampled",
+                           "--duration", "3600", "--quiet")
+    one_line_error(code, err, "recorded series of 3600001 samples", "budget of 1000 MB")
+    # 2001 samples: about 8.6 MB in memory, 9.9 MB of JSON
+    code, _, err = run_cli(capsys, "simulate", "panda-plane", "--sensor", "sampled",
+                           "--duration", "2", "--quiet", "--max-record-mb", "9", "--json",
+                           tmp_path / "x.json")
+    one_line_error(code, err, "JSON of 2001 samples", "budget of 9 MB")
+    assert not (tmp_path / "x.json").exists()

@@ -132,6 +132,7 @@ def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
 
 # What `ahc build` adds inside a generated directory; it is ours to replace too.
 BUILD_SUBDIR = "build"
+_TMP_SUFFIX = len(".") + len(".tmp-") + 8      # write_atomic's mkdtemp name around out.name
 
 
 def resolve_output(out_dir: str | Path, root: str | Path | None = None) -> Path:
@@ -145,6 +146,16 @@ def resolve_output(out_dir: str | Path, root: str | Path | None = None) -> Path:
                             f"directory inside it")
     if out.exists() and not out.is_dir():
         raise SpecError(f"output directory {str(out_dir)!r} exists and is not a directory")
+    above = next(p for p in out.parents if p.exists())
+    if not above.is_dir():
+        raise SpecError(f"output directory {str(out_dir)!r}: {str(above)!r} is not a directory")
+    try:
+        name_max = os.pathconf(above, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    if len(out.name.encode()) + _TMP_SUFFIX > name_max:    # the temporary sibling's name too
+        raise SpecError(f"output directory {str(out_dir)!r}: the name is longer than "
+                        f"{name_max - _TMP_SUFFIX} bytes")
     if out.is_dir() and not owned(out):
         raise SpecError(f"output directory {str(out_dir)!r} exists and holds files that "
                         f"`ahc generate-c` did not write; it is replaced only when it is empty or "

@@ -1,5 +1,5 @@
-"""One PNG page of a simulation: joint position errors, force against desired, parameter
-estimates, torques (matplotlib, Agg backend: no display needed)."""
+"""One page of a simulation: joint position errors, force against desired, parameter estimates,
+torques (matplotlib, Agg backend: no display needed). The title says which controller ran."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,10 +9,27 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after choosing the backend)
 import numpy as np  # noqa: E402
+from matplotlib.backend_bases import FigureCanvasBase  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+
+# The formats savefig takes from a file's suffix (simulate checks --plot against it first).
+FORMATS = tuple(sorted(FigureCanvasBase.get_supported_filetypes()))
 
 
 def plot(result, path: str | Path, title: str | None = None) -> Path:
-    """Write the four-panel page of a simulate.Result to path (PNG); returns the path."""
+    """Write the four-panel page of a simulate.Result to path (format from the suffix, one of
+    FORMATS); returns the path."""
+    fig = figure(result, title)
+    path = Path(path)
+    try:
+        fig.savefig(path, dpi=90)
+    finally:
+        plt.close(fig)
+    return path
+
+
+def figure(result, title: str | None = None):
+    """The four-panel matplotlib Figure of a simulate.Result (the caller closes it)."""
     t = result.t
     fig, ax = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
     names = result.meta["joint_names"]
@@ -39,15 +56,20 @@ def plot(result, path: str | Path, title: str | None = None) -> Path:
     th = result.theta
     split = th.shape[1] == 2 * p
     for j in range(p // 10):
-        line, = a.plot(t, th[:, 10 * j], lw=0.8,
-                       label=f"m{j + 1}^ (theta1)" if split else f"m{j + 1}^")
+        line, = a.plot(t, th[:, 10 * j], lw=0.8, label=f"link {j + 1}")
         if split:
-            a.plot(t, th[:, p + 10 * j], "--", color=line.get_color(), lw=0.8,
-                   label=f"m{j + 1}^ (theta2)")
+            a.plot(t, th[:, p + 10 * j], "--", color=line.get_color(), lw=0.8)
         a.axhline(result.theta_true[10 * j], color=line.get_color(), ls=":", lw=0.8)
     a.set_ylabel("mass estimates (kg)")
-    a.set_title("parameter estimates: link masses (dotted: true)")
-    a.legend(fontsize=7, ncol=2)
+    a.set_title("parameter estimates: link masses")
+    # one entry a link (colour) beside the panel, and the line styles once, so that no legend
+    # covers the curves (Panda: 7 links x 2 estimates)
+    links = a.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    a.add_artist(links)
+    styles, labels = (("-", "--", ":"), ("theta1", "theta2", "true")) if split else \
+        (("-", ":"), ("estimate", "true"))
+    a.legend([Line2D([], [], color="k", lw=0.8, ls=x) for x in styles], labels, fontsize=7,
+             loc="lower left", bbox_to_anchor=(1.01, 0.0), borderaxespad=0)
     a.set_xlabel("t (s)")
 
     a = ax[1, 1]
@@ -58,12 +80,10 @@ def plot(result, path: str | Path, title: str | None = None) -> Path:
     a.legend(fontsize=7, ncol=2)
     a.set_xlabel("t (s)")
 
+    who = "C controller" if result.meta.get("controller") == "c" else "Python reference"
     fig.suptitle(title or f"{result.meta['name']}: {result.meta['scheme']} "
-                 f"({result.meta['estimates']}), {result.meta['sensor']} sensor"
+                 f"({result.meta['estimates']}), {who}, {result.meta['sensor']} sensor"
                  + (f" - diverged at {result.summary['diverged_at']:.3f} s"
                     if result.summary["diverged"] else ""))
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return fig

@@ -13,13 +13,21 @@ The run starts on the desired trajectory at rest (q = q_d(0), dq = 0): the error
 wrong initial estimates and the payload (plus an optional initial offset q2_offset).
 
 Divergence: a non-finite value, or a state, torque, force or estimate above DIVERGENCE_BOUNDS,
-stops the run; the summary says when and in which quantity, and what was recorded is kept.
+or a physically impossible one (`Limits`: a normal force pulling on the surface harder than the
+desired force presses, a force FORCE_FACTOR times above the larger of the desired force and
+the weight of arm and payload, a torque EFFORT_FACTOR times above the URDF effort limit), stops
+the run; the summary says when, in which quantity and why, and what was recorded is kept. A
+smaller negative force does not stop it, but the summary reports the least force
+(force_min) and the CLI warns.
+
+The recorded series are budgeted before the run (`record_budget`): --max-record-mb.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -30,7 +38,7 @@ from scipy.integrate import solve_ivp
 from threadpoolctl import threadpool_limits
 
 from codegen.errors import SpecError
-from codegen.spec import Spec, load
+from codegen.spec import Spec, load, parse
 from harness.oracle.controllers import make_controller
 from harness.oracle.loop import ideal_loop, sampled_ticks
 from harness.oracle.plant import Plant, Sensor
@@ -42,7 +50,16 @@ from . import analysis
 # quantity -> largest sane magnitude (rad, rad/s, N m, N, estimate units, m)
 DIVERGENCE_BOUNDS = {"q": 1e2, "dq": 1e3, "tau": 1e5, "force": 1e6, "theta": 1e8,
                      "constraint": 1e-1}
+# Physical limits (see Limits): the rigid contact would lift off under a pulling force; a force
+# far above both the task's and the robot's weight, or a torque far above what the motors give,
+# is no longer a model of the robot.
+FORCE_FACTOR = 10.0
+EFFORT_FACTOR = 10.0
+PULL_FACTOR = 1.0               # x the desired force scale: the largest pull tolerated
 IDEAL_RECORD_RATE = 200.0       # Hz, samples kept from an ideal-mode run
+RECORD_BUDGET_MB = 1000.0       # recorded series in memory, and the JSON with --json
+_ARRAY_OVERHEAD = 112           # bytes of one small numpy array besides its numbers
+_JSON_NUMBER = 26               # at most: a repr of a double (24) and ", "
 IDEAL_CHUNK = 1.0               # s, the ideal mode integrates (and checks) chunk by chunk
 MAX_STEP = 0.01                 # s, keeps trial stages near the solution (Omega's warm start)
 METHOD = "BDF"
@@ -69,9 +86,10 @@ class Result:
 
 
 class Diverged(Exception):
-    def __init__(self, t: float, quantity: str, value: float):
-        super().__init__(f"diverged at t = {t:.4f} s: |{quantity}| = {value:.3g}")
-        self.t, self.quantity, self.value = t, quantity, value
+    def __init__(self, t: float, quantity: str, value: float, reason: str | None = None):
+        super().__init__(f"diverged at t = {t:.4f} s: |{quantity}| = {value:.3g}"
+                         + (f" ({reason})" if reason else ""))
+        self.t, self.quantity, self.value, self.reason = t, quantity, value, reason
 
 
 def check_bounds(t: float, **values) -> None:
@@ -83,30 +101,104 @@ def check_bounds(t: float, **values) -> None:
             raise Diverged(t, name, worst)
 
 
-class Progress:
-    """A plain text bar on stderr (no dependency); silent when disabled."""
+@dataclass(frozen=True)
+class Limits:
+    """What the robot and the contact can physically do, for one run."""
+    force_min: float          # N: below it the contact pulls harder than the task presses
+    force_max: float          # N
+    tau_max: np.ndarray       # (n,) N m (inf where the URDF gives no effort limit)
+    joint_names: tuple
 
-    def __init__(self, total: float, enabled: bool, label: str):
+    def check(self, t: float, f=None, tau=None) -> None:
+        if f is not None:
+            f = np.atleast_1d(np.asarray(f, float))
+            if f.size and float(f.min()) < self.force_min:
+                raise Diverged(t, "force", float(f.min()), f"a normal force of {f.min():.4g} N "
+                               f"pulls on the surface (the limit is {self.force_min:.4g} N)")
+            if f.size and float(np.abs(f).max()) > self.force_max:
+                raise Diverged(t, "force", float(np.abs(f).max()),
+                               f"above {self.force_max:.4g} N, {FORCE_FACTOR:g} x the desired "
+                               f"force and the weight of arm and payload")
+        if tau is not None:
+            ratio = np.abs(np.asarray(tau, float)) / self.tau_max
+            if ratio.size and float(ratio.max()) > 1.0:
+                i = int(np.argmax(ratio))
+                raise Diverged(t, "tau", float(abs(tau[i])),
+                               f"joint {self.joint_names[i]} above {EFFORT_FACTOR:g} x its URDF "
+                               f"effort limit of {self.tau_max[i] / EFFORT_FACTOR:.4g} N m")
+
+
+def force_scale(spec: Spec) -> float:
+    """The largest |desired normal force| of the spec, N (at least 1 N)."""
+    f = spec["force.desired"]
+    peak = {"constant": lambda: abs(f["value"]),
+            "ramp": lambda: max(abs(f["start"]), abs(f["end"])),
+            "sinusoid": lambda: abs(f["mean"]) + abs(f["amplitude"])}[f["kind"]]()
+    return max(peak, 1.0)
+
+
+def physical_limits(spec: Spec, robot) -> Limits:
+    desired = force_scale(spec)
+    masses = robot.theta[:, 0] * spec.vector("plant.mass_scale", robot.n)
+    weight = (float(np.sum(masses)) + spec["plant.payload_mass"]) \
+        * float(np.linalg.norm(robot.gravity))
+    effort = np.asarray(robot.effort_limit, float)
+    tau_max = np.where(np.isfinite(effort) & (effort > 0), EFFORT_FACTOR * effort, np.inf)
+    return Limits(-PULL_FACTOR * desired, FORCE_FACTOR * max(desired, weight), tau_max,
+                  tuple(robot.joint_names))
+
+
+def record_budget(spec: Spec, n: int, m: int, r: int, n_theta: int, ideal: bool,
+                  record_rate: float, max_mb: float, json_out: bool) -> None:
+    """SpecError before a run whose recorded series (or JSON) would exceed max_mb."""
+    T, rate = float(spec["trajectory.duration"]), float(spec["controller.rate"])
+    samples = int(round(T * (record_rate if ideal else rate))) + 1
+    width = 1 + 5 * n + 2 * m + 3 * r + n_theta
+    memory = samples * (11 * _ARRAY_OVERHEAD + 16 * width)    # the rows, then the arrays
+    for what, size in (("recorded series", memory),
+                       ("JSON", samples * width * _JSON_NUMBER if json_out else 0)):
+        if size > max_mb * 1e6:
+            raise SpecError(f"the {what} of {samples} samples x {width} numbers would take "
+                            f"about {size / 1e6:.4g} MB, above the budget of {max_mb:g} MB: "
+                            f"shorten the run (--duration) or raise --max-record-mb")
+
+
+class Progress:
+    """Progress on stderr: a redrawn bar on a terminal; elsewhere (a log, a pipe) a plain line
+    every PROGRESS_STEP percent, so the output holds no carriage returns. Silent when disabled."""
+
+    PROGRESS_STEP = 10
+
+    def __init__(self, total: float, enabled: bool, label: str, stream=None):
+        self.stream = sys.stderr if stream is None else stream
         self.total, self.enabled, self.label = total, enabled, label
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty and isatty())
         self.start, self.last = time.perf_counter(), -1
 
     def update(self, t: float) -> None:
         if not self.enabled:
             return
-        frac = min(max(t / self.total, 0.0), 1.0)
+        frac = min(max(t / self.total, 0.0), 1.0) if self.total > 0 else 1.0
         pct = int(100 * frac)
-        if pct == self.last:
+        if not self.tty:
+            pct -= pct % self.PROGRESS_STEP
+        if pct <= self.last:
             return
         self.last = pct
-        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
-        sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}% t = {t:6.2f} s "
-                         f"({time.perf_counter() - self.start:5.1f} s wall)")
-        sys.stderr.flush()
+        wall = time.perf_counter() - self.start
+        if self.tty:
+            bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
+            self.stream.write(f"\r{self.label} [{bar}] {pct:3d}% t = {t:6.2f} s "
+                              f"({wall:5.1f} s wall)")
+        else:
+            self.stream.write(f"{self.label}: {pct:3d}% t = {t:.2f} s ({wall:.1f} s wall)\n")
+        self.stream.flush()
 
     def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 # --- set-up ------------------------------------------------------------------------------------
@@ -141,21 +233,28 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         duration: float | None = None, controller: str = "python", progress: bool = True,
         formulation: str = "reduced", q2_offset=None, record_rate: float = IDEAL_RECORD_RATE,
         rtol: float = 1e-8, atol: float = 1e-8, diagnostics: bool = True,
-        c_dir: str | Path | None = None) -> Result:
+        c_dir: str | Path | None = None, max_record_mb: float = RECORD_BUDGET_MB,
+        json_out: bool = False) -> Result:
     """Simulate spec (with the given overrides) and summarise. `diagnostics` False skips the
-    per-sample prediction error (faster sampled runs, e.g. the K_f bisection)."""
+    per-sample prediction error (faster sampled runs, e.g. the K_f bisection). The recorded
+    series (and, json_out, their JSON) must fit max_record_mb: SpecError before the run."""
     # One BLAS thread: the loop solves many small systems (BDF's LU of ~150 x 150), and with
     # threads on a busy machine one LU took 300 ms instead of 0.2 ms.
     with threadpool_limits(1):
         return _run(spec, scheme, sensor, duration, controller, progress, formulation,
-                    q2_offset, record_rate, rtol, atol, diagnostics, c_dir)
+                    q2_offset, record_rate, rtol, atol, diagnostics, c_dir, max_record_mb,
+                    json_out)
 
 
 def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_offset,
-         record_rate, rtol, atol, diagnostics, c_dir) -> Result:
+         record_rate, rtol, atol, diagnostics, c_dir, max_record_mb, json_out) -> Result:
     spec = prepare(spec, scheme, sensor, duration)
     T = float(spec["trajectory.duration"])
     ref = Reference.from_spec(spec)
+    n_theta = (2 if spec["controller.estimates"] == "split" else 1) * ref.p
+    record_budget(spec, ref.n, ref.m, ref.r, n_theta, spec["sim.sensor"] == "ideal",
+                  record_rate, max_record_mb, json_out)
+    limits = physical_limits(spec, ref.robot)
     traj = Trajectory(spec, ref)
     check_trajectory(spec, ref, traj)
     plant = Plant(spec, ref.robot, ref.surfaces, ref.dep, ref.ind, formulation)
@@ -193,9 +292,9 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
 
     try:
         if sens.ideal:
-            _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol)
+            _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol, limits)
         else:
-            _run_sampled(spec, ctrl, diag, plant, sens, x0, T, record, bar)
+            _run_sampled(spec, ctrl, diag, plant, sens, x0, T, record, bar, limits)
     except Diverged as e:
         div = e
     except (np.linalg.LinAlgError, SpecError) as e:
@@ -213,7 +312,8 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                  theta_true=theta_true)
     res.meta = dict(name=spec.name, spec_hash=spec.hash, scheme=spec["controller.scheme"],
                     estimates=spec["controller.estimates"], sensor=sens.mode,
-                    controller=controller, formulation=formulation, duration=T,
+                    controller=controller, c_dir=None if c_dir is None else str(c_dir),
+                    formulation=formulation, duration=T,
                     rate=float(spec["controller.rate"]), joint_names=ref.robot.joint_names,
                     dep=ref.dep, ind=ref.ind, K_f=spec["gains.K_f"],
                     wall_time_s=time.perf_counter() - wall)
@@ -221,7 +321,7 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
     return res
 
 
-def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
+def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol, limits):
     """The ODE state is [plant state, theta, z]: estimates and force integral in continuous
     time, integrated with the plant."""
     ns, P = x0.size, np.size(ctrl.theta)
@@ -245,6 +345,7 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
         tau, f, _, _ = ideal_loop(ctrl, plant.response(q, dq), t, q, dq, theta, z)
         check_bounds(t, q=q, dq=dq, theta=theta, tau=tau, force=f,
                      constraint=plant.ref_true.phi(q))
+        limits.check(t, f, tau)
         record(t, q, dq, tau, f, theta)
 
     x = np.concatenate([x0, theta0])
@@ -268,7 +369,7 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol):
     ctrl.theta, ctrl.z = x[ns:ns + P].copy(), x[ns + P:].copy()
 
 
-def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):
+def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar, limits):
     """ZOH at the control rate (harness.oracle.loop). Before the first tick the held torque is
     the one the law gives at t = 0 with the exact force (from the Python twin, so a C and a
     Python run start alike)."""
@@ -278,6 +379,7 @@ def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):
 
     def check(t, q, dq, f):
         check_bounds(t, q=q, dq=dq, force=f, constraint=plant.ref_true.phi(q))
+        limits.check(t, f)
 
     ticks = sampled_ticks(plant, sens, ctrl, x0, tau0, dt, int(spec["sim.substeps"]),
                           int(round(T / dt)), check)
@@ -285,6 +387,7 @@ def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar):
         # theta after the tick: the estimate the torque applied from t on was computed with
         record(tick.t, tick.q, tick.dq, tick.tau_held, tick.f, np.array(ctrl.theta, float))
         check_bounds(tick.t, tau=tick.tau, theta=ctrl.theta)
+        limits.check(tick.t, tau=tick.tau)
         if tick.k % 50 == 0:
             bar.update(tick.t)
 
@@ -318,24 +421,48 @@ def summarise(res: Result, div: Diverged | None) -> dict:
         torque_max=float(np.max(np.abs(res.tau))) if t.size else None,
         position_decay=(pos_first / pos_last if pos_first and pos_last else None),
         velocity_decay=(vel_first / vel_last if vel_first and vel_last else None),
+        force_min=float(np.min(res.f)) if res.f.size else None,
         diverged=div is not None, diverged_at=None if div is None else div.t,
         diverged_quantity=None if div is None else div.quantity,
+        diverged_reason=None if div is None else getattr(div, "reason", None),
+        controller=res.meta.get("controller"),
         simulated_s=end, samples=int(t.size), wall_time_s=res.meta.get("wall_time_s"),
     )
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
             for k, v in s.items()}
 
 
+def describe_controller(meta: dict) -> str:
+    """Which controller ran: the Python reference or the compiled C (and from where)."""
+    if meta.get("controller") == "c":
+        return "c (compiled" + (f", {meta['c_dir']})" if meta.get("c_dir") else ")")
+    return "python (reference)"
+
+
+def _change(summary: dict, key: str) -> str:
+    """A decay as what it means: the error fell or grew, first and last second."""
+    what = key.split("_decay")[0]
+    first = summary.get(f"{what}_error_rms_first_s")
+    last = summary.get(f"{what}_error_rms_last_s")
+    ratio = summary[key]
+    word = f"fell {ratio:.4g}x" if ratio >= 1 else f"grew {1 / ratio:.4g}x"
+    return f"{word} (RMS {first:.4g} -> {last:.4g}, first -> last second)"
+
+
 def summary_table(res: Result) -> str:
     """The summary as an aligned two-column table."""
     rows = [("spec", res.meta["name"]), ("scheme", f"{res.meta['scheme']} "
-            f"({res.meta['estimates']})"), ("sensor", res.meta["sensor"])]
+            f"({res.meta['estimates']})"), ("sensor", res.meta["sensor"]),
+            ("controller", describe_controller(res.meta))]
     units = {"position": "rad", "velocity": "rad/s", "force": "N", "prediction": "N m",
              "constraint": "m", "torque": "N m", "wall": "s", "simulated": "s"}
     for k, v in res.summary.items():
+        if k == "controller":
+            continue
+        if "decay" in k and v is not None:
+            rows.append((k, _change(res.summary, k)))
+            continue
         unit = next((u for key, u in units.items() if k.startswith(key)), "")
-        if "decay" in k:
-            unit = "x"
         if isinstance(v, float):
             v = f"{v:.4g}"
         rows.append((k, f"{v} {unit}".strip() if v is not None else "-"))
@@ -371,12 +498,15 @@ def write_json(res: Result, path: str | Path) -> Path:
 # --- CLI -----------------------------------------------------------------------------------
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("spec", help="a spec file or a built-in example name")
+    p.add_argument("spec", help="a spec file, a built-in example name, or a directory written "
+                                "by `ahc generate-c` (the spec of its manifest; with --controller "
+                                "c, its compiled controller)")
     p.add_argument("--scheme", choices=("le-online", "le-desired", "ne"),
                    help="override controller.scheme")
     p.add_argument("--sensor", choices=("ideal", "sampled"), help="override sim.sensor")
     p.add_argument("--duration", type=float, help="seconds (overrides trajectory.duration)")
-    p.add_argument("--plot", metavar="FILE.png", help="write the plot page")
+    p.add_argument("--plot", metavar="FILE.png", help="write the plot page (format from the "
+                   "suffix: png, pdf, svg, ...)")
     p.add_argument("--json", metavar="FILE", help="write summary and time series as JSON")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one spec field, e.g. gains.K_f=2.0 (repeatable)")
@@ -384,18 +514,101 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the reference controller or the compiled C one (sampled mode)")
     p.add_argument("--formulation", choices=("reduced", "kkt"), default="reduced",
                    help="plant formulation")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--max-record-mb", type=float, default=RECORD_BUDGET_MB, metavar="MB",
+                   help=f"largest recorded series in memory, and JSON (default "
+                        f"{RECORD_BUDGET_MB:g}); refused above it before the run")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def check_output(path: str | Path, option: str, formats: tuple | None = None) -> Path:
+    """SpecError now, before any work, for an output file that cannot be written later: a
+    format the suffix does not name, a directory in its place, a missing or unwritable
+    directory, a name too long."""
+    p = Path(path)
+    where = f"{option} {str(path)!r}"
+    if formats is not None and p.suffix.lower().lstrip(".") not in formats:
+        raise SpecError(f"{where}: the format comes from the suffix; use one of "
+                        f"{', '.join('.' + f for f in formats)}")
+    parent = p.parent
+    if not parent.is_dir():
+        raise SpecError(f"{where}: {str(parent)!r} "
+                        f"{'is not a directory' if parent.exists() else 'does not exist'}")
+    try:
+        name_max = os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    if len(p.name.encode()) > name_max:       # before is_dir: stat would fail on it
+        raise SpecError(f"{where}: the file name is longer than {name_max} bytes")
+    if p.is_dir():
+        raise SpecError(f"{where}: is a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SpecError(f"{where}: cannot write in {str(parent)!r}")
+    return p
+
+
+# What a compiled controller has built in: with a generated directory and --controller c, only
+# the plant, the sensor and the run's length may change.
+_RUN_FIELDS = ("plant.", "sim.", "trajectory.duration")
+
+
+def load_source(arg: str) -> tuple[Spec, Path | None]:
+    """(spec, generated directory or None) of simulate's first argument."""
+    p = Path(arg)
+    if p.is_dir():
+        if not (p / "manifest.json").is_file():
+            raise SpecError(f"spec {arg!r}: a directory without manifest.json, not written by "
+                            f"`ahc generate-c`")
+        from harness.compiled.build import read_manifest
+        man = read_manifest(p)
+        raw = man.get("spec")
+        if not isinstance(raw, dict):
+            raise SpecError(f"{p / 'manifest.json'}: holds no spec; regenerate it")
+        sp = parse(raw, text=json.dumps(raw, sort_keys=True), source=str(p / "manifest.json"))
+        sp.extra["base_dir"] = str(p.resolve())   # robot.urdf is stored resolved; in case
+        return sp, p
+    return load(arg), None
+
+
+def _check_c_dir_overrides(args, base: Spec, c_dir: Path) -> None:
+    if args.scheme is not None and args.scheme != base["controller.scheme"]:
+        raise SpecError(f"--scheme {args.scheme}: the controller in {c_dir} is "
+                        f"{base['controller.scheme']}; generate another one for {args.scheme}")
+    for pair in args.set:
+        key = pair.partition("=")[0].strip()
+        if not key.startswith(_RUN_FIELDS):
+            raise SpecError(f"--set {key}: built into the compiled controller in {c_dir}; "
+                            f"regenerate it (`ahc generate-c --set ...`), or change only plant.*, "
+                            f"sim.* or trajectory.duration")
 
 
 def command(args) -> int:
-    spec = prepare(load(args.spec).with_overrides(args.set), args.scheme, args.sensor,
-                   args.duration)
+    from .plots import FORMATS
+    if args.plot:
+        check_output(args.plot, "--plot", FORMATS)
+    if args.json:
+        check_output(args.json, "--json")
+    if not 0 < args.max_record_mb < float("inf"):
+        raise SpecError(f"--max-record-mb: expected a positive number of MB, got "
+                        f"{args.max_record_mb!r}")
+    base, c_dir = load_source(args.spec)
+    if c_dir is not None and args.controller == "c":
+        _check_c_dir_overrides(args, base, c_dir)
+    else:
+        c_dir = None
+    spec = prepare(base.with_overrides(args.set), args.scheme, args.sensor, args.duration)
+    if c_dir is not None and spec["controller.scheme"] == "le-desired":
+        from harness.compiled.build import read_manifest
+        steps = read_manifest(c_dir)["table"]["steps"]
+        if spec.steps > steps:
+            raise SpecError(f"--duration: the table in {c_dir} covers "
+                            f"{(steps - 1) / spec['controller.rate']:g} s")
     if spec["sim.sensor"] == "sampled":
         for warning in (analysis.check_gains(spec), analysis.motion_loop_warning(spec)):
             if warning:
                 print(f"ahc simulate: warning: {warning}", file=sys.stderr)
     res = run(spec, controller=args.controller, progress=not args.quiet,
-              formulation=args.formulation)
+              formulation=args.formulation, c_dir=c_dir, max_record_mb=args.max_record_mb,
+              json_out=bool(args.json))
     print(summary_table(res))
     if args.json:
         write_json(res, args.json)
@@ -404,8 +617,20 @@ def command(args) -> int:
         from .plots import plot
         plot(res, args.plot)
         print(f"wrote {args.plot}")
-    if res.summary["diverged"]:
-        print(f"ahc simulate: the run diverged at t = {res.summary['diverged_at']:.4f} s "
-              f"({res.summary['diverged_quantity']})", file=sys.stderr)
-        return 1
-    return 0
+    for line in after_run(res.summary):
+        print(f"ahc simulate: {line}", file=sys.stderr)
+    return 1 if res.summary["diverged"] else 0
+
+
+def after_run(s: dict) -> list[str]:
+    """What a run's summary must tell on stderr: a pull on the surface that did not stop it,
+    a divergence and why."""
+    out = []
+    if s["force_min"] is not None and s["force_min"] < 0 and not s["diverged"]:
+        out.append(f"warning: the normal force went down to {s['force_min']:.4g} N: the rigid "
+                   f"contact pulled on the surface (a real one would lift off)")
+    if s["diverged"]:
+        why = f": {s['diverged_reason']}" if s["diverged_reason"] else ""
+        out.append(f"the run diverged at t = {s['diverged_at']:.4f} s "
+                   f"({s['diverged_quantity']}{why})")
+    return out
