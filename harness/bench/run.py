@@ -55,6 +55,7 @@ DRIVER = Path(__file__).with_name("driver.c")
 EXAMPLES = {"planar2": "planar2-line", "planar3": "planar3-line", "ur5": "ur5-plane",
             "panda": "panda-plane"}
 CHAINS = (2, 4, 8, 12, 16, 24, 32)
+BENCH_TABLE_MB = 1000.0
 SCHEMES = ("ne", "le-online", "le-desired")
 STATES_MAGIC = 0x42484341            # "AHCB", as in driver.c
 DRIVER_FLAGS = cbuild.CFLAGS         # the driver and the library: the `ahc build` flags
@@ -196,7 +197,10 @@ def generate_and_build(case: Case, scheme: str, work: Path, st: Settings,
     # the exported role functions (the n x 10n regressor among them), large for long chains
     limit = st.gen_timeout * (NE_LIMIT_FACTOR if scheme == "ne" else 1)
     rec["time_limit_s"] = limit
+    # the long chains' le-desired tables (tens of MB) are what the storage study measures:
+    # above generate-c's default table budget
     gen = _timed_run([*cli, "generate-c", case.spec_arg, "-o", str(rel), "--name", name,
+                      "--max-table-mb", str(BENCH_TABLE_MB),
                       *[a for s in sets for a in ("--set", s)]], work, limit)
     rec.update(generate_wall_s=gen["wall_s"], generate_cpu_s=gen["cpu_s"])
     if not gen["ok"]:
