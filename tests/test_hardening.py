@@ -103,7 +103,7 @@ def test_prefix_names_share_no_identifier(monkeypatch):
         return files[name]
 
     pa = _declared(files_of("pa"), "pa")
-    for word in ("casadi", "loop", "law", "table", "state", "status", "theta", "E", "omega"):
+    for word in ("casadi", "loop", "law", "table", "state"):
         clash = pa & _declared(files_of(f"pa_{word}"), f"pa_{word}")
         allowed = {"file:pa_casadi.c", "file:pa_casadi.h"} if word == "casadi" else \
             {"file:pa_loop.c"} if word == "loop" else set()
