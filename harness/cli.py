@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from codegen.errors import SpecError
@@ -87,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ahc {args.command}: error: {_one_line(str(e))}", file=sys.stderr)
         return 2
     except OSError as e:
+        if isinstance(e, BrokenPipeError):     # stdout closed (| head): no second error at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         print(f"ahc {args.command}: error: {_os_error(e)}", file=sys.stderr)
         return 2
 

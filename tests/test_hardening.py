@@ -360,6 +360,13 @@ def test_os_errors_are_one_line_in_every_command(capsys, tmp_path):
     finally:
         cli.LOCAL["examples"] = saved
     one_line_error(code, err, "No space left on device", str(tmp_path / "x"))
+    # a closed stdout: one line, and no second error when Python flushes at exit
+    import sys
+    p = subprocess.Popen([sys.executable, "-m", "harness.cli", "example", "panda-plane"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    one_line_error(p.wait(timeout=60), err, "Broken pipe")
 
 
 # --- 7, 8. simulate a generated directory; a relative URDF from any directory ----------------
