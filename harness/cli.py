@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=helptext, description=helptext)
         if name != chosen:
             continue  # import only the module of the command that runs: startup stays fast
-        if modname == __name__:
+        if modname == "harness.cli":     # not __name__: that is __main__ under python -m
             add_arguments(name, p)
         else:
             mod = importlib.import_module(modname)
