@@ -131,9 +131,12 @@ class Limits:
 def force_scale(spec: Spec) -> float:
     """The largest |desired normal force| of the spec, N (at least 1 N)."""
     f = spec["force.desired"]
-    peak = {"constant": lambda: abs(f["value"]),
-            "ramp": lambda: max(abs(f["start"]), abs(f["end"])),
-            "sinusoid": lambda: abs(f["mean"]) + abs(f["amplitude"])}[f["kind"]]()
+    if f["kind"] == "constant":
+        peak = abs(f["value"])
+    elif f["kind"] == "ramp":
+        peak = max(abs(f["start"]), abs(f["end"]))
+    else:
+        peak = abs(f["mean"]) + abs(f["amplitude"])
     return max(peak, 1.0)
 
 
