@@ -13,14 +13,19 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type (default Release)" FORCE)
 endif()
 
-# bare metal (CMAKE_SYSTEM_NAME Generic): no shared library, no POSIX loop program
+# bare metal (CMAKE_SYSTEM_NAME Generic): no shared library; the loop's host HAL needs POSIX
 if(CMAKE_SYSTEM_NAME STREQUAL "Generic")
   set(panda_plane_ne_HOSTED OFF)
 else()
   set(panda_plane_ne_HOSTED ON)
 endif()
+if(UNIX AND panda_plane_ne_HOSTED)
+  set(panda_plane_ne_POSIX ON)
+else()
+  set(panda_plane_ne_POSIX OFF)
+endif()
 option(panda_plane_ne_SHARED "build the shared library too" ${panda_plane_ne_HOSTED})
-option(panda_plane_ne_LOOP "build the host loop program (POSIX)" ${panda_plane_ne_HOSTED})
+option(panda_plane_ne_LOOP "build the host loop program (POSIX)" ${panda_plane_ne_POSIX})
 option(panda_plane_ne_WERROR "treat compiler warnings as errors" OFF)
 
 set(CMAKE_C_STANDARD 99)
