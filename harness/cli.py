@@ -1,12 +1,20 @@
 """The `ahc` console command. It lives in the harness because some commands (simulate, verify,
-bench) need the reference side; codegen never imports from here."""
+bench) need the reference side; codegen never imports from here.
+
+Errors a user can cause end as one line `ahc COMMAND: error: ...` and exit status 2: a
+SpecError (bad spec, URDF, option, budget), and an OSError from the file system (a path
+component that is a file, a name too long, a full disk) in any command."""
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from codegen.errors import SpecError
+
+DESCRIPTION = ("ahc: adaptive hybrid position/force controllers (Jean & Fu) from a URDF and a "
+               "contact task, as verified standalone C99.")
 
 # command -> (module with add_arguments/command, one-line help)
 COMMANDS = {
@@ -58,7 +66,7 @@ LOCAL = {"examples": _examples, "example": _example, "model": _model}
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = argparse.ArgumentParser(prog="ahc", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="ahc", description=DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)
     mod = None
@@ -66,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=helptext, description=helptext)
         if name != chosen:
             continue  # import only the module of the command that runs: startup stays fast
-        if modname == __name__:
+        if modname == "harness.cli":     # not __name__: that is __main__ under python -m
             add_arguments(name, p)
         else:
             mod = importlib.import_module(modname)
@@ -77,8 +85,25 @@ def main(argv: list[str] | None = None) -> int:
             return LOCAL[args.command](args)
         return mod.regen_command(args) if args.command == "regen" else mod.command(args)
     except SpecError as e:
-        print(f"ahc {args.command}: error: {e}", file=sys.stderr)
+        print(f"ahc {args.command}: error: {_one_line(str(e))}", file=sys.stderr)
         return 2
+    except OSError as e:
+        if isinstance(e, BrokenPipeError):     # stdout closed (| head): no second error at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print(f"ahc {args.command}: error: {_os_error(e)}", file=sys.stderr)
+        return 2
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split()) if "\n" in text else text
+
+
+def _os_error(e: OSError) -> str:
+    """`strerror: path` (both paths for a rename), as the shell tools put it."""
+    if e.strerror is None:
+        return _one_line(str(e))
+    names = [str(x) for x in (e.filename, e.filename2) if x is not None]
+    return _one_line(f"{e.strerror}: {' -> '.join(names)}" if names else e.strerror)
 
 
 if __name__ == "__main__":
