@@ -4,11 +4,36 @@
    regressor (Slotine-Li Y), constraint (phi), E, ne_torque (M^ (ddqr - mu (dq - dqr)) +
    C^(q, dq) dqr + G^ at the given theta), omega (Newton's q1 = Omega(q2));
 2. NAME_step on random states on the constraint (harness.controllers' step, the same discrete
-   rule), torques and estimates to 1e-9 relative;
+   rule), torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see below);
 3. a short sampled closed loop: the C controller and the Python one each in the reference plant
-   from the same start, trajectories (q, dq, tau, theta) to 1e-6 relative.
+   from the same start, trajectories (q, dq, tau, theta) to 1000 x the step tolerance (1e-6).
 Prints the max errors; exit status 1 when a check fails. Errors are relative:
 |a - b| / max(|b|, floor), the floor (in the quantity's unit) keeping near-zero values absolute.
+
+Tolerances by table storage (`step_tolerance`, `loop_tolerance`). dense and sparse le-desired
+tables store the double values themselves (sparse only drops exact zeros), so they keep 1e-9:
+the C and the reference then differ by double rounding only (about 1e-13 measured), and a table
+that lost precision (for example float entries where doubles were asked for: 5e-8) fails.
+
+`table.storage = "float32"` rounds every entry of the table row [Yd; vec(Ed)] to single
+precision: entry y is stored as y (1 + d), |d| <= u = 2^-24 (round to nearest) ~ 6.0e-8. The
+rest of the step runs in double, so the torque moves by
+
+    d tau_dep = dY1 theta1,   d tau_ind = dY2 theta2 - dEd^T kappa,
+    |d tau| <= u (|Y1| |theta1| ; |Y2| |theta2| + |Ed|^T |kappa|)     (elementwise),
+
+i.e. ||d tau|| / ||tau|| <= u c with c = ||(|Y| |theta| + |Ed|^T |kappa|)|| / ||tau|| >= 1 the
+cancellation number of those sums. The increment -dt Gamma^-1 (Y1^T Ed s; Y2^T s) is bounded
+the same way by its own cancellation number, and theta_next = theta + increment moves by less
+than the increment does. Measured on verify's random states (300 each, planar3-line and
+panda-plane le-desired): c <= 3.2 for tau and <= 2.8 for the increment; the step errors were
+4.6e-8 and 3.8e-8 (tau), 1.7e-9 and 7.9e-10 (theta_next), 1.0e-7 and 6.4e-8 (increment). The
+float32 tolerance is u x FLOAT32_CANCELLATION = 16 u ~ 9.5e-7: 5x the largest c measured. It
+still catches a real bug: the table read one sample late moves tau by 1e-3 (Panda) to 5e-3
+(planar3), three orders above it (tests/test_configs.py checks both, and that the C equals
+the reference fed the float32-rounded table to 1e-9). The closed loop's 1000 x (LOOP_GAIN) is
+the room for the loop's amplification of per-step differences: measured 35x (planar3, dq at
+the slow start of the motion) and 6x (Panda), not growing over 2 s.
 """
 from __future__ import annotations
 
@@ -31,8 +56,12 @@ from .build import read_manifest, shared_library
 from .cload import CLibrary, ControllerError
 
 TOL_FUNCTION = 1e-9
-TOL_STEP = 1e-9
-TOL_LOOP = 1e-6
+TOL_STEP = 1e-9            # double tables (dense, sparse) and the schemes without a table
+TOL_INCREMENT = 1e-6       # theta_next - theta, relative (16.8 u: covers float32 tables too)
+LOOP_GAIN = 1000.0         # closed-loop tolerance / step tolerance (1e-6 for double)
+TOL_LOOP = LOOP_GAIN * TOL_STEP
+FLOAT32_ROUNDOFF = 2.0 ** -24      # unit roundoff of IEEE single precision, round to nearest
+FLOAT32_CANCELLATION = 16.0        # allowed cancellation number c (measured <= 3.2)
 DIVERGED_TORQUE = 1e6     # N m: a run past this has left any workspace
 
 
@@ -50,6 +79,19 @@ class Check:
     def line(self) -> str:
         return (f"  {'ok  ' if self.ok else 'FAIL'} {self.name:<28} max error {self.error:9.2e}"
                 f"  (tol {self.tol:.0e}, {self.samples} samples)")
+
+
+def step_tolerance(spec) -> float:
+    """Relative tolerance of NAME_step (tau, theta_next) for the spec's scheme and table
+    storage; see the module docstring for the float32 derivation."""
+    if spec["controller.scheme"] == "le-desired" and spec["table.storage"] == "float32":
+        return FLOAT32_CANCELLATION * FLOAT32_ROUNDOFF
+    return TOL_STEP
+
+
+def loop_tolerance(spec) -> float:
+    """Relative tolerance of the closed-loop comparison: LOOP_GAIN x the step tolerance."""
+    return LOOP_GAIN * step_tolerance(spec)
 
 
 def rel(a, b, floor: float = 1e-6) -> float:
@@ -148,9 +190,10 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
         e_tau = max(e_tau, rel(tau_c, tau_py))
         e_theta = max(e_theta, rel(c.theta, py.theta))
         e_dtheta = max(e_dtheta, rel(c.theta - theta, py.theta - theta, 1e-12))
-    return [Check("step tau", e_tau, TOL_STEP, samples),
-            Check("step theta_next", e_theta, TOL_STEP, samples),
-            Check("step theta increment", e_dtheta, 1e-6, samples)]
+    tol = step_tolerance(s.spec)
+    return [Check("step tau", e_tau, tol, samples),
+            Check("step theta_next", e_theta, tol, samples),
+            Check("step theta increment", e_dtheta, TOL_INCREMENT, samples)]
 
 
 def closed_loop(s: Setup, controller, steps: int) -> dict:
@@ -194,7 +237,7 @@ def check_closed_loop(s: Setup, duration: float) -> list[Check]:
     # the samples before it left the workspace; both runs must last equally long.
     n = min(n_py, n_c)
     checks = [Check(f"closed loop {k}", max((rel(c[k][i], py[k][i]) for i in range(n)),
-                                            default=np.inf), TOL_LOOP, n)
+                                            default=np.inf), loop_tolerance(s.spec), n)
               for k in ("q", "dq", "tau", "theta")]
     checks.append(Check("closed loop length (steps)", float(abs(n_py - n_c)), 0.0,
                         max(n_py, n_c)))
