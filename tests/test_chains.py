@@ -4,6 +4,10 @@ geometry, and their spec puts the tip on the plane with a well-conditioned Phi1.
 computed with Pinocchio; it is checked with codegen's CasADi kinematics (an independent route)."""
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import tomllib
 
 import casadi as ca
@@ -91,8 +95,19 @@ def test_tip_on_plane_and_phi1_conditioned(chain):
     assert choose_partition(robot, s.surfaces, q0).dep == [dep]
 
 
-def test_deterministic_and_seeded():
-    assert chains.chain_urdf(8, 0) == chains.chain_urdf(8, 0)
+def test_deterministic_and_seeded(tmp_path):
+    """The same (n, seed) gives the same URDF and spec text, also in a fresh interpreter under
+    another PYTHONHASHSEED (a one-process comparison cannot see hash-order dependence)."""
+    urdf = str(tmp_path / "chain8.urdf")         # chain_spec writes the URDF there
+    here = {"urdf": chains.chain_urdf(8, 0), "spec": chains.chain_spec(8, 0, urdf)}
+    env = dict(os.environ, PYTHONHASHSEED="3")
+    res = subprocess.run([sys.executable, "-c", (
+        "import json; from harness.bench import chains; print(json.dumps({"
+        f"'urdf': chains.chain_urdf(8, 0), 'spec': chains.chain_spec(8, 0, {urdf!r})}}))")],
+        capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert json.loads(res.stdout) == here
+    assert chains.chain_urdf(8, 0) == here["urdf"]
     assert chains.chain_urdf(8, 0) != chains.chain_urdf(8, 1)
     assert chains.chain_urdf(4, 0)[:400] != chains.chain_urdf(5, 0)[:400]
     with pytest.raises(ValueError):

@@ -1,8 +1,13 @@
 """C generation (issue 4): the committed generated/ is what the generator emits today (byte for
-byte), the manifest and banners say what they must, and bad input writes nothing."""
+byte, regenerated in another interpreter under other hash seeds), the manifest and banners say
+what they must, and bad input writes nothing."""
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,21 +21,38 @@ from codegen.emit.generate import renamed
 from codegen.errors import SpecError
 from codegen.model import build
 from harness.cli import main
-from harness.compiled.generate import GENERATED, regen, sample_desired
+from harness.compiled.generate import GENERATED, sample_desired
 
 ROLES = {"step", "regressor", "constraint", "E", "ne_torque", "omega"}
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_with_hash_seed(seed: int, args: list[str]) -> subprocess.CompletedProcess:
+    """`python args` in a fresh interpreter with PYTHONHASHSEED = seed (0: no randomisation),
+    so that set and dict orders that follow string hashes differ from this process's."""
+    env = dict(os.environ, PYTHONHASHSEED=str(seed))
+    res = subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=ROOT,
+                         env=env, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return res
+
+
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory) -> Path:
+    """`ahc regen --root DIR` in a subprocess under PYTHONHASHSEED=1: the committed files were
+    written by another process (another seed), so an output order that follows the hash seed
+    shows up as a difference."""
     root = tmp_path_factory.mktemp("regen")
-    regen(root)
+    run_with_hash_seed(1, ["-m", "harness.cli", "regen", "--root", str(root)])
     return root
 
 
 @pytest.mark.parametrize("dirname", list(EXAMPLES))
 def test_committed_output_is_regenerated_byte_identical(regenerated, dirname):
-    """generated/ must equal a fresh generation; accept an intended change with `ahc regen`."""
+    """generated/ must equal a fresh generation (another interpreter, another hash seed);
+    accept an intended change with `ahc regen`."""
     fresh, committed = regenerated / dirname, GENERATED / dirname
     assert committed.is_dir(), f"generated/{dirname} is missing: run `ahc regen`"
     names = sorted(p.name for p in fresh.iterdir())
@@ -66,9 +88,36 @@ def _planar(scheme="ne", **sets) -> spec.Spec:
     return spec.load("planar3-line").with_overrides([f'controller.scheme="{scheme}"'] + extra)
 
 
-def test_generation_is_deterministic():
-    s = _planar("le-online")
-    assert render_files(s) == render_files(s)
+_RENDER = r"""
+import hashlib, json, sys
+from codegen import spec
+from codegen.emit import render_files
+from codegen.model import build
+from harness.compiled.generate import sample_desired
+out = {}
+for scheme, storage in (("le-online", "dense"), ("le-desired", "sparse"), ("ne", "dense")):
+    s = spec.load("planar3-line").with_overrides([f'controller.scheme="{scheme}"',
+                                                  f'table.storage="{storage}"'])
+    mdl = build(s)
+    files = render_files(mdl, sample_desired(mdl, 0.05))
+    out[scheme] = {k: hashlib.sha256(v.encode()).hexdigest() for k, v in files.items()}
+print(json.dumps(out))
+"""
+
+
+def test_generation_is_deterministic_across_hash_seeds():
+    """The same spec renders the same files (names, order of the dict, contents) in this process
+    and in fresh interpreters under PYTHONHASHSEED 0 and 2: nothing depends on set or dict
+    order of strings (a one-process comparison could not see that)."""
+    runs = [json.loads(run_with_hash_seed(seed, ["-c", _RENDER]).stdout) for seed in (0, 2)]
+    here = {}
+    for scheme, storage in (("le-online", "dense"), ("le-desired", "sparse"), ("ne", "dense")):
+        mdl = build(_planar(scheme, **{"table.storage": f'"{storage}"'}))
+        here[scheme] = {k: hashlib.sha256(v.encode()).hexdigest()
+                        for k, v in render_files(mdl, sample_desired(mdl, 0.05)).items()}
+    for run in runs:
+        assert run == here
+        assert [list(v) for v in run.values()] == [list(v) for v in here.values()]
 
 
 def test_sparse_and_float32_tables():
