@@ -93,3 +93,10 @@ def random_theta(rng: np.random.Generator, robot: Robot, spread: float = 0.5) ->
     th = th * (1.0 + spread * rng.uniform(-1.0, 1.0, th.shape))
     th += 0.1 * spread * np.abs(robot.theta[:, :1]) * rng.uniform(-1.0, 1.0, th.shape)
     return th.reshape(-1)
+
+
+def status_codes(manifest: dict) -> dict[str, int]:
+    """Macro suffix (OK, ERR_CONSTRAINT, ...) -> status code, from a generated manifest.json's
+    "status" table (the one source of the codes: codegen.emit.manifest.STATUS)."""
+    prefix = manifest["name"] + "_"
+    return {v["macro"][len(prefix):]: int(code) for code, v in manifest["status"].items()}

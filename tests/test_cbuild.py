@@ -3,12 +3,15 @@ program, runs its loop against the host HAL, and NAME_step survives a sanitized 
 (issue 4). Each example is built once per session (harness.build.cached_build)."""
 from __future__ import annotations
 
+import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import status_codes
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -21,7 +24,11 @@ from harness.compiled.generate import example_dir
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
 
-DOCUMENTED = {0, -3, -4, -5, -6, -7}     # what NAME_step may return for an initialised state
+# What NAME_step may return for an initialised state and non-NULL pointers, by name; the codes
+# come from the manifest's status table (codegen.emit.manifest.STATUS), never copied here.
+STEP_STATUSES = ("OK", "ERR_NONFINITE_INPUT", "ERR_CONSTRAINT", "ERR_PHI1_SINGULAR",
+                 "ERR_END_OF_TABLE", "ERR_NONFINITE_OUTPUT")
+
 
 
 @pytest.fixture(scope="module")
@@ -73,13 +80,31 @@ def _desired_lines(directory: Path, ticks: int) -> str:
 
 
 @pytest.mark.parametrize("dirname", ["planar3_line_ne", "planar3_line_le_desired"])
+def test_status_table_is_the_one_in_the_header_and_status_str(built, dirname):
+    """The manifest's status table, the header's NAME_<suffix> macros and NAME_status_str agree
+    code for code: every consumer may take the codes from the manifest."""
+    b = built[dirname]
+    man = read_manifest(b.directory)
+    header = (b.directory / f"{dirname}.h").read_text()
+    pattern = rf"#define ({dirname}_(?:OK|ERR_\w+)) \((-?\d+)\)"
+    macros = {m: int(c) for m, c in re.findall(pattern, header)}
+    assert macros == {v["macro"]: int(code) for code, v in man["status"].items()}
+    lib = CLibrary(b.directory, b.shared)
+    for code, v in man["status"].items():
+        assert lib.status_str(int(code)) == v["message"]
+    assert set(STEP_STATUSES) <= set(status_codes(man))
+
+
+@pytest.mark.parametrize("dirname", ["planar3_line_ne", "planar3_line_le_desired"])
 def test_loop_runs_1000_ticks_against_the_host_hal(built, dirname, tmp_path):
     b = built[dirname]
+    codes = status_codes(read_manifest(b.directory))
+    ok, nonfinite = codes["OK"], codes["ERR_NONFINITE_INPUT"]
     text = _desired_lines(b.directory, 1000)
     res = _run([str(b.loop), "-n", "1000"], input=text, timeout=60)
     assert res.returncode == 0, res.stderr
     rows = [line.split() for line in res.stdout.splitlines()]
-    assert len(rows) == 1000 and all(r[-1] == "0" for r in rows)
+    assert len(rows) == 1000 and all(int(r[-1]) == ok for r in rows)
     tau = np.array([[float(x) for x in r[:-1]] for r in rows])
     assert np.all(np.isfinite(tau)) and np.abs(tau).max() > 0
     # files instead of pipes; a NaN sample: safe torque (zeros), fault reported, exit 1
@@ -87,9 +112,9 @@ def test_loop_runs_1000_ticks_against_the_host_hal(built, dirname, tmp_path):
     bad[2] = "nan " + bad[2].split(" ", 1)[1]
     (tmp_path / "in.txt").write_text("\n".join(bad) + "\n")
     res = _run([str(b.loop), "-i", str(tmp_path / "in.txt"), "-o", str(tmp_path / "out.txt")])
-    assert res.returncode == 1 and "fault -3" in res.stderr
+    assert res.returncode == 1 and f"fault {nonfinite}" in res.stderr
     last = (tmp_path / "out.txt").read_text().splitlines()[-1].split()
-    assert last[-1] == "-3" and all(float(x) == 0.0 for x in last[:-1])
+    assert int(last[-1]) == nonfinite and all(float(x) == 0.0 for x in last[:-1])
 
 
 _TWO = r"""
@@ -135,8 +160,13 @@ def test_two_controllers_link_into_one_program(built, tmp_path):
     assert ta != tc
 
 
-@pytest.mark.skipif(shutil.which("clang") is None, reason="clang is not installed")
 def test_clang_compiles_warning_free(sources, cache):
+    """Skipped without clang, except where AHC_REQUIRE_CLANG=1 (.ci/run sets it after
+    installing clang): there a missing clang fails."""
+    if shutil.which("clang") is None:
+        if os.environ.get("AHC_REQUIRE_CLANG") == "1":
+            pytest.fail("clang is not installed but AHC_REQUIRE_CLANG=1 (CI) requires it")
+        pytest.skip("clang is not installed")
     for d in ("planar3_line_ne", "planar3_line_le_desired"):
         cached_build(sources[d], cache, cc="clang")
 
@@ -147,7 +177,8 @@ _FUZZ = r"""
 #include <string.h>
 #include "NAME.h"
 /* records on stdin: q dq f (NQ, NQ, NC) use_ref ref (NREF); prints each status; exits 3 if an
- * error status left tau non-zero or changed theta, or a status is undocumented. */
+ * error status left tau non-zero or changed theta, or a status is undocumented (DOCUMENTED:
+ * the step statuses, as the header's macros). */
 static int rd(double *x, int n)
 {
     int i; char w[64];
@@ -167,8 +198,8 @@ int main(void)
         st = NAME_step(&s, q, dq, f, flag > 0.5 ? ref : NULL, tau);
         NAME_theta(&s, after);
         printf("%d\n", st);
-        if (st != 0 && st != -3 && st != -4 && st != -5 && st != -6 && st != -7) return 3;
-        if (st != 0) {
+        if (!(DOCUMENTED)) return 3;
+        if (st != NAME_OK) {
             for (i = 0; i < NAME_NQ; ++i) if (tau[i] != 0.0) return 3;
             if (memcmp(before, after, sizeof before) != 0) return 3;
         }
@@ -188,18 +219,21 @@ def fuzzers(sources, cache, tmp_path_factory) -> dict:
     tmp = tmp_path_factory.mktemp("fuzz")
     for d in ("planar3_line_ne", "planar3_line_le_desired"):
         b = cached_build(sources[d], cache, sanitize=True)
-        (tmp / f"{d}.c").write_text(_FUZZ.replace("NAME", d))
+        documented = " || ".join(f"st == NAME_{s}" for s in STEP_STATUSES)
+        (tmp / f"{d}.c").write_text(_FUZZ.replace("DOCUMENTED", documented).replace("NAME", d))
         exe = tmp / f"fuzz_{d}"
         res = _run(["gcc", *CFLAGS, *SANITIZE, "-I", str(b.directory), str(tmp / f"{d}.c"),
                     str(b.static), "-lm", "-o", str(exe)])
         assert res.returncode == 0 and not res.stderr, res.stderr
-        out[d] = (exe, read_manifest(b.directory)["dimensions"])
+        man = read_manifest(b.directory)
+        out[d] = (exe, man["dimensions"], status_codes(man))
     return out
 
 
 @pytest.mark.parametrize("dirname", ["planar3_line_ne", "planar3_line_le_desired"])
 def test_fuzz_step_under_sanitizers(fuzzers, dirname):
-    exe, dims = fuzzers[dirname]
+    exe, dims, codes = fuzzers[dirname]
+    documented = {codes[s] for s in STEP_STATUSES}
     width = 2 * dims["nq"] + dims["nc"] + 1 + dims["nref"]
     nominal = [0.5, -1.0, -0.6]      # on the line to 1e-5 m: such records pass the checks
     seen = set()
@@ -220,11 +254,12 @@ def test_fuzz_step_under_sanitizers(fuzzers, dirname):
         assert res.returncode == 0, (res.returncode, res.stderr[-2000:])
         assert "runtime error" not in res.stderr and "Sanitizer" not in res.stderr
         statuses = [int(x) for x in res.stdout.split()]
-        assert len(statuses) == len(records) and set(statuses) <= DOCUMENTED
+        assert len(statuses) == len(records) and set(statuses) <= documented
         seen.update(statuses)
 
     run()
-    assert {0, -3, -4} <= seen, seen      # the fuzz reached both the law and the guards
+    # the fuzz reached both the law and the guards
+    assert {codes["OK"], codes["ERR_NONFINITE_INPUT"], codes["ERR_CONSTRAINT"]} <= seen, seen
 
 
 def test_decimated_table_interpolates_linearly(tmp_path, cache):

@@ -2,9 +2,12 @@
 Fixed seeds, planar3-line for speed, one short Panda run; the long versions with plots are in
 docs/paper-claims.md (harness/studies/claims.py).
 
-Gains here: the built-in specs' values (k_r = 5, K_p = 100, K_v = 20, K_f = 1, mu = 10) except
-the adaptation, Gamma = sigma_j = 0.1 (rate 10; the specs' 10 adapts too slowly to show anything
-in a few seconds), initial estimates 50 % of the URDF, true masses x 1.2 and a 0.5 kg payload.
+Every run takes its spec's values with FAST on top. planar3-line: k_r = 5, K_p = 50, K_v = 10,
+K_f = 1, mu = 10, Gamma = sigma_j = 0.1, initial estimates 0.5 x the URDF values, true masses
+x 1.2 and a 0.5 kg payload. FAST sets Gamma = sigma_j = 0.1 (planar3-line's own; on panda-plane
+it raises sigma_j from 0.05) and K_fi = 0, the paper's law (panda-plane ships K_fi = 50; its
+run also has K_p = 25, K_v = 5 and a 1 kg payload). A test that changes a gain (K_f, sigma_j,
+sim.substeps, ...) says so; test_the_gains_stated_here checks these numbers against the specs.
 """
 from __future__ import annotations
 
@@ -22,6 +25,21 @@ FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1", "gains.K_fi=0.0"]   # the paper'
 
 def planar3(*sets: str):
     return specmod.load("planar3-line").with_overrides([*FAST, *sets])
+
+
+def test_the_gains_stated_here():
+    """The module docstring's numbers are the specs' (so it cannot go stale silently)."""
+    p = planar3()
+    assert [p[k] for k in ("gains.k_r", "gains.K_p", "gains.K_v", "gains.K_f", "gains.mu",
+                           "gains.Gamma", "gains.sigma_j", "gains.K_fi")] == \
+        [5.0, 50.0, 10.0, 1.0, 10.0, 0.1, 0.1, 0.0]
+    assert (p["controller.theta0"], p["plant.mass_scale"], p["plant.payload_mass"]) == \
+        (0.5, 1.2, 0.5)
+    panda = specmod.load("panda-plane")
+    assert (panda["gains.sigma_j"], panda["gains.K_fi"], panda["gains.K_p"],
+            panda["gains.K_v"], panda["plant.payload_mass"]) == (0.05, 50.0, 25.0, 5.0, 1.0)
+    fast = panda.with_overrides(FAST)
+    assert (fast["gains.Gamma"], fast["gains.sigma_j"], fast["gains.K_fi"]) == (0.1, 0.1, 0.0)
 
 
 @pytest.mark.parametrize("scheme, extra", [("le-online", []), ("ne", ["gains.sigma_j=0.02"])])

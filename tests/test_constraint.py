@@ -363,8 +363,10 @@ def test_phi1_min_sv_on_the_robot(name):
 
 @pytest.mark.parametrize("name", CASES)
 def test_newton_iterations(name):
-    """From a guess within 0.1 rad of Omega(q2) in every q1 joint, 4 iterations reach 1e-12
-    (the number in the constraint module's docstring); 3 do not always."""
+    """Newton's Omega(q2) from a guess within 0.1 rad of the solution in every q1 joint (40
+    states a case, q2 within 0.2 rad of nominal_q): 4 iterations reach 1e-12, and so do 8 (the
+    spec default); 2 do not (worst error above 1e-12), so the measurement resolves the
+    convergence. codegen.constraint's docstring tabulates the worst error after k = 1..4."""
     R, _, _ = case(name)
     part = partition(name)
     rng = np.random.default_rng(17)

@@ -87,14 +87,21 @@ BAD = [
 
 @pytest.mark.parametrize("what,edit,field", BAD, ids=[b[0] for b in BAD])
 def test_bad_input_one_line_exit_2(tmp_path, capsys, what, edit, field):
+    """`ahc model` and `ahc generate-c -o DIR` on a bad spec: one line naming the field, exit 2;
+    generate-c creates neither DIR nor its parent, and writes nothing anywhere under tmp."""
     old, new = edit
     assert old in PLANAR
     path = write(tmp_path, PLANAR.replace(old, new, 1))
-    before = sorted(p.name for p in tmp_path.iterdir())
     code, out, err = run_cli(capsys, "model", path)
     assert code == 2, (what, out, err)
     assert len(err.strip().splitlines()) == 1 and field in err, err
-    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    target = tmp_path / "out" / "ctrl"
+    code, out, err = run_cli(capsys, "generate-c", path, "-o", str(target))
+    assert code == 2, (what, out, err)
+    assert len(err.strip().splitlines()) == 1 and field in err, err
+    assert not target.parent.exists()
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before   # nothing written
 
 
 def test_singular_partition_rejected(tmp_path, capsys):

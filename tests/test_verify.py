@@ -7,6 +7,7 @@ import ctypes
 
 import numpy as np
 import pytest
+from conftest import status_codes
 
 from codegen.emit import EXAMPLES
 from harness.compiled import verify
@@ -53,23 +54,26 @@ def test_verify_detects_a_wrong_controller(built):
 def test_loader_checks_and_status_codes(built):
     b = built["planar3_line_le_desired"]
     lib = CLibrary(b.directory, b.shared)
+    code = status_codes(lib.manifest)
     assert set(API) <= {k for k in lib.api}
-    assert lib.status_str(-4).startswith("|phi(q)|") and lib.status_str(99) == "unknown status"
+    assert lib.status_str(code["ERR_CONSTRAINT"]).startswith("|phi(q)|")
+    assert lib.status_str(99) == "unknown status"
     c = lib.controller()
     theta0 = c.theta.copy()
     st, tau = c.step_raw(np.array([0.5, -1.0, -0.6]) + 0.1, np.zeros(3), [10.0])
-    assert st == -4 and np.all(tau == 0) and np.array_equal(c.theta, theta0)   # off the surface
-    assert c.seek(10**9) == -6
+    assert st == code["ERR_CONSTRAINT"] and np.all(tau == 0)                   # off the surface
+    assert np.array_equal(c.theta, theta0)
+    assert c.seek(10**9) == code["ERR_END_OF_TABLE"]
     with pytest.raises(ControllerError):
         c.init(np.full(lib.np, np.nan))
-    assert c.seek(0) == -2                           # a failed init leaves it uninitialised
+    assert c.seek(0) == code["ERR_NOT_INIT"]         # a failed init leaves it uninitialised
     c.init()
     steps = lib.manifest["table"]["steps"]
-    assert c.seek(steps - 1) == 0
+    assert c.seek(steps - 1) == code["OK"]
     q = np.array(lib.manifest["spec"]["robot"]["nominal_q"])
     st1, _ = c.step_raw(q, np.zeros(3), [10.0])
     st2, tau = c.step_raw(q, np.zeros(3), [10.0])
-    assert st2 == -6 and np.all(tau == 0)            # past the end of the table
+    assert st2 == code["ERR_END_OF_TABLE"] and np.all(tau == 0)   # past the end of the table
     bad = dict(lib.manifest, casadi_version="0.0.0")
     lib.manifest = bad
     with pytest.raises(RuntimeError, match="CasADi"):
