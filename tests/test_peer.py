@@ -1,13 +1,19 @@
 """harness.peer_build and the C++ Pinocchio peer.
 
-The fast tests (always run) check the states file and the build command lines. The peer tests
-compile the peer (about a minute, cached by hash under $AHC_PEER_DIR, default
-<tmp>/ahc-peer) and so run only with AHC_PEER_TEST=1; AHC_PEER_MODES=linked,header-only picks
-the builds (default linked). They compare the C++ outputs on 3 random states with
-pinocchio-python, to 1e-9 relative: rnea and the joint-torque regressor one to one; the
-le-online route's torque with M ddqr + C dqr + G at theta^; its Slotine-Li regressor (two
-regressor calls by polarisation in C++) with the one built column by column from
-M, C, G at unit parameter steps (linear in theta); and its adaptation product Y^T (dq - dqr).
+The fast tests (always run) check the states file and the build command lines. One small
+correctness test always runs too (CI included): the linked peer (about 50 s to build on one
+core, cached by hash under $AHC_PEER_DIR, default <tmp>/ahc-peer, so a second run costs nothing)
+against pinocchio-python on planar2 and UR5, rnea and the joint-torque regressor, plus the
+Slotine-Li outputs on planar2. It skips without a C++ compiler or the peer's headers
+(cmeel-eigen, cmeel-urdfdom-headers: the `test` extra installs them), except where
+AHC_REQUIRE_PEER=1 (.ci/run sets it): there it fails. The full peer tests (Panda, UR5, a 5-joint
+chain, all outputs, timing records) run only with AHC_PEER_TEST=1;
+AHC_PEER_MODES=linked,header-only picks their builds (default linked). They compare the C++
+outputs on 3 random states with pinocchio-python, to 1e-9 relative: rnea and the joint-torque
+regressor one to one; the le-online route's torque with M ddqr + C dqr + G at theta^; its
+Slotine-Li regressor (two regressor calls by polarisation in C++) with the one built column by
+column from M, C, G at unit parameter steps (linear in theta); and its adaptation product Y^T
+(dq - dqr).
 """
 from __future__ import annotations
 
@@ -55,9 +61,21 @@ def test_states_file_layout(tmp_path):
         peer_build.write_states(tmp_path / "t.bin", st)
 
 
-def test_compile_commands():
+def require_toolchain() -> None:
+    """Skip without a C++ compiler or the peer's headers; fail instead where AHC_REQUIRE_PEER=1."""
     if not peer_build.have_toolchain():
+        if os.environ.get("AHC_REQUIRE_PEER") == "1":
+            pytest.fail("no C++ compiler or peer headers (pip install -e '.[test]'), but "
+                        "AHC_REQUIRE_PEER=1 (CI) requires the peer test")
         pytest.skip("no C++ compiler or peer headers")
+
+
+def peer_dir() -> Path:
+    return Path(os.environ.get("AHC_PEER_DIR", Path(tempfile.gettempdir()) / "ahc-peer"))
+
+
+def test_compile_commands():
+    require_toolchain()
     linked = peer_build.compile_command("linked", Path("x"))
     header = peer_build.compile_command("header-only", Path("x"))
     assert "-lpinocchio_default" in linked and "-march=native" not in linked
@@ -68,8 +86,7 @@ def test_compile_commands():
 
 @pytest.fixture(scope="module", params=MODES)
 def binary(request):
-    out = Path(os.environ.get("AHC_PEER_DIR", Path(tempfile.gettempdir()) / "ahc-peer"))
-    return peer_build.build_peer(out, request.param)
+    return peer_build.build_peer(peer_dir(), request.param)
 
 
 def slotine_li_oracle(robot, q, dq, dqr, ddqr) -> np.ndarray:
@@ -93,6 +110,38 @@ def peer_cases(tmp_dir: Path):
     from codegen.robot import load_robot
     sp = spec.load(s)
     yield "chain5", load_robot(sp["robot.urdf"], {}, "tip", [0, 0, 0], sp.extra["base_dir"]), {}
+
+
+def test_linked_peer_rnea_and_regressor_match_pinocchio_python():
+    """The CI check of the C++ peer: its source, built linked against the wheel's library (the
+    cheapest build, about 50 s; `ahc bench` times the header-only build of the same source by
+    default, about 4 minutes), on 3 random states of planar2 and UR5: rnea and
+    computeJointTorqueRegressor one to one with pinocchio-python, and on planar2 also the
+    le-online torque, the Slotine-Li regressor and the adaptation product, to TOL = 1e-9
+    relative (measured: 0 for rnea and the regressor, the same library code; below 1e-15 for
+    the others). A wrong argument order or state layout gives O(1) errors."""
+    import pinocchio as pin
+    require_toolchain()
+    binary = peer_build.build_peer(peer_dir(), "linked")
+    for name in ("planar2", "ur5"):
+        robot = example_robot(name)
+        st = random_states(robot, 3, seed=11)
+        out = peer_build.check_peer(binary, robot.urdf, {}, st, k=3)
+        assert len(out) == 3, name
+        model = robot.pin_model
+        data = model.createData()
+        for i, rec in enumerate(out):
+            q, dq, dqr, ddqr, th = (st[k][i] for k in STATE_KEYS)
+            pq = robot.pin_q(q)
+            assert relerr(rec["rnea"], pin.rnea(model, data, pq, dq, ddqr)) < TOL, name
+            Yp = pin.computeJointTorqueRegressor(model, data, pq, dq, ddqr)
+            assert relerr(rec["regressor"], Yp) < TOL, name
+            if name == "planar2":
+                M, C, G = pin_MCG(robot, q, dq, th)
+                assert relerr(rec["le_tau"], M @ ddqr + C @ dqr + G) < TOL
+                Y = slotine_li_oracle(robot, q, dq, dqr, ddqr)
+                assert relerr(rec["slotine_li"], Y) < TOL
+                assert relerr(rec["le_dtheta"], Y.T @ (dq - dqr)) < TOL
 
 
 @needs_peer

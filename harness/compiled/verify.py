@@ -1,10 +1,12 @@
 """`ahc verify DIR`: the compiled C of a generated directory against the Python reference.
 
-1. every exported CasADi function on random inputs against Pinocchio/numpy (harness.reference):
-   regressor (Slotine-Li Y), constraint (phi), E, ne_torque (M^ (ddqr - mu (dq - dqr)) +
-   C^(q, dq) dqr + G^ at the given theta), omega (Newton's q1 = Omega(q2));
-2. NAME_step on random states on the constraint (harness.controllers' step, the same discrete
-   rule), torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see below);
+1. every exported CasADi function on random inputs against Pinocchio/numpy
+   (harness.oracle.reference): regressor (Slotine-Li Y), constraint (phi), E, ne_torque
+   (M^ (ddqr - mu (dq - dqr)) + C^(q, dq) dqr + G^ at the given theta), omega (Newton's
+   q1 = Omega(q2));
+2. NAME_step on random states on the constraint (harness.oracle.controllers' step, the same
+   discrete rule), torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see
+   below);
 3. a short sampled closed loop: the C controller and the Python one each in the reference plant
    from the same start, trajectories (q, dq, tau, theta) to 1000 x the step tolerance (1e-6).
 Prints the max errors; exit status 1 when a check fails. Errors are relative:
@@ -23,17 +25,18 @@ rest of the step runs in double, so the torque moves by
     |d tau| <= u (|Y1| |theta1| ; |Y2| |theta2| + |Ed|^T |kappa|)     (elementwise),
 
 i.e. ||d tau|| / ||tau|| <= u c with c = ||(|Y| |theta| + |Ed|^T |kappa|)|| / ||tau|| >= 1 the
-cancellation number of those sums. The increment -dt Gamma^-1 (Y1^T Ed s; Y2^T s) is bounded
-the same way by its own cancellation number, and theta_next = theta + increment moves by less
-than the increment does. Measured on verify's random states (300 each, planar3-line and
-panda-plane le-desired): c <= 3.2 for tau and <= 2.8 for the increment; the step errors were
-4.6e-8 and 3.8e-8 (tau), 1.7e-9 and 7.9e-10 (theta_next), 1.0e-7 and 6.4e-8 (increment). The
-float32 tolerance is u x FLOAT32_CANCELLATION = 16 u ~ 9.5e-7: 5x the largest c measured. It
-still catches a real bug: the table read one sample late moves tau by 1e-3 (Panda) to 5e-3
-(planar3), three orders above it (tests/test_configs.py checks both, and that the C equals
-the reference fed the float32-rounded table to 1e-9). The closed loop's 1000 x (LOOP_GAIN) is
-the room for the loop's amplification of per-step differences: measured 35x (planar3, dq at
-the slow start of the motion) and 6x (Panda), not growing over 2 s.
+cancellation number of those sums. The increment -dt Gamma^-1 (Y1^T Ed s; Y2^T s) is bounded the
+same way by its own cancellation number; theta_next = theta + increment carries the increment's
+absolute error, so relative to theta (much larger) it is smaller still. Measured on verify's
+random states (300 each, planar3-line and panda-plane le-desired): c <= 3.2 for tau and <= 2.8
+for the increment. Measured step errors (planar3, several seeds and decimation 4; Panda): tau
+4.2e-8 to 6.0e-8 and 3.8e-8, theta_next up to 2.2e-9 (above 1e-9) and 7.9e-10, the increment up
+to 1.0e-7 and 6.4e-8. The float32 tolerance is u x FLOAT32_CANCELLATION = 16 u ~ 9.5e-7: 5x the
+largest c measured. It still catches a real bug: the table read one sample late moves tau by
+1e-3 (Panda) to 5e-3 (planar3), three orders above it (tests/test_configs.py checks that on
+planar3, and that the C equals the reference fed the float32-rounded table to 1e-9). The closed
+loop's 1000 x (LOOP_GAIN) is the room for the loop's amplification of per-step differences:
+measured 35x (planar3, dq at the slow start of the motion) and 6x (Panda), not growing over 2 s.
 """
 from __future__ import annotations
 
