@@ -627,7 +627,8 @@ def command(args) -> int:
             raise SpecError(f"--duration: the table in {c_dir} covers "
                             f"{(steps - 1) / spec['controller.rate']:g} s")
     if spec["sim.sensor"] == "sampled":
-        for warning in (analysis.check_gains(spec), analysis.motion_loop_warning(spec)):
+        for warning in (analysis.check_gains(spec), analysis.motion_loop_warning(spec),
+                        analysis.composite_warning(spec)):
             if warning:
                 print(f"ahc simulate: warning: {warning}", file=sys.stderr)
     res = run(spec, controller=args.controller, progress=not args.quiet,
