@@ -119,6 +119,13 @@ def projected_rate(th: SX, g: SX, R: np.ndarray, floor: float, logdet0: float) -
     return y - ca.if_else(active, f * dfy / ca.fmax(ca.dot(df, Rdf), 1e-300), 0) * Rdf
 
 
+def bounded(step: SX, bound: float) -> tuple[SX, SX]:
+    """(step shortened to Euclidean length <= bound, shortened 0/1): the envelope's
+    limits.theta_step, so that one bad sample cannot move an estimate far."""
+    size = ca.norm_2(step)
+    return step * (bound / ca.fmax(size, bound)), size > bound
+
+
 def certified_step(th: SX, step: SX, floor: float) -> tuple[SX, SX]:
     """(theta_{k+1}, refused 0/1) of one link: th + step if J' stays positive definite."""
     _, d = ldl(_shifted(th + step, floor))
@@ -126,19 +133,25 @@ def certified_step(th: SX, step: SX, floor: float) -> tuple[SX, SX]:
     return ca.if_else(ok, th + step, th), 1 - ok
 
 
-def update(theta: SX, g: SX, rate: np.ndarray, dt: float, mode: str,
+def update(theta: SX, g: SX, rate: np.ndarray, dt: float, mode: str, step_bound: np.ndarray,
            metric: np.ndarray | None = None, floor: np.ndarray | None = None,
-           logdet0: np.ndarray | None = None) -> tuple[SX, SX]:
-    """(theta_{k+1} like theta, links refused (1,)) from theta_k and g_k: gradient (rate: one a
-    parameter) or physical (metric (n, 10, 10), floor and logdet0 (n,): one a link, from
-    codegen.estimates)."""
-    if mode == "gradient":
-        return theta - dt * ca.DM(rate) * g, SX(0.0)
-    out, refused = [], SX(0.0)
+           logdet0: np.ndarray | None = None) -> tuple[SX, SX, SX]:
+    """(theta_{k+1} like theta, links shortened, links refused) from theta_k and g_k: gradient
+    (rate: one a parameter) or physical (metric (n, 10, 10), floor and logdet0 (n,): one a
+    link, from codegen.estimates); every link's step at most step_bound[j] long."""
+    out, shortened, refused = [], SX(0.0), SX(0.0)
     for j in range(theta.shape[0] // 10):
         blk = slice(10 * j, 10 * j + 10)
-        y = projected_rate(theta[blk], g[blk], metric[j], float(floor[j]), float(logdet0[j]))
-        nxt, bad = certified_step(theta[blk], dt * y, float(floor[j]))
+        if mode == "gradient":
+            y = -ca.DM(rate[blk]) * g[blk]
+        else:
+            y = projected_rate(theta[blk], g[blk], metric[j], float(floor[j]), float(logdet0[j]))
+        step, short = bounded(dt * y, float(step_bound[j]))
+        shortened = shortened + short
+        if mode == "gradient":
+            out.append(theta[blk] + step)
+            continue
+        nxt, bad = certified_step(theta[blk], step, float(floor[j]))
         out.append(nxt)
         refused = refused + bad
-    return ca.vertcat(*out), refused
+    return ca.vertcat(*out), shortened, refused

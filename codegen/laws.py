@@ -7,8 +7,11 @@ The step: inputs q (n), dq (n), f (r, measured normal force, N), ref = [q2d; dq2
 (3m + r), theta-hat (P = 2p split, p shared), z (r, the integral of lambda - lambda_d), for
 le-desired the table row Yd (n, p; the regressor along the desired trajectory, dense or with
 its structural zeros dropped) and Ed (r, m), and with gains.gamma_f > 0 the composite state
-comp (codegen.composite). Outputs: tau (n), theta_next (P), phi(q) (r), sigma_min(Phi1) (1),
-z_next (r)[, comp_next]. The C wrapper checks phi and sigma_min before it commits the state.
+comp (codegen.composite). Outputs: tau (n, saturated at limits.effort), theta_next (P), phi(q)
+(r), sigma_min(Phi1) (1), z_next (r, clamped), diag (4: joints saturated, link updates
+shortened to limits.theta_step, link updates refused as non-physical, integrals clamped)
+[, comp_next]. The C wrapper checks the inputs (the envelope's plausibility checks) before and
+phi and sigma_min after, before it commits the state.
 
 Signals (THEORY 4): q2~ = q2 - q2d, dq2r = dq2d - k_r q2~, ddq2r = ddq2d - k_r (dq2 - dq2d),
 s = dq2 - dq2r; (C1) dqr = X dq2r, ddqr = X ddq2r + dX dq2r; lambda = Phi1^T f,
@@ -26,7 +29,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from . import adaptation, composite, constraint, dynamics, estimates, ne
+from . import adaptation, composite, constraint, dynamics, estimates, limits, ne
 from .model import Model
 
 SX = ca.SX
@@ -190,14 +193,25 @@ def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | N
                                           dt, r, p)
         g = ca.vertcat(g[:p] + spec["gains.gamma_f"] * (W1.T @ eps), g[p:])
     data = adaptation_data(model)
-    theta_next, _ = adaptation.update(theta, g, data["rate"], dt, data["mode"],
-                                      data.get("metric"), data.get("floor"), data.get("logdet0"))
-    tau = torque(theta_next)
+    env = limits.limits(spec, rob, r, P // p)
+    theta_next, shortened, refused = adaptation.update(
+        theta, g, data["rate"], dt, data["mode"], env.theta_step, data.get("metric"),
+        data.get("floor"), data.get("logdet0"))
+    # the envelope: torque saturated at limits.effort (what the HAL applies, so the composite
+    # filters pair it with the next force), the force integral clamped (anti-windup)
+    effort = ca.DM(env.effort)
+    tau_raw = torque(theta_next)
+    tau = ca.fmin(ca.fmax(tau_raw, -effort), effort)
+    z_raw = z + dt * sig["dz"]
+    z_max = ca.DM(env.z_max)
+    z_next = ca.fmin(ca.fmax(z_raw, -z_max), z_max)
+    diag = ca.vertcat(ca.sum1(ca.fabs(tau_raw) > effort), shortened, refused,
+                      ca.sum1(ca.fabs(z_raw) > z_max))
     if spec["gains.gamma_f"] > 0:
         outs_extra, names_extra = [composite.pack(tau[part.dep], filters)], ["comp_next"]
-    outs = ca.cse([tau, theta_next, sig["phi"], sig["sv"], z + dt * sig["dz"]] + outs_extra)
+    outs = ca.cse([tau, theta_next, sig["phi"], sig["sv"], z_next, diag] + outs_extra)
     fn = ca.Function(name, ins, outs, names,
-                     ["tau", "theta_next", "phi", "phi1_sv", "z_next"] + names_extra)
+                     ["tau", "theta_next", "phi", "phi1_sv", "z_next", "diag"] + names_extra)
     return fn, table_sp
 
 

@@ -82,6 +82,7 @@ SIZES = {
     "gains.sigma_j": ("parameter", 10), "trajectory.center": ("q2 joint", 1),
     "trajectory.amplitude": ("q2 joint", 1), "trajectory.frequency": ("q2 joint", 1),
     "plant.mass_scale": ("link", 1), "plant.friction": ("joint", 1),
+    "limits.effort": ("joint", 1),
 }
 
 
@@ -110,7 +111,7 @@ def build(spec: Spec) -> Model:
         raise SpecError(f"spec field robot.nominal_q: outside the joint limits at "
                         f"{', '.join(outside)}")
     for key in SIZES:
-        if spec[key] is not None:
+        if spec[key] is not None and not isinstance(spec[key], str):    # "urdf": no length
             _vector(spec, key, n, r)    # raises on a wrong length
     constraint.surface_check(rob, spec.surfaces, nq)
     part = constraint.choose_partition(rob, spec.surfaces, nq, spec["partition.dependent"])

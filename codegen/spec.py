@@ -115,6 +115,33 @@ FIELDS: tuple[Field, ...] = (
     Field("controller.mass_floor", "pos", 0.02,
           "physical: each link's estimated mass stays above this fraction of its URDF mass "
           "(1e-3 of the mean link mass for a massless link)"),
+    Field("limits.effort", "effort", "urdf",
+          "torque saturation, N m: \"urdf\" (the URDF's effort limits; none where it gives "
+          "none), a number, or one per joint; never an error: the diagnostics count it"),
+    Field("limits.velocity_factor", "pos", 1.5,
+          "a sample with |dq_i| above this x the URDF velocity limit is rejected, and so is a q "
+          "that moved more than that allows since the last sample (plus limits.q_jump)"),
+    Field("limits.q_jump", "nonneg", 1e-3,
+          "rad (m), slack of the q-jump check for encoder noise and quantisation"),
+    Field("limits.force_max", "auto_pos", "auto",
+          "N, a sample with |force| above it is rejected; auto: 20 x the largest desired force, "
+          "at least 100 N"),
+    Field("limits.theta_step", "pos", 0.5,
+          "largest change of a link's estimate a step, as a fraction of the norm of its initial "
+          "estimate: what one bad sample can do (the built-in examples' nominal runs step up "
+          "to 0.03-0.19)"),
+    Field("limits.integral_max", "auto_pos", "auto",
+          "N, the force integral's correction |K_fi z| is clamped to it (anti-windup); auto: "
+          "limits.force_max"),
+    Field("limits.stale_samples", "int", 50,
+          "a bit-identical q for this many samples while the reference moves: the step "
+          "returns ERR_STALE_SENSOR"),
+    Field("limits.contact_min", "auto_pos", "auto",
+          "N, a measured force below it counts as no contact; auto: 10 % of the smallest "
+          "desired force"),
+    Field("limits.contact_samples", "int", 20,
+          "no contact for this many samples in a row: the step returns CONTACT_LOST (positive: "
+          "tau is still computed, the HAL decides)"),
     Field("gains.k_r", "pos", 5.0, "reference velocity gain of (3.4), 1/s"),
     Field("gains.K_p", "num_or_nums", 100.0, "position gain, scalar or one per q2 joint"),
     Field("gains.K_v", "num_or_nums", 20.0, "sliding-variable gain, scalar or one per q2 joint"),
@@ -190,6 +217,9 @@ RANGES: dict[str, tuple] = {
     "sim.substeps": (1, 100),
     "sim.delay": (0, 1000),
     "table.decimation": (1, 1000),
+    "limits.stale_samples": (2, 100000),
+    "limits.contact_samples": (1, 100000),
+    "limits.theta_step": (None, 1.0),
 }
 
 
@@ -326,6 +356,20 @@ def _check(f: Field, v):
         if not isinstance(v, bool):
             raise SpecError(f"{where}: expected true or false, got {v!r}")
         return v
+    if k == "auto_pos":
+        if v == "auto":
+            return v
+        if not _num(v) or v <= 0:
+            raise SpecError(f"{where}: expected \"auto\" or a positive number, got {v!r}")
+        return float(v)
+    if k == "effort":
+        if v == "urdf":
+            return v
+        vals = [v] if _num(v) else v
+        if not isinstance(vals, list) or not vals or not all(_num(x) and x > 0 for x in vals):
+            raise SpecError(f"{where}: expected \"urdf\", a positive number or one per joint, "
+                            f"got {v!r}")
+        return float(v) if _num(v) else [float(x) for x in vals]
     if k in ("num", "pos", "nonneg"):
         if not _num(v):
             raise SpecError(f"{where}: expected a finite number, got {v!r}")

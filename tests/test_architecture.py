@@ -30,9 +30,9 @@ HARNESS = {
     "demo": {"oracle", "compiled", "sim", "studies", "bench"},
     "": set(),                                         # harness/__init__.py
 }
-# codegen.estimates: the estimates' data from the spec (numpy only, no graph), shared on purpose
+# codegen.estimates, limits, status: data from the spec (numpy only, no graph), shared on purpose
 ORACLE_CODEGEN = {"codegen", "codegen.errors", "codegen.spec", "codegen.robot",
-                  "codegen.estimates"}
+                  "codegen.estimates", "codegen.limits", "codegen.status"}
 
 
 def module_name(path: Path) -> str:

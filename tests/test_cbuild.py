@@ -26,8 +26,10 @@ from harness.oracle.trajectory import Trajectory
 
 # What NAME_step may return for an initialised state and non-NULL pointers, by name; the codes
 # come from the manifest's status table (codegen.emit.manifest.STATUS), never copied here.
-STEP_STATUSES = ("OK", "ERR_NONFINITE_INPUT", "ERR_CONSTRAINT", "ERR_PHI1_SINGULAR",
-                 "ERR_END_OF_TABLE", "ERR_NONFINITE_OUTPUT")
+STEP_STATUSES = ("OK", "CONTACT_LOST", "ERR_NONFINITE_INPUT", "ERR_CONSTRAINT",
+                 "ERR_PHI1_SINGULAR", "ERR_END_OF_TABLE", "ERR_NONFINITE_OUTPUT",
+                 "ERR_IMPLAUSIBLE_VELOCITY", "ERR_IMPLAUSIBLE_JUMP", "ERR_IMPLAUSIBLE_FORCE",
+                 "ERR_STALE_SENSOR")
 
 
 
@@ -86,7 +88,7 @@ def test_status_table_is_the_one_in_the_header_and_status_str(built, dirname):
     b = built[dirname]
     man = read_manifest(b.directory)
     header = (b.directory / f"{dirname}.h").read_text()
-    pattern = rf"#define ({dirname}_(?:OK|ERR_\w+)) \((-?\d+)\)"
+    pattern = rf"#define ({dirname}_(?:OK|ERR_\w+|CONTACT_LOST)) \((-?\d+)\)"
     macros = {m: int(c) for m, c in re.findall(pattern, header)}
     assert macros == {v["macro"]: int(code) for code, v in man["status"].items()}
     lib = CLibrary(b.directory, b.shared)
@@ -174,11 +176,13 @@ def test_clang_compiles_warning_free(sources, cache):
 _FUZZ = r"""
 #include <stdio.h>
 #include <stdlib.h>
+#include <math.h>
 #include <string.h>
 #include "NAME.h"
 /* records on stdin: q dq f (NQ, NQ, NC) use_ref ref (NREF); prints each status; exits 3 if an
- * error status left tau non-zero or changed theta, or a status is undocumented (DOCUMENTED:
- * the step statuses, as the header's macros). */
+ * error status left tau non-zero or changed theta, a status is undocumented (DOCUMENTED: the
+ * step statuses, as the header's macros) or a torque exceeds the effort limit (EFFORT). */
+static const double effort[NAME_NQ] = {EFFORT};
 static int rd(double *x, int n)
 {
     int i; char w[64];
@@ -199,7 +203,8 @@ int main(void)
         NAME_theta(&s, after);
         printf("%d\n", st);
         if (!(DOCUMENTED)) return 3;
-        if (st != NAME_OK) {
+        for (i = 0; i < NAME_NQ; ++i) if (!(fabs(tau[i]) <= effort[i])) return 3;
+        if (st < 0) {
             for (i = 0; i < NAME_NQ; ++i) if (tau[i] != 0.0) return 3;
             if (memcmp(before, after, sizeof before) != 0) return 3;
         }
@@ -220,12 +225,14 @@ def fuzzers(sources, cache, tmp_path_factory) -> dict:
     for d in ("planar3_line_ne", "planar3_line_le_desired"):
         b = cached_build(sources[d], cache, sanitize=True)
         documented = " || ".join(f"st == NAME_{s}" for s in STEP_STATUSES)
-        (tmp / f"{d}.c").write_text(_FUZZ.replace("DOCUMENTED", documented).replace("NAME", d))
+        man = read_manifest(b.directory)
+        effort = ", ".join(repr(x if x is not None else 1e300) for x in man["limits"]["effort"])
+        (tmp / f"{d}.c").write_text(_FUZZ.replace("DOCUMENTED", documented)
+                                    .replace("EFFORT", effort).replace("NAME", d))
         exe = tmp / f"fuzz_{d}"
         res = _run(["gcc", *CFLAGS, *SANITIZE, "-I", str(b.directory), str(tmp / f"{d}.c"),
                     str(b.static), "-lm", "-o", str(exe)])
         assert res.returncode == 0 and not res.stderr, res.stderr
-        man = read_manifest(b.directory)
         out[d] = (exe, man["dimensions"], status_codes(man))
     return out
 

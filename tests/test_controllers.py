@@ -201,7 +201,8 @@ def test_discrete_rule(mode):
     """step, update then use: theta_{k+1} = update(theta_k, g_k) (gradient: theta_k - dt R g_k),
     tau_k with theta_{k+1} and z_k, then z_{k+1} = z_k + dt (lambda_k - lambda_d,k)."""
     _, ref, traj, ctrl, _ = setup("planar3-line", "le-online",
-                                  extra=[f'controller.adaptation="{mode}"', "gains.K_fi=3.0"])
+                                  extra=[f'controller.adaptation="{mode}"', "gains.K_fi=3.0",
+                                         "limits.theta_step=1.0"])     # the bound far away
     t, q, dq, _ = random_case(ref, ctrl, 13)
     ctrl.z = np.array([0.25])
     th_k, z_k = ctrl.theta.copy(), ctrl.z.copy()

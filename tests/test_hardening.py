@@ -257,6 +257,7 @@ def test_decimated_table_keeps_the_end_sample(tmp_path):
         t, q, dq, f = verify.random_state(s, rng, k)
         theta = np.tile(s.random_theta(rng), 2)
         py.theta, c.theta = theta.copy(), theta
+        py.seek()                               # unrelated random states: no q history
         tau_py = py.step(t, q, dq, f)
         c.seek(k)
         st, tau_c = c.step_raw(q, dq, f, None)

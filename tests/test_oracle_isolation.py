@@ -64,6 +64,7 @@ def test_the_oracle_runs_without_casadi():
     assert {"reference", "trajectory", "plant", "controllers", "loop"} <= set(report["oracle"])
     assert report["casadi"] == []
     assert set(report["codegen"]) <= {"codegen", "codegen.errors", "codegen.spec",
-                                      "codegen.robot", "codegen.estimates"}, report["codegen"]
+                                      "codegen.robot", "codegen.estimates", "codegen.limits",
+                                      "codegen.status"}, report["codegen"]
     assert report["ticks"] == {"le-online": 6, "le-desired": 6, "ne": 6}
     assert report["casadi_after"]

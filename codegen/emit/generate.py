@@ -14,11 +14,12 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from .. import __version__, estimates
+from .. import __version__, estimates, limits
 from ..errors import SpecError
 from ..laws import Law, build_law
 from ..model import Model, build
 from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps re-exported)
+from ..status import DIAGNOSTICS
 from . import casadi_c, manifest, render
 from .cformat import comment
 from .table import Desired, TableData, build_table, stored_count
@@ -91,6 +92,10 @@ def _context(law: Law, table: TableData) -> dict:
         "phi_tol": sp["controller.phi_tol"], "phi1_min_sv": sp["controller.phi1_min_sv"],
         "k_fi": sp["gains.K_fi"],
         "n_comp": manifest.composite_size(mdl),
+        "scalars": manifest.SCALARS,
+        "limits": limits.limits(sp, rob, mdl.r, mdl.n_estimates // mdl.p),
+        "diagnostics": [(i, k, v) for i, (k, v) in enumerate(DIAGNOSTICS)],
+        "diag_index": {k: i for i, (k, _) in enumerate(DIAGNOSTICS)},
         "physical": sp["controller.adaptation"] == "physical",
         "floors": np.tile(estimates.floors(sp, rob.theta_vector()), mdl.n_estimates // mdl.p),
         "theta0": mdl.theta0(),

@@ -9,29 +9,14 @@ import json
 
 import casadi as ca
 
-from .. import __version__, composite
+from .. import __version__, composite, limits
 from ..laws import REF_PARTS, Law
 from ..model import flops
 from ..robot import BUILTIN_MODELS
+from ..status import DIAGNOSTICS, STATUS
 from .table import TableData
 
 PARAMETER_ORDER = ("m", "mc_x", "mc_y", "mc_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz", "I_zz")
-STATUS = {  # code -> (macro suffix, message); the C status_str and the Python side use these
-    0: ("OK", "ok"),
-    -1: ("ERR_NULL", "a required pointer argument is NULL"),
-    -2: ("ERR_NOT_INIT", "the state was not initialised with init"),
-    -3: ("ERR_NONFINITE_INPUT", "an input (q, dq, force, ref or theta0) is not finite"),
-    -4: ("ERR_CONSTRAINT", "|phi(q)| exceeds controller.phi_tol: the contact point is off the "
-                           "surface"),
-    -5: ("ERR_PHI1_SINGULAR", "the smallest singular value of Phi1 is below "
-                              "controller.phi1_min_sv: ill-conditioned partition"),
-    -6: ("ERR_END_OF_TABLE", "the embedded trajectory / regressor table has no further sample"),
-    -7: ("ERR_NONFINITE_OUTPUT", "the computed torque or estimate is not finite"),
-    -8: ("ERR_CASADI", "the CasADi function failed or its work sizes differ from the header"),
-    -9: ("ERR_NONPHYSICAL", "an estimate given to init or set_theta is not a physical body "
-                            "(a link's pseudo-inertia is not positive definite above its mass "
-                            "floor, in physical adaptation)"),
-}
 
 
 def _io(f: ca.Function, out: bool) -> list:
@@ -57,12 +42,18 @@ def state_layout(law: Law, table: TableData) -> dict:
         "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
                    ("z", mdl.r), ("z_next", mdl.r), ("comp", max(comp, 1)),
                    ("comp_next", max(comp, 1)),
-                   ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("ref", 3 * mdl.m + mdl.r),
+                   ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("diag_step", STEP_DIAG),
+                   ("q_last", mdl.n), ("ref", 3 * mdl.m + mdl.r),
                    ("row", max(row, 1)), ("w", max(f.sz_w(), 1))],
         "pointer": [("arg", max(f.sz_arg(), 1)), ("res", max(f.sz_res(), 1))],
-        "long": [("sample", 1)],
-        "int": [("iw", max(f.sz_iw(), 1)), ("initialised", 1)],
+        "long": [("sample", 1), ("stale", 1), ("no_contact", 1), ("diag", len(DIAGNOSTICS))],
+        "int": [("iw", max(f.sz_iw(), 1)), ("initialised", 1), ("have_last", 1)],
     }
+
+
+# Members of NAME_state that are scalars (the others are arrays, whatever their count)
+SCALARS = ("sample", "stale", "no_contact", "initialised", "have_last")
+STEP_DIAG = 4       # the law's diag output: saturated joints, shortened, refused, clamped
 
 
 def work_sizes(layout: dict) -> dict:
@@ -84,6 +75,20 @@ def resolved_raw(mdl) -> dict:
     if raw.get("robot", {}).get("urdf") not in (None, *BUILTIN_MODELS):
         raw["robot"]["urdf"] = mdl.robot.urdf
     return raw
+
+
+def _limits(mdl) -> dict:
+    """The envelope's numbers (codegen.limits), with None where there is no bound."""
+    env = limits.limits(mdl.spec, mdl.robot, mdl.r, mdl.n_estimates // mdl.p)
+
+    def num(x):
+        return [num(v) for v in x] if isinstance(x, (list, tuple)) else \
+            (None if float(x) >= limits.NONE else float(x))
+    return {"effort": num(env.effort.tolist()), "dq_max": num(env.dq_max.tolist()),
+            "q_jump": env.q_jump, "force_max": env.force_max,
+            "theta_step": num(env.theta_step.tolist()), "z_max": num(env.z_max.tolist()),
+            "stale_samples": env.stale_samples, "contact_min": env.contact_min,
+            "contact_samples": env.contact_samples}
 
 
 def manifest(law: Law, table: TableData, files: list[str]) -> dict:
@@ -114,6 +119,8 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
         "ref_layout": list(REF_PARTS),
         "status": {str(k): {"macro": f"{sp.name}_{v[0]}", "message": v[1]}
                    for k, v in STATUS.items()},
+        "diagnostics": [{"name": k, "meaning": v} for k, v in DIAGNOSTICS],
+        "limits": _limits(mdl),
         "functions": [{"symbol": fn.name(), "role": role, "inputs": _io(fn, False),
                        "outputs": _io(fn, True), "instructions": fn.n_instructions(),
                        "flops": flops(fn)}

@@ -10,9 +10,17 @@
  * call panda_plane_le_desired_init once, then panda_plane_le_desired_step every 1/1000.0 s. No heap, no recursion,
  * no globals that change: several states, and controllers of other names, coexist.
  *
- * Every function returns an int status (0 = ok, negative = error; panda_plane_le_desired_status_str names it).
- * On an error panda_plane_le_desired_step leaves the estimates unchanged and sets tau to the safe value:
- * zeros (no torque; the robot's own brakes or gravity compensation must take over).
+ * Every function returns an int status (panda_plane_le_desired_status_str names it): 0 = ok; positive = a
+ * warning, tau is computed as usual and the HAL decides (panda_plane_le_desired_CONTACT_LOST); negative = an
+ * error: panda_plane_le_desired_step sets tau to the safe value, zeros (no torque; the robot's own brakes or
+ * gravity compensation must take over) and leaves the estimates, the force integral and the
+ * trajectory clock unchanged.
+ *
+ * The envelope ([limits] of the spec): the torque is saturated at limits.effort (counted, not an
+ * error); a sample with an implausible velocity, a jump of q the velocity limits do not allow
+ * since the last accepted sample, or an implausible force is rejected (ERR_IMPLAUSIBLE_*); a q
+ * frozen while the reference moves gives ERR_STALE_SENSOR; each link's estimate moves at most
+ * limits.theta_step a step and the force integral is clamped. panda_plane_le_desired_diagnostics counts it all.
  */
 #ifndef PANDA_PLANE_LE_DESIRED_H
 #define PANDA_PLANE_LE_DESIRED_H
@@ -33,9 +41,11 @@ extern "C" {
 #define panda_plane_le_desired_DT 0.001
 #define panda_plane_le_desired_PHI_TOL 0.005          /* largest |phi(q)| accepted, m */
 #define panda_plane_le_desired_PHI1_MIN_SV 0.001  /* smallest sigma_min(Phi1) accepted */
+#define panda_plane_le_desired_NDIAG 7     /* counters of panda_plane_le_desired_diagnostics */
 
 /* Status codes. */
 #define panda_plane_le_desired_OK (0)   /* ok */
+#define panda_plane_le_desired_CONTACT_LOST (1)   /* the measured force stayed below limits.contact_min for limits.contact_samples samples: no contact (tau still computed) */
 #define panda_plane_le_desired_ERR_NULL (-1)   /* a required pointer argument is NULL */
 #define panda_plane_le_desired_ERR_NOT_INIT (-2)   /* the state was not initialised with init */
 #define panda_plane_le_desired_ERR_NONFINITE_INPUT (-3)   /* an input (q, dq, force, ref or theta0) is not finite */
@@ -45,6 +55,10 @@ extern "C" {
 #define panda_plane_le_desired_ERR_NONFINITE_OUTPUT (-7)   /* the computed torque or estimate is not finite */
 #define panda_plane_le_desired_ERR_CASADI (-8)   /* the CasADi function failed or its work sizes differ from the header */
 #define panda_plane_le_desired_ERR_NONPHYSICAL (-9)   /* an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation) */
+#define panda_plane_le_desired_ERR_IMPLAUSIBLE_VELOCITY (-10)   /* a joint velocity is above limits.velocity_factor x its URDF limit: sample rejected */
+#define panda_plane_le_desired_ERR_IMPLAUSIBLE_JUMP (-11)   /* q moved more since the last accepted sample than the velocity limits allow: sample rejected */
+#define panda_plane_le_desired_ERR_IMPLAUSIBLE_FORCE (-12)   /* a measured force is above limits.force_max: sample rejected */
+#define panda_plane_le_desired_ERR_STALE_SENSOR (-13)   /* q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen */
 
 /* The state: estimates, the trajectory clock and the CasADi work memory (sizes from CasADi,
  * checked at init). Members are public so the state can be placed statically; treat them as
@@ -59,17 +73,23 @@ typedef struct panda_plane_le_desired_state {
     double tau[7];
     double phi[1];
     double sv[1];
+    double diag_step[4];
+    double q_last[7];
     double ref[19];
     double row[496];
-    double w[1151];
+    double w[1177];
     const double *arg[9];
-    double *res[6];
+    double *res[7];
     long sample;
+    long stale;
+    long no_contact;
+    long diag[7];
     int iw[1];
     int initialised;
+    int have_last;
 } panda_plane_le_desired_state;
 
-/* sizeof(panda_plane_le_desired_state): 18080 bytes on LP64. */
+/* sizeof(panda_plane_le_desired_state): 18464 bytes on LP64. */
 size_t panda_plane_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the
@@ -80,8 +100,9 @@ int panda_plane_le_desired_init(panda_plane_le_desired_state *s, const double *t
 /* One control tick. q, dq: NQ; force: NC measured normal forces, newtons, pressing positive;
  * ref: NREF numbers (q2d, dq2d, ddq2d, force_d), or NULL to take the embedded trajectory's next
  * sample (le-desired: the regressor always comes from the table's sample).
- * tau: NQ torques out. The trajectory clock advances by one sample on every call that gets past
- * the argument checks, so that it stays on time through errors. */
+ * tau: NQ torques out. The trajectory clock advances by one sample on every accepted call (status
+ * >= 0); after a rejected sample it stays, and NAME_seek moves it (and forgets the q history of
+ * the plausibility checks, as after a pause). */
 int panda_plane_le_desired_step(panda_plane_le_desired_state *s, const double q[panda_plane_le_desired_NQ], const double dq[panda_plane_le_desired_NQ],
                     const double force[panda_plane_le_desired_NC], const double *ref, double tau[panda_plane_le_desired_NQ]);
 
@@ -91,11 +112,23 @@ void panda_plane_le_desired_theta(const panda_plane_le_desired_state *s, double 
 /* Replace the estimates (NP numbers, finite); the trajectory clock is kept. */
 int panda_plane_le_desired_set_theta(panda_plane_le_desired_state *s, const double theta[panda_plane_le_desired_NP]);
 
-/* Restart the trajectory clock at sample k (0 <= k < panda_plane_le_desired_TRAJ_STEPS); estimates kept. */
+/* Restart the trajectory clock at sample k (0 <= k < panda_plane_le_desired_TRAJ_STEPS, or k = 0); estimates
+ * kept, the q history of the plausibility checks forgotten. */
 int panda_plane_le_desired_seek(panda_plane_le_desired_state *s, long k);
 
 /* panda_plane_le_desired_seek(s, 0). */
 int panda_plane_le_desired_reset(panda_plane_le_desired_state *s);
+
+/* The envelope's counters since init, NDIAG numbers:
+ *   [0] steps: accepted steps
+ *   [1] saturated: steps with a torque saturated at limits.effort
+ *   [2] rejected: samples rejected by the plausibility checks
+ *   [3] theta_clamped: link updates shortened to limits.theta_step
+ *   [4] refused: link updates refused by the physical certificate
+ *   [5] z_clamped: steps with the force integral clamped
+ *   [6] contact_lost: steps that returned CONTACT_LOST
+ */
+void panda_plane_le_desired_diagnostics(const panda_plane_le_desired_state *s, long out[panda_plane_le_desired_NDIAG]);
 
 /* A static message for a status code. */
 const char *panda_plane_le_desired_status_str(int status);

@@ -2,7 +2,7 @@
  * for spec panda_plane_le_online (sha256 1f5ac1a375fcaaa0). Do not edit: regenerate instead. */
 /* panda_plane_le_online: the checked control step around the CasADi function panda_plane_le_online_law.
  * Functions exported by panda_plane_le_online_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_online_law (18486)
+ *   step        panda_plane_le_online_law (19043)
  *   regressor   panda_plane_le_online_regressor (5134)
  *   constraint  panda_plane_le_online_constraint (67)
  *   E           panda_plane_le_online_E (119)
@@ -14,6 +14,10 @@
 
 #include "panda_plane_le_online.h"
 #include "panda_plane_le_online_casadi.h"
+
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "panda_plane_le_online: do not compile with -ffast-math / -Ofast: they remove the NaN and Inf checks of the step"
+#endif
 
 #define panda_plane_le_online_INIT_MAGIC 0x61686321
 
@@ -45,6 +49,18 @@ static const double panda_plane_le_online_theta0[140] = {
     -0.0006277682991364491, 0.003342075983680473
 };
 
+/* The envelope ([limits]; codegen/limits.py): torque saturation is in panda_plane_le_online_law; these bound
+ * the inputs. 1e300 stands for "no limit" (the URDF gives none). */
+static const double panda_plane_le_online_dq_max[7] = {
+    3.2624999999999997, 3.2624999999999997, 3.2624999999999997, 3.2624999999999997, 3.915, 3.915,
+    3.915
+};
+#define panda_plane_le_online_Q_JUMP 0.001
+#define panda_plane_le_online_FORCE_MAX 200.0
+#define panda_plane_le_online_CONTACT_MIN 1.0
+#define panda_plane_le_online_STALE_SAMPLES 50L
+#define panda_plane_le_online_CONTACT_SAMPLES 20L
+
 size_t panda_plane_le_online_state_size(void) { return sizeof(panda_plane_le_online_state); }
 
 const char *panda_plane_le_online_version(void) { return "ahc 0.1.0; casadi 3.8.2; spec 1f5ac1a375fcaaa0"; }
@@ -53,6 +69,7 @@ const char *panda_plane_le_online_status_str(int status)
 {
     switch (status) {
     case panda_plane_le_online_OK: return "ok";
+    case panda_plane_le_online_CONTACT_LOST: return "the measured force stayed below limits.contact_min for limits.contact_samples samples: no contact (tau still computed)";
     case panda_plane_le_online_ERR_NULL: return "a required pointer argument is NULL";
     case panda_plane_le_online_ERR_NOT_INIT: return "the state was not initialised with init";
     case panda_plane_le_online_ERR_NONFINITE_INPUT: return "an input (q, dq, force, ref or theta0) is not finite";
@@ -62,6 +79,10 @@ const char *panda_plane_le_online_status_str(int status)
     case panda_plane_le_online_ERR_NONFINITE_OUTPUT: return "the computed torque or estimate is not finite";
     case panda_plane_le_online_ERR_CASADI: return "the CasADi function failed or its work sizes differ from the header";
     case panda_plane_le_online_ERR_NONPHYSICAL: return "an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation)";
+    case panda_plane_le_online_ERR_IMPLAUSIBLE_VELOCITY: return "a joint velocity is above limits.velocity_factor x its URDF limit: sample rejected";
+    case panda_plane_le_online_ERR_IMPLAUSIBLE_JUMP: return "q moved more since the last accepted sample than the velocity limits allow: sample rejected";
+    case panda_plane_le_online_ERR_IMPLAUSIBLE_FORCE: return "a measured force is above limits.force_max: sample rejected";
+    case panda_plane_le_online_ERR_STALE_SENSOR: return "q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen";
     default: return "unknown status";
     }
 }
@@ -120,7 +141,7 @@ int panda_plane_le_online_init(panda_plane_le_online_state *s, const double *the
     if (s == NULL) return panda_plane_le_online_ERR_NULL;
     memset(s, 0, sizeof(*s));
     if (panda_plane_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
-        || n_res > 6 || n_iw > 1 || n_w > 1073) {
+        || n_res > 7 || n_iw > 1 || n_w > 1097) {
         return panda_plane_le_online_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_le_online_theta0;
@@ -152,12 +173,42 @@ int panda_plane_le_online_seek(panda_plane_le_online_state *s, long k)
 {
     if (s == NULL) return panda_plane_le_online_ERR_NULL;
     if (s->initialised != panda_plane_le_online_INIT_MAGIC) return panda_plane_le_online_ERR_NOT_INIT;
-    if (k < 0 || k >= panda_plane_le_online_TRAJ_STEPS) return panda_plane_le_online_ERR_END_OF_TABLE;
+    if (k < 0 || (k >= panda_plane_le_online_TRAJ_STEPS && k != 0)) return panda_plane_le_online_ERR_END_OF_TABLE;
     s->sample = k;
+    s->have_last = 0;          /* a jump in time: no q history for the plausibility checks */
+    s->stale = 0;
+    s->no_contact = 0;
     return panda_plane_le_online_OK;
 }
 
 int panda_plane_le_online_reset(panda_plane_le_online_state *s) { return panda_plane_le_online_seek(s, 0); }
+
+void panda_plane_le_online_diagnostics(const panda_plane_le_online_state *s, long out[panda_plane_le_online_NDIAG])
+{
+    if (s == NULL || out == NULL) return;
+    memcpy(out, s->diag, sizeof(s->diag));
+}
+
+/* The plausibility checks of the envelope: 0, or the negative status that rejects the sample. */
+static int implausible(const panda_plane_le_online_state *s, const double *q, const double *dq,
+                       const double *force)
+{
+    int i;
+    for (i = 0; i < panda_plane_le_online_NQ; ++i) {
+        if (fabs(dq[i]) > panda_plane_le_online_dq_max[i]) return panda_plane_le_online_ERR_IMPLAUSIBLE_VELOCITY;
+    }
+    if (s->have_last) {
+        for (i = 0; i < panda_plane_le_online_NQ; ++i) {
+            if (fabs(q[i] - s->q_last[i]) > panda_plane_le_online_DT * panda_plane_le_online_dq_max[i] + panda_plane_le_online_Q_JUMP) {
+                return panda_plane_le_online_ERR_IMPLAUSIBLE_JUMP;
+            }
+        }
+    }
+    for (i = 0; i < panda_plane_le_online_NC; ++i) {
+        if (fabs(force[i]) > panda_plane_le_online_FORCE_MAX) return panda_plane_le_online_ERR_IMPLAUSIBLE_FORCE;
+    }
+    return panda_plane_le_online_OK;
+}
 
 /* Sample k of the embedded arrays: stored sample k / D, linearly interpolated towards the next
  * one at fraction (k mod D) / D (D = table.decimation; exact copies when D = 1). */
@@ -180,7 +231,7 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
                         const double force[panda_plane_le_online_NC], const double *ref, double tau[panda_plane_le_online_NQ])
 {
     const double *r = ref;
-    int i, status = panda_plane_le_online_OK;
+    int i, moving, contact = 0, status = panda_plane_le_online_OK;
     if (tau == NULL) return panda_plane_le_online_ERR_NULL;
     zero(tau, panda_plane_le_online_NQ);
     if (s == NULL || q == NULL || dq == NULL || force == NULL) return panda_plane_le_online_ERR_NULL;
@@ -190,10 +241,22 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
         panda_plane_le_online_interpolate(s->sample, s->ref);
         r = s->ref;
     }
-    s->sample += 1;
     if (!all_finite(q, panda_plane_le_online_NQ) || !all_finite(dq, panda_plane_le_online_NQ) || !all_finite(force, panda_plane_le_online_NC)
         || !all_finite(r, panda_plane_le_online_NREF)) {
         return panda_plane_le_online_ERR_NONFINITE_INPUT;
+    }
+    status = implausible(s, q, dq, force);
+    if (status != panda_plane_le_online_OK) {
+        s->diag[2] += 1;
+        return status;
+    }
+    /* a frozen sensor: q bit-identical while the reference moves (dq2d != 0) */
+    moving = 0;
+    for (i = 0; i < panda_plane_le_online_NM; ++i) moving |= r[panda_plane_le_online_NM + i] != 0.0;
+    if (s->have_last && moving && memcmp(q, s->q_last, sizeof(s->q_last)) == 0) {
+        if (++s->stale >= panda_plane_le_online_STALE_SAMPLES) return panda_plane_le_online_ERR_STALE_SENSOR;
+    } else {
+        s->stale = 0;
     }
     s->arg[0] = q;
     s->arg[1] = dq;
@@ -207,7 +270,8 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
     s->res[2] = s->phi;
     s->res[3] = s->sv;
     s->res[4] = s->z_next;
-    s->res[5] = s->comp_next;
+    s->res[5] = s->diag_step;
+    s->res[6] = s->comp_next;
     if (panda_plane_le_online_law(s->arg, s->res, s->iw, s->w, 0) != 0) return panda_plane_le_online_ERR_CASADI;
     for (i = 0; i < panda_plane_le_online_NC; ++i) {
         if (!(fabs(s->phi[i]) <= panda_plane_le_online_PHI_TOL)) status = panda_plane_le_online_ERR_CONSTRAINT;
@@ -221,7 +285,21 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
     memcpy(s->theta, s->theta_next, sizeof(s->theta));
     memcpy(s->z, s->z_next, sizeof(s->z));
     memcpy(s->comp, s->comp_next, sizeof(s->comp));
+    memcpy(s->q_last, q, sizeof(s->q_last));
+    s->have_last = 1;
+    s->sample += 1;
+    for (i = 0; i < panda_plane_le_online_NC; ++i) contact |= force[i] >= panda_plane_le_online_CONTACT_MIN;
+    s->no_contact = contact ? 0 : s->no_contact + 1;
+    s->diag[0] += 1;
+    s->diag[1] += s->diag_step[0] > 0.0;
+    s->diag[3] += (long)s->diag_step[1];
+    s->diag[4] += (long)s->diag_step[2];
+    s->diag[5] += s->diag_step[3] > 0.0;
     memcpy(tau, s->tau, sizeof(s->tau));
+    if (s->no_contact >= panda_plane_le_online_CONTACT_SAMPLES) {
+        s->diag[6] += 1;
+        return panda_plane_le_online_CONTACT_LOST;
+    }
     return panda_plane_le_online_OK;
 }
 
@@ -231,7 +309,7 @@ int panda_plane_le_online_step(panda_plane_le_online_state *s, const double q[pa
     int status = step_checked(s, q, dq, force, ref, tau);
     /* a rejected sample: the torque the HAL applies now (zeros, or its own) is not the one the
      * composite filters would pair with the next force, so they restart at the next sample */
-    if (status != panda_plane_le_online_OK && status != panda_plane_le_online_ERR_NULL && status != panda_plane_le_online_ERR_NOT_INIT) {
+    if (status < 0 && status != panda_plane_le_online_ERR_NULL && status != panda_plane_le_online_ERR_NOT_INIT) {
         s->comp[0] = 0.0;
     }
     return status;

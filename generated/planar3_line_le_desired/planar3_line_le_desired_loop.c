@@ -4,8 +4,9 @@
  * write the torques, act on the status, wait for the next tick. All hardware access goes through
  * planar3_line_le_desired_hal.h. The reference comes from the embedded trajectory (planar3_line_le_desired_traj.c); the loop
  * ends when it or the input ends.
- * On a controller fault the safe torque (zeros) is written, the fault reported and the loop
- * stopped: exit status 1. Exit 0 after a clean end, 2 on a HAL error (an option, the input or
+ * On a controller fault (a negative status) the safe torque (zeros) is written, the fault
+ * reported and the loop stopped: exit status 1. A warning (a positive status, e.g. CONTACT_LOST)
+ * is reported when it starts and the loop goes on: the torque line carries the status. Exit 0 after a clean end, 2 on a HAL error (an option, the input or
  * the output; the HAL reports it). */
 #include <stddef.h>
 
@@ -16,7 +17,7 @@ int main(int argc, char **argv)
 {
     static planar3_line_le_desired_state state;     /* static storage: no heap, no large stack frame */
     double q[planar3_line_le_desired_NQ], dq[planar3_line_le_desired_NQ], force[planar3_line_le_desired_NC], tau[planar3_line_le_desired_NQ];
-    int status, rc, exit_code = 0;
+    int status, rc, warned = planar3_line_le_desired_OK, exit_code = 0;
 
     rc = planar3_line_le_desired_hal_open(argc, argv);
     if (rc != 0) {
@@ -42,11 +43,15 @@ int main(int argc, char **argv)
             exit_code = 2;
             break;
         }
-        if (status != planar3_line_le_desired_OK) {                          /* tau was the safe value */
+        if (status < 0) {                                       /* tau was the safe value */
             planar3_line_le_desired_hal_report_fault(status, planar3_line_le_desired_status_str(status));
             exit_code = 1;
             break;
         }
+        if (status > 0 && status != warned) {                   /* a warning: once, go on */
+            planar3_line_le_desired_hal_report_fault(status, planar3_line_le_desired_status_str(status));
+        }
+        warned = status;
         if (planar3_line_le_desired_hal_wait_tick() != 0) {
             exit_code = 2;
             break;

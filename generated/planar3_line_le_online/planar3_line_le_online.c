@@ -2,7 +2,7 @@
  * for spec planar3_line_le_online (sha256 14470fa4724dd0d6). Do not edit: regenerate instead. */
 /* planar3_line_le_online: the checked control step around the CasADi function planar3_line_le_online_law.
  * Functions exported by planar3_line_le_online_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_online_law (3557)
+ *   step        planar3_line_le_online_law (3772)
  *   regressor   planar3_line_le_online_regressor (298)
  *   constraint  planar3_line_le_online_constraint (38)
  *   E           planar3_line_le_online_E (65)
@@ -14,6 +14,10 @@
 
 #include "planar3_line_le_online.h"
 #include "planar3_line_le_online_casadi.h"
+
+#if defined(__FAST_MATH__) || (defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__)
+#error "planar3_line_le_online: do not compile with -ffast-math / -Ofast: they remove the NaN and Inf checks of the step"
+#endif
 
 #define planar3_line_le_online_INIT_MAGIC 0x61686321
 
@@ -31,6 +35,17 @@ static const double planar3_line_le_online_theta0[60] = {
     0.0005, 0.0, 0.015, 0.0, 0.0, 0.015
 };
 
+/* The envelope ([limits]; codegen/limits.py): torque saturation is in planar3_line_le_online_law; these bound
+ * the inputs. 1e300 stands for "no limit" (the URDF gives none). */
+static const double planar3_line_le_online_dq_max[3] = {
+    7.5, 7.5, 7.5
+};
+#define planar3_line_le_online_Q_JUMP 0.001
+#define planar3_line_le_online_FORCE_MAX 200.0
+#define planar3_line_le_online_CONTACT_MIN 1.0
+#define planar3_line_le_online_STALE_SAMPLES 50L
+#define planar3_line_le_online_CONTACT_SAMPLES 20L
+
 size_t planar3_line_le_online_state_size(void) { return sizeof(planar3_line_le_online_state); }
 
 const char *planar3_line_le_online_version(void) { return "ahc 0.1.0; casadi 3.8.2; spec 14470fa4724dd0d6"; }
@@ -39,6 +54,7 @@ const char *planar3_line_le_online_status_str(int status)
 {
     switch (status) {
     case planar3_line_le_online_OK: return "ok";
+    case planar3_line_le_online_CONTACT_LOST: return "the measured force stayed below limits.contact_min for limits.contact_samples samples: no contact (tau still computed)";
     case planar3_line_le_online_ERR_NULL: return "a required pointer argument is NULL";
     case planar3_line_le_online_ERR_NOT_INIT: return "the state was not initialised with init";
     case planar3_line_le_online_ERR_NONFINITE_INPUT: return "an input (q, dq, force, ref or theta0) is not finite";
@@ -48,6 +64,10 @@ const char *planar3_line_le_online_status_str(int status)
     case planar3_line_le_online_ERR_NONFINITE_OUTPUT: return "the computed torque or estimate is not finite";
     case planar3_line_le_online_ERR_CASADI: return "the CasADi function failed or its work sizes differ from the header";
     case planar3_line_le_online_ERR_NONPHYSICAL: return "an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation)";
+    case planar3_line_le_online_ERR_IMPLAUSIBLE_VELOCITY: return "a joint velocity is above limits.velocity_factor x its URDF limit: sample rejected";
+    case planar3_line_le_online_ERR_IMPLAUSIBLE_JUMP: return "q moved more since the last accepted sample than the velocity limits allow: sample rejected";
+    case planar3_line_le_online_ERR_IMPLAUSIBLE_FORCE: return "a measured force is above limits.force_max: sample rejected";
+    case planar3_line_le_online_ERR_STALE_SENSOR: return "q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen";
     default: return "unknown status";
     }
 }
@@ -104,7 +124,7 @@ int planar3_line_le_online_init(planar3_line_le_online_state *s, const double *t
     if (s == NULL) return planar3_line_le_online_ERR_NULL;
     memset(s, 0, sizeof(*s));
     if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
-        || n_res > 6 || n_iw > 1 || n_w > 274) {
+        || n_res > 7 || n_iw > 1 || n_w > 283) {
         return planar3_line_le_online_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = planar3_line_le_online_theta0;
@@ -136,12 +156,42 @@ int planar3_line_le_online_seek(planar3_line_le_online_state *s, long k)
 {
     if (s == NULL) return planar3_line_le_online_ERR_NULL;
     if (s->initialised != planar3_line_le_online_INIT_MAGIC) return planar3_line_le_online_ERR_NOT_INIT;
-    if (k < 0 || k >= planar3_line_le_online_TRAJ_STEPS) return planar3_line_le_online_ERR_END_OF_TABLE;
+    if (k < 0 || (k >= planar3_line_le_online_TRAJ_STEPS && k != 0)) return planar3_line_le_online_ERR_END_OF_TABLE;
     s->sample = k;
+    s->have_last = 0;          /* a jump in time: no q history for the plausibility checks */
+    s->stale = 0;
+    s->no_contact = 0;
     return planar3_line_le_online_OK;
 }
 
 int planar3_line_le_online_reset(planar3_line_le_online_state *s) { return planar3_line_le_online_seek(s, 0); }
+
+void planar3_line_le_online_diagnostics(const planar3_line_le_online_state *s, long out[planar3_line_le_online_NDIAG])
+{
+    if (s == NULL || out == NULL) return;
+    memcpy(out, s->diag, sizeof(s->diag));
+}
+
+/* The plausibility checks of the envelope: 0, or the negative status that rejects the sample. */
+static int implausible(const planar3_line_le_online_state *s, const double *q, const double *dq,
+                       const double *force)
+{
+    int i;
+    for (i = 0; i < planar3_line_le_online_NQ; ++i) {
+        if (fabs(dq[i]) > planar3_line_le_online_dq_max[i]) return planar3_line_le_online_ERR_IMPLAUSIBLE_VELOCITY;
+    }
+    if (s->have_last) {
+        for (i = 0; i < planar3_line_le_online_NQ; ++i) {
+            if (fabs(q[i] - s->q_last[i]) > planar3_line_le_online_DT * planar3_line_le_online_dq_max[i] + planar3_line_le_online_Q_JUMP) {
+                return planar3_line_le_online_ERR_IMPLAUSIBLE_JUMP;
+            }
+        }
+    }
+    for (i = 0; i < planar3_line_le_online_NC; ++i) {
+        if (fabs(force[i]) > planar3_line_le_online_FORCE_MAX) return planar3_line_le_online_ERR_IMPLAUSIBLE_FORCE;
+    }
+    return planar3_line_le_online_OK;
+}
 
 /* Sample k of the embedded arrays: stored sample k / D, linearly interpolated towards the next
  * one at fraction (k mod D) / D (D = table.decimation; exact copies when D = 1). */
@@ -164,7 +214,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
                         const double force[planar3_line_le_online_NC], const double *ref, double tau[planar3_line_le_online_NQ])
 {
     const double *r = ref;
-    int i, status = planar3_line_le_online_OK;
+    int i, moving, contact = 0, status = planar3_line_le_online_OK;
     if (tau == NULL) return planar3_line_le_online_ERR_NULL;
     zero(tau, planar3_line_le_online_NQ);
     if (s == NULL || q == NULL || dq == NULL || force == NULL) return planar3_line_le_online_ERR_NULL;
@@ -174,10 +224,22 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
         planar3_line_le_online_interpolate(s->sample, s->ref);
         r = s->ref;
     }
-    s->sample += 1;
     if (!all_finite(q, planar3_line_le_online_NQ) || !all_finite(dq, planar3_line_le_online_NQ) || !all_finite(force, planar3_line_le_online_NC)
         || !all_finite(r, planar3_line_le_online_NREF)) {
         return planar3_line_le_online_ERR_NONFINITE_INPUT;
+    }
+    status = implausible(s, q, dq, force);
+    if (status != planar3_line_le_online_OK) {
+        s->diag[2] += 1;
+        return status;
+    }
+    /* a frozen sensor: q bit-identical while the reference moves (dq2d != 0) */
+    moving = 0;
+    for (i = 0; i < planar3_line_le_online_NM; ++i) moving |= r[planar3_line_le_online_NM + i] != 0.0;
+    if (s->have_last && moving && memcmp(q, s->q_last, sizeof(s->q_last)) == 0) {
+        if (++s->stale >= planar3_line_le_online_STALE_SAMPLES) return planar3_line_le_online_ERR_STALE_SENSOR;
+    } else {
+        s->stale = 0;
     }
     s->arg[0] = q;
     s->arg[1] = dq;
@@ -191,7 +253,8 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     s->res[2] = s->phi;
     s->res[3] = s->sv;
     s->res[4] = s->z_next;
-    s->res[5] = s->comp_next;
+    s->res[5] = s->diag_step;
+    s->res[6] = s->comp_next;
     if (planar3_line_le_online_law(s->arg, s->res, s->iw, s->w, 0) != 0) return planar3_line_le_online_ERR_CASADI;
     for (i = 0; i < planar3_line_le_online_NC; ++i) {
         if (!(fabs(s->phi[i]) <= planar3_line_le_online_PHI_TOL)) status = planar3_line_le_online_ERR_CONSTRAINT;
@@ -205,7 +268,21 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     memcpy(s->theta, s->theta_next, sizeof(s->theta));
     memcpy(s->z, s->z_next, sizeof(s->z));
     memcpy(s->comp, s->comp_next, sizeof(s->comp));
+    memcpy(s->q_last, q, sizeof(s->q_last));
+    s->have_last = 1;
+    s->sample += 1;
+    for (i = 0; i < planar3_line_le_online_NC; ++i) contact |= force[i] >= planar3_line_le_online_CONTACT_MIN;
+    s->no_contact = contact ? 0 : s->no_contact + 1;
+    s->diag[0] += 1;
+    s->diag[1] += s->diag_step[0] > 0.0;
+    s->diag[3] += (long)s->diag_step[1];
+    s->diag[4] += (long)s->diag_step[2];
+    s->diag[5] += s->diag_step[3] > 0.0;
     memcpy(tau, s->tau, sizeof(s->tau));
+    if (s->no_contact >= planar3_line_le_online_CONTACT_SAMPLES) {
+        s->diag[6] += 1;
+        return planar3_line_le_online_CONTACT_LOST;
+    }
     return planar3_line_le_online_OK;
 }
 
@@ -215,7 +292,7 @@ int planar3_line_le_online_step(planar3_line_le_online_state *s, const double q[
     int status = step_checked(s, q, dq, force, ref, tau);
     /* a rejected sample: the torque the HAL applies now (zeros, or its own) is not the one the
      * composite filters would pair with the next force, so they restart at the next sample */
-    if (status != planar3_line_le_online_OK && status != planar3_line_le_online_ERR_NULL && status != planar3_line_le_online_ERR_NOT_INIT) {
+    if (status < 0 && status != planar3_line_le_online_ERR_NULL && status != planar3_line_le_online_ERR_NOT_INIT) {
         s->comp[0] = 0.0;
     }
     return status;

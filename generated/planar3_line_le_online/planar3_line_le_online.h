@@ -10,9 +10,17 @@
  * call planar3_line_le_online_init once, then planar3_line_le_online_step every 1/1000.0 s. No heap, no recursion,
  * no globals that change: several states, and controllers of other names, coexist.
  *
- * Every function returns an int status (0 = ok, negative = error; planar3_line_le_online_status_str names it).
- * On an error planar3_line_le_online_step leaves the estimates unchanged and sets tau to the safe value:
- * zeros (no torque; the robot's own brakes or gravity compensation must take over).
+ * Every function returns an int status (planar3_line_le_online_status_str names it): 0 = ok; positive = a
+ * warning, tau is computed as usual and the HAL decides (planar3_line_le_online_CONTACT_LOST); negative = an
+ * error: planar3_line_le_online_step sets tau to the safe value, zeros (no torque; the robot's own brakes or
+ * gravity compensation must take over) and leaves the estimates, the force integral and the
+ * trajectory clock unchanged.
+ *
+ * The envelope ([limits] of the spec): the torque is saturated at limits.effort (counted, not an
+ * error); a sample with an implausible velocity, a jump of q the velocity limits do not allow
+ * since the last accepted sample, or an implausible force is rejected (ERR_IMPLAUSIBLE_*); a q
+ * frozen while the reference moves gives ERR_STALE_SENSOR; each link's estimate moves at most
+ * limits.theta_step a step and the force integral is clamped. planar3_line_le_online_diagnostics counts it all.
  */
 #ifndef PLANAR3_LINE_LE_ONLINE_H
 #define PLANAR3_LINE_LE_ONLINE_H
@@ -33,9 +41,11 @@ extern "C" {
 #define planar3_line_le_online_DT 0.001
 #define planar3_line_le_online_PHI_TOL 0.005          /* largest |phi(q)| accepted, m */
 #define planar3_line_le_online_PHI1_MIN_SV 0.001  /* smallest sigma_min(Phi1) accepted */
+#define planar3_line_le_online_NDIAG 7     /* counters of planar3_line_le_online_diagnostics */
 
 /* Status codes. */
 #define planar3_line_le_online_OK (0)   /* ok */
+#define planar3_line_le_online_CONTACT_LOST (1)   /* the measured force stayed below limits.contact_min for limits.contact_samples samples: no contact (tau still computed) */
 #define planar3_line_le_online_ERR_NULL (-1)   /* a required pointer argument is NULL */
 #define planar3_line_le_online_ERR_NOT_INIT (-2)   /* the state was not initialised with init */
 #define planar3_line_le_online_ERR_NONFINITE_INPUT (-3)   /* an input (q, dq, force, ref or theta0) is not finite */
@@ -45,6 +55,10 @@ extern "C" {
 #define planar3_line_le_online_ERR_NONFINITE_OUTPUT (-7)   /* the computed torque or estimate is not finite */
 #define planar3_line_le_online_ERR_CASADI (-8)   /* the CasADi function failed or its work sizes differ from the header */
 #define planar3_line_le_online_ERR_NONPHYSICAL (-9)   /* an estimate given to init or set_theta is not a physical body (a link's pseudo-inertia is not positive definite above its mass floor, in physical adaptation) */
+#define planar3_line_le_online_ERR_IMPLAUSIBLE_VELOCITY (-10)   /* a joint velocity is above limits.velocity_factor x its URDF limit: sample rejected */
+#define planar3_line_le_online_ERR_IMPLAUSIBLE_JUMP (-11)   /* q moved more since the last accepted sample than the velocity limits allow: sample rejected */
+#define planar3_line_le_online_ERR_IMPLAUSIBLE_FORCE (-12)   /* a measured force is above limits.force_max: sample rejected */
+#define planar3_line_le_online_ERR_STALE_SENSOR (-13)   /* q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen */
 
 /* The state: estimates, the trajectory clock and the CasADi work memory (sizes from CasADi,
  * checked at init). Members are public so the state can be placed statically; treat them as
@@ -59,17 +73,23 @@ typedef struct planar3_line_le_online_state {
     double tau[3];
     double phi[1];
     double sv[1];
+    double diag_step[4];
+    double q_last[3];
     double ref[7];
     double row[1];
-    double w[274];
+    double w[283];
     const double *arg[7];
-    double *res[6];
+    double *res[7];
     long sample;
+    long stale;
+    long no_contact;
+    long diag[7];
     int iw[1];
     int initialised;
+    int have_last;
 } planar3_line_le_online_state;
 
-/* sizeof(planar3_line_le_online_state): 4400 bytes on LP64. */
+/* sizeof(planar3_line_le_online_state): 4616 bytes on LP64. */
 size_t planar3_line_le_online_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the
@@ -80,8 +100,9 @@ int planar3_line_le_online_init(planar3_line_le_online_state *s, const double *t
 /* One control tick. q, dq: NQ; force: NC measured normal forces, newtons, pressing positive;
  * ref: NREF numbers (q2d, dq2d, ddq2d, force_d), or NULL to take the embedded trajectory's next
  * sample.
- * tau: NQ torques out. The trajectory clock advances by one sample on every call that gets past
- * the argument checks, so that it stays on time through errors. */
+ * tau: NQ torques out. The trajectory clock advances by one sample on every accepted call (status
+ * >= 0); after a rejected sample it stays, and NAME_seek moves it (and forgets the q history of
+ * the plausibility checks, as after a pause). */
 int planar3_line_le_online_step(planar3_line_le_online_state *s, const double q[planar3_line_le_online_NQ], const double dq[planar3_line_le_online_NQ],
                     const double force[planar3_line_le_online_NC], const double *ref, double tau[planar3_line_le_online_NQ]);
 
@@ -91,11 +112,23 @@ void planar3_line_le_online_theta(const planar3_line_le_online_state *s, double 
 /* Replace the estimates (NP numbers, finite); the trajectory clock is kept. */
 int planar3_line_le_online_set_theta(planar3_line_le_online_state *s, const double theta[planar3_line_le_online_NP]);
 
-/* Restart the trajectory clock at sample k (0 <= k < planar3_line_le_online_TRAJ_STEPS); estimates kept. */
+/* Restart the trajectory clock at sample k (0 <= k < planar3_line_le_online_TRAJ_STEPS, or k = 0); estimates
+ * kept, the q history of the plausibility checks forgotten. */
 int planar3_line_le_online_seek(planar3_line_le_online_state *s, long k);
 
 /* planar3_line_le_online_seek(s, 0). */
 int planar3_line_le_online_reset(planar3_line_le_online_state *s);
+
+/* The envelope's counters since init, NDIAG numbers:
+ *   [0] steps: accepted steps
+ *   [1] saturated: steps with a torque saturated at limits.effort
+ *   [2] rejected: samples rejected by the plausibility checks
+ *   [3] theta_clamped: link updates shortened to limits.theta_step
+ *   [4] refused: link updates refused by the physical certificate
+ *   [5] z_clamped: steps with the force integral clamped
+ *   [6] contact_lost: steps that returned CONTACT_LOST
+ */
+void planar3_line_le_online_diagnostics(const planar3_line_le_online_state *s, long out[planar3_line_le_online_NDIAG]);
 
 /* A static message for a status code. */
 const char *planar3_line_le_online_status_str(int status);

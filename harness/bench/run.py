@@ -59,6 +59,9 @@ BENCH_TABLE_MB = 1000.0
 SCHEMES = ("ne", "le-online", "le-desired")
 STATES_MAGIC = 0x42484341            # "AHCB", as in driver.c
 DRIVER_FLAGS = cbuild.CFLAGS         # the driver and the library: the `ahc build` flags
+# The timed states are unrelated random ones, not a motion: the envelope's history checks (q jump,
+# stale sensor) are opened so that every state runs the whole step; the checks still run.
+OPEN_ENVELOPE = ("limits.q_jump=1e6", "limits.stale_samples=100000", "limits.velocity_factor=1e6")
 STORAGE_OPTIONS = (("dense", 1), ("sparse", 1), ("float32", 1), ("sparse", 10), ("float32", 10))
 
 
@@ -122,8 +125,8 @@ def load_case(robot: str, work: Path) -> Case:
     else:
         raise SpecError(f"--robots: {robot!r} is not one of {', '.join(EXAMPLES)} or chain<n>")
     sp = spec_mod.load(arg)
-    sets = _frequency_sets(sp, robot)
-    sp = sp.with_overrides(list(sets)) if sets else sp
+    sets = _frequency_sets(sp, robot) + OPEN_ENVELOPE
+    sp = sp.with_overrides(list(sets))
     return Case(robot, arg, sp, build_model(sp), sets)
 
 

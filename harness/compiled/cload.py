@@ -19,6 +19,7 @@ import numpy as np
 
 from codegen import __version__
 from codegen.errors import SpecError
+from harness.oracle.controllers import ControllerFault
 
 from .build import build, read_manifest, shared_library
 
@@ -35,6 +36,7 @@ API = {
     "seek": (C.c_int, [C.c_void_p, C.c_long]),
     "reset": (C.c_int, [C.c_void_p]),
     "status_str": (C.c_char_p, [C.c_int]),
+    "diagnostics": (None, [C.c_void_p, C.POINTER(C.c_long)]),
     "version": (C.c_char_p, []),
     "casadi_int_size": (C.c_int, []),
     "casadi_real_size": (C.c_int, []),
@@ -51,10 +53,11 @@ CASADI = {
 }
 
 
-class ControllerError(RuntimeError):
+class ControllerError(ControllerFault):
+    """A negative status of the compiled step (the C has set tau to zeros, kept its state)."""
+
     def __init__(self, status: int, message: str):
-        super().__init__(f"status {status}: {message}")
-        self.status = status
+        super().__init__(status, message)
 
 
 def _bind(lib, symbol: str, sig: tuple):
@@ -169,8 +172,9 @@ class CLibrary:
 class CController:
     """One controller state in C memory. step(t, q, dq, f) -> tau as harness.controllers does:
     the reference comes from `traj` at t when given, else from the embedded trajectory
-    (le-desired always seeks its table to sample round(t rate) and uses the stored reference); a non-zero status raises ControllerError
-    (the C side has set tau to zeros and kept theta)."""
+    (le-desired: the table's sample round(t rate), sought when the clock is off, with its stored
+    reference); a negative status raises ControllerError (the C side has set tau to zeros and
+    kept its state), a positive one is a warning in `last_status`."""
 
     def __init__(self, lib: CLibrary, theta0=None, ref=None, traj=None):
         self.clib, self.traj, self.ref = lib, traj, ref
@@ -190,6 +194,7 @@ class CController:
         st = self.clib.api["init"](self._state, None if th is None else _ptr(th))
         if st != 0:
             raise ControllerError(st, self.clib.status_str(st))
+        self._next = 0
 
     @property
     def theta(self) -> np.ndarray:
@@ -208,7 +213,10 @@ class CController:
             raise ControllerError(st, self.clib.status_str(st))
 
     def seek(self, k: int) -> int:
-        return self.clib.api["seek"](self._state, int(k))
+        st = self.clib.api["seek"](self._state, int(k))
+        if st == 0:
+            self._next = int(k)
+        return st
 
     def step_raw(self, q, dq, f, ref=None) -> tuple[int, np.ndarray]:
         """(status, tau) of NAME_step; ref None: the embedded trajectory."""
@@ -222,6 +230,8 @@ class CController:
         st = self.clib.api["step"](self._state, _ptr(q), _ptr(dq), _ptr(f),
                                    None if r is None else _ptr(r), _ptr(tau))
         self.last_status = st
+        if st >= 0:
+            self._next += 1
         return st, tau
 
     def reference(self, t: float) -> np.ndarray:
@@ -231,13 +241,23 @@ class CController:
     def step(self, t: float, q, dq, f_meas) -> np.ndarray:
         ref = None
         if self.scheme == "le-desired":
-            self.seek(int(round(t / self.dt)))  # the table's sample (and its reference) at t
+            k = int(round(t / self.dt))     # the table's sample (and its reference) at t
+            if k != self._next:             # only when the clock is off: seek forgets q history
+                self.seek(k)
         elif self.traj is not None:
             ref = self.reference(t)
         st, tau = self.step_raw(q, dq, np.atleast_1d(f_meas), ref)
-        if st != 0:
+        if st < 0:
             raise ControllerError(st, self.clib.status_str(st))
         return tau
+
+    @property
+    def diag(self) -> dict:
+        """NAME_diagnostics by name (as the reference controller's `diag`)."""
+        names = [d["name"] for d in self.clib.manifest["diagnostics"]]
+        out = (C.c_long * len(names))()
+        self.clib.api["diagnostics"](self._state, out)
+        return dict(zip(names, (int(x) for x in out)))
 
 
 def c_controller(spec_or_dir, ref=None, traj=None, build_dir: str | Path | None = None):

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from codegen import spec as spec_mod
-from codegen.errors import SpecError
 from codegen.emit import Desired, generate_all, generate_c
 from codegen.emit.generate import MAX_TABLE_MB, desired_steps, renamed, resolve_output
+from codegen.errors import SpecError
 from codegen.model import Model, build
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory

@@ -51,14 +51,14 @@ from codegen import spec as spec_mod
 from codegen.errors import SpecError
 from codegen.model import build as build_model
 from harness.oracle.adaptation import physical
-from harness.oracle.controllers import make_controller
+from harness.oracle.controllers import ControllerFault, make_controller
 from harness.oracle.loop import ideal_loop, sampled_ticks
 from harness.oracle.plant import Plant, Sensor
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
 
 from .build import read_manifest, shared_library
-from .cload import CLibrary, ControllerError
+from .cload import CLibrary
 
 TOL_FUNCTION = 1e-9
 TOL_STEP = 1e-9            # double tables (dense, sparse) and the schemes without a table
@@ -191,16 +191,16 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
         t, q, dq, f = random_state(s, rng, k)
         theta = np.tile(s.random_theta(rng), py.theta.size // s.model.p)
         py.theta = theta.copy()
+        py.seek()           # unrelated random states: no q history for the plausibility checks
         tau_py = py.step(t, q, dq, f)
         c.theta = theta
         exact = not s.steps or i % 2 == 0
         if s.decimation > 1:   # interpolated samples: the Python law does so for le-desired only
             exact = s.scheme != "le-desired"
         ref = c.reference(t) if exact else None
-        if s.steps:
-            c.seek(k)
+        c.seek(k if s.steps else 0)
         st, tau_c = c.step_raw(q, dq, f, ref)
-        if st != 0:
+        if st < 0 or st != py.last_status:
             raise RuntimeError(f"step returned {st} ({s.lib.status_str(st)}) on a valid state")
         e_tau = max(e_tau, rel(tau_c, tau_py))
         e_theta = max(e_theta, rel(c.theta, py.theta))
@@ -235,10 +235,10 @@ def closed_loop(s: Setup, controller, steps: int) -> dict:
             for key, v in (("q", tick.q), ("dq", tick.dq), ("tau", tick.tau),
                            ("theta", controller.theta)):
                 out[key].append(np.array(v, float))
-    except (SpecError, ControllerError, np.linalg.LinAlgError) as e:
+    except (SpecError, ControllerFault, np.linalg.LinAlgError) as e:
         stopped = str(e).splitlines()[0]      # the run left the workspace
     res = {k: np.array(v) for k, v in out.items()}
-    res["stopped"] = stopped
+    res["stopped"], res["diag"] = stopped, dict(controller.diag)
     return res
 
 
@@ -257,6 +257,9 @@ def check_closed_loop(s: Setup, duration: float) -> list[Check]:
               for k in ("q", "dq", "tau", "theta")]
     checks.append(Check("closed loop length (steps)", float(abs(n_py - n_c)), 0.0,
                         max(n_py, n_c)))
+    # the envelope's counters (saturation, clamps, refusals, ...) must agree exactly
+    checks.append(Check("closed loop diagnostics", float(sum(
+        abs(c["diag"][k] - py["diag"][k]) for k in py["diag"])), 0.0, max(n_py, n_c)))
     for who, run in (("Python", py), ("C", c)):
         if run["stopped"]:
             print(f"  note: the {who} {s.spec['controller.scheme']} run stopped after "

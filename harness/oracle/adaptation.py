@@ -62,14 +62,16 @@ def projected(th, g, R, floor: float, logdet0: float) -> np.ndarray:
 
 
 class Update:
-    """The update of one controller's estimate vector (P,): mode, rate (P,), and for physical
-    mode metric (P / 10, 10, 10), floor and logdet0 (P / 10,). `refused` counts the links
-    refused at the last step."""
+    """The update of one controller's estimate vector (P,): mode, rate (P,), the envelope's
+    step bound a link (P / 10,), and for physical mode metric (P / 10, 10, 10), floor and
+    logdet0 (P / 10,). After `step`, `shortened` and `refused` count its links shortened to the
+    bound and refused as non-physical."""
 
-    def __init__(self, mode: str, rate, metric=None, floor=None, logdet0=None):
+    def __init__(self, mode: str, rate, step_bound, metric=None, floor=None, logdet0=None):
         self.mode, self.rate = mode, np.asarray(rate, float)
+        self.step_bound = np.asarray(step_bound, float)
         self.metric, self.floor, self.logdet0 = metric, floor, logdet0
-        self.refused = 0
+        self.shortened = self.refused = 0
 
     def rate_of(self, theta: np.ndarray, g: np.ndarray) -> np.ndarray:
         """theta_dot of the continuous law (projected in physical mode)."""
@@ -81,13 +83,16 @@ class Update:
 
     def step(self, theta: np.ndarray, g: np.ndarray, dt: float) -> np.ndarray:
         """theta_{k+1} from theta_k and the adaptation vector g_k."""
-        cand = theta + dt * self.rate_of(theta, g)
-        if self.mode == "gradient":
-            return cand
-        out = _links(cand).copy()
+        steps = _links(dt * self.rate_of(theta, g)).copy()
+        sizes = np.linalg.norm(steps, axis=1)
+        long = sizes > self.step_bound
+        steps[long] *= (self.step_bound[long] / sizes[long])[:, None]
+        self.shortened = int(np.sum(long))
+        out = _links(theta) + steps
         self.refused = 0
-        for j, (th, fl) in enumerate(zip(_links(theta), self.floor)):
-            if not physical(out[j], [fl]):
-                out[j] = th                      # refused: this link keeps theta_k
-                self.refused += 1
+        if self.mode == "physical":
+            for j, (th, fl) in enumerate(zip(_links(theta), self.floor)):
+                if not physical(out[j], [fl]):
+                    out[j] = th                      # refused: this link keeps theta_k
+                    self.refused += 1
         return out.reshape(-1)

@@ -41,7 +41,9 @@ import numpy as np
 
 from codegen import estimates
 from codegen.errors import SpecError
+from codegen.limits import Limits, limits
 from codegen.spec import Spec
+from codegen.status import DIAGNOSTICS, STATUS
 
 from .adaptation import Update
 from .reference import Reference
@@ -73,16 +75,26 @@ def gains(spec: Spec, ref: Reference) -> Gains:
         gamma_f=spec["gains.gamma_f"], a_f=spec["gains.a_f"])
 
 
-def update_rule(spec: Spec, ref: Reference, halves: int) -> Update:
+def update_rule(spec: Spec, ref: Reference, halves: int, env: Limits) -> Update:
     """The parameter update of the spec (codegen.estimates gives its numbers) for an estimate
-    vector of `halves` x p numbers."""
+    vector of `halves` x p numbers, each link's step bounded by the envelope."""
     urdf = ref.robot.theta_vector()
     rate = np.tile(estimates.rates(spec, ref.p), halves)
     if spec["controller.adaptation"] == "gradient":
-        return Update("gradient", rate)
-    return Update("physical", rate, np.concatenate([estimates.metrics(spec, urdf)] * halves),
+        return Update("gradient", rate, env.theta_step)
+    return Update("physical", rate, env.theta_step,
+                  np.concatenate([estimates.metrics(spec, urdf)] * halves),
                   np.tile(estimates.floors(spec, urdf), halves),
                   np.tile(estimates.logdets(spec, urdf), halves))
+
+
+class ControllerFault(RuntimeError):
+    """A step that returned a negative status (codegen.status): tau is zeros and the
+    controller's state is unchanged."""
+
+    def __init__(self, status: int, message: str | None = None):
+        super().__init__(f"status {status}: {message or STATUS[status][1]}")
+        self.status = status
 
 
 def initial_theta(spec: Spec, ref: Reference) -> np.ndarray:
@@ -188,12 +200,17 @@ class Controller:
         self.split = spec["controller.estimates"] == "split"
         self.dt = 1.0 / spec["controller.rate"]
         self.gains = gains(spec, ref)
-        self.update = update_rule(spec, ref, 2 if self.split else 1)
+        self.limits = limits(spec, ref.robot, ref.r, 2 if self.split else 1)
+        self.update = update_rule(spec, ref, 2 if self.split else 1, self.limits)
         th0 = initial_theta(spec, ref)
         self.theta = np.concatenate([th0, th0]) if self.split else th0
         self.z = np.zeros(ref.r)    # integral of lambda - lambda_d (used when K_fi != 0)
         self.comp = None            # composite filters: None until the first sample
         self.tau1_prev = None       # the torque of the dependent rows held since the last tick
+        # the envelope's history and counters (codegen.status.DIAGNOSTICS)
+        self.q_last, self.stale, self.no_contact = None, 0, 0
+        self.diag = {key: 0 for key, _ in DIAGNOSTICS}
+        self.last_status = 0
         self._stored = None
         if self.scheme == "le-desired" and spec["table.decimation"] > 1:
             self._stored = StoredSamples(spec["table.decimation"], self.dt, spec.steps)
@@ -282,24 +299,73 @@ class Controller:
         return W1.T @ eps, (Fu_new, Fp + al * (Y_P - Fp), Fr_new)
 
     # --- the discrete law ---------------------------------------------------------------------
+    def _implausible(self, q, dq, f) -> int:
+        """0, or the negative status that rejects the sample (the C step's checks)."""
+        env = self.limits
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(f))):
+            return -3
+        if np.any(np.abs(dq) > env.dq_max):
+            return -10
+        if self.q_last is not None and np.any(np.abs(q - self.q_last)
+                                              > self.dt * env.dq_max + env.q_jump):
+            return -11
+        if np.any(np.abs(f) > env.force_max):
+            return -12
+        return 0
+
     def step(self, t: float, q: np.ndarray, dq: np.ndarray, f_meas: np.ndarray) -> np.ndarray:
-        """One control tick (the module docstring's discrete rule)."""
+        """One control tick (the module docstring's discrete rule) inside the envelope
+        (codegen.limits): tau, with `last_status` 0 or a warning; ControllerFault for a rejected
+        sample, with everything unchanged but the composite filters (restarted)."""
+        q, dq = np.asarray(q, float), np.asarray(dq, float)
         f = np.atleast_1d(np.asarray(f_meas, float))
+        code = self._implausible(q, dq, f)
+        if code:
+            self.diag["rejected"] += code != -3
+            self.reset_composite()
+            raise ControllerFault(code)
+        moving = np.any(self.traj.derivatives(t)[1] != 0.0)
+        if self.q_last is not None and moving and np.array_equal(q, self.q_last):
+            self.stale += 1
+            if self.stale >= self.limits.stale_samples:
+                self.reset_composite()
+                raise ControllerFault(-13)
+        else:
+            self.stale = 0
         sig, grad, torque = self.terms(t, q, dq)
         p = self.ref.p
+        comp = self.comp
         if self.gains.gamma_f > 0:
             lam = sig.Phi1.T @ f
             valid = self.comp is not None and self.tau1_prev is not None
-            learn, self.comp = self._composite(q, dq, lam, self.theta[:p], self.comp, valid,
-                                               False)
+            learn, comp = self._composite(q, dq, lam, self.theta[:p], self.comp, valid, False)
             grad = grad.copy()
             grad[:p] += self.gains.gamma_f * learn
-        self.theta = self.update.step(self.theta, grad, self.dt)
-        tau0, B = torque(self.theta, self.z)
-        tau = tau0 + B @ f
-        self.z = self.z + self.dt * (sig.Phi1.T @ (f - sig.f_d))
+        theta = self.update.step(self.theta, grad, self.dt)
+        tau0, B = torque(theta, self.z)
+        tau_raw = tau0 + B @ f
+        tau = np.clip(tau_raw, -self.limits.effort, self.limits.effort)
+        z_raw = self.z + self.dt * (sig.Phi1.T @ (f - sig.f_d))
+        self.theta, self.comp = theta, comp
+        self.z = np.clip(z_raw, -self.limits.z_max, self.limits.z_max)
         self.tau1_prev = tau[self.ref.dep].copy()
+        self.q_last = q.copy()
+        self.no_contact = 0 if np.any(f >= self.limits.contact_min) else self.no_contact + 1
+        d = self.diag
+        d["steps"] += 1
+        d["saturated"] += bool(np.any(np.abs(tau_raw) > self.limits.effort))
+        d["theta_clamped"] += self.update.shortened
+        d["refused"] += self.update.refused
+        d["z_clamped"] += bool(np.any(np.abs(z_raw) > self.limits.z_max))
+        self.last_status = 0
+        if self.no_contact >= self.limits.contact_samples:
+            d["contact_lost"] += 1
+            self.last_status = 1
         return tau
+
+    def seek(self) -> None:
+        """Forget the q history of the plausibility checks (the C NAME_seek: a jump in time)."""
+        self.q_last, self.stale, self.no_contact = None, 0, 0
 
     def reset_composite(self) -> None:
         """Forget the filters and the held torque (after a rejected sample: the torque applied
