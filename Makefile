@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test regen paper-claims bench clean
+.PHONY: demo test regen paper-claims mujoco bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ regen: $(STAMP)
 
 paper-claims: $(STAMP)
 	$(PY) -m harness.studies.claims
+
+# docs/mujoco.md and docs/img/mujoco-*.png: the controllers on MuJoCo's contact (a few minutes).
+mujoco: $(STAMP)
+	$(PY) -m harness.studies.mujoco
 
 # About 25 minutes on 2 cores (the Pinocchio C++ peer needs the bench extra's headers).
 bench: $(STAMP)

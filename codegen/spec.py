@@ -126,6 +126,26 @@ FIELDS: tuple[Field, ...] = (
           ("dense", "sparse", "float32")),
     Field("table.decimation", "int", 1,
           "le-desired table: store every k-th sample and interpolate linearly between them"),
+    # --- [mujoco]: the MuJoCo plant of `ahc simulate --plant mujoco` (docs/mujoco.md) ---
+    Field("mujoco.timestep", "pos", 1e-4,
+          "MuJoCo time step, s; must divide the control period 1 / controller.rate"),
+    Field("mujoco.stiffness", "pos", 1e6,
+          "normal contact stiffness, N/m (static penetration = force / stiffness)"),
+    Field("mujoco.damping_ratio", "nonneg", 1.0,
+          "contact damping relative to critical, for the robot's effective mass along the "
+          "normal at the initial state"),
+    Field("mujoco.impedance", "pos", 0.01,
+          "MuJoCo solimp impedance d (dmin = dmax), 0 < d < 1: small keeps the contact a pure "
+          "spring-damper; near 1 it passes a fraction d of any push straight through (rigid-like)"),
+    Field("mujoco.friction", "nonneg", 0.0,
+          "Coulomb friction coefficient at the contact (elliptic cone); 0: frictionless"),
+    Field("mujoco.tip_radius", "pos", 0.005,
+          "radius of the sphere at the contact point, m (the surface geoms are shrunk by it)"),
+    Field("mujoco.initial", "choice", "preloaded",
+          "preloaded: start at rest pressed in by f0 / stiffness, f0 the force that the torque "
+          "held before the first tick makes on a rigid contact (the run starts in equilibrium "
+          "along the normal, as on the reference plant) | surface: on the surface, unloaded",
+          ("preloaded", "surface")),
 )
 FIELD_BY_KEY = {f.key: f for f in FIELDS}
 SECTIONS = sorted({f.key.split(".")[0] for f in FIELDS if "." in f.key})

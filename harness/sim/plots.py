@@ -67,3 +67,53 @@ def plot(result, path: str | Path, title: str | None = None) -> Path:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def plot_contact(result, path: str | Path, title: str | None = None) -> Path:
+    """The contact page of a MuJoCo run (result.extra): normal force against desired with the
+    samples where the tip did not press, tangential force and the friction bound, penetration,
+    the surface residual phi (negative: pressed in)."""
+    t, ex = result.t, result.extra
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
+    a = ax[0, 0]
+    for k in range(result.f.shape[1]):
+        a.plot(t, result.f[:, k], lw=0.8, label=f"normal f[{k}]")
+        a.plot(t, result.f_d[:, k], "k--", lw=0.8, label=f"desired f[{k}]")
+        lost = result.f[:, k] <= 0
+        if lost.any():
+            a.plot(t[lost], np.zeros(lost.sum()), "r|", ms=8, label="not pressing")
+    a.set_ylabel("normal force (N)")
+    a.set_title("normal contact force (MuJoCo) against desired")
+    a.legend(fontsize=7)
+    a = ax[0, 1]
+    mu = result.meta.get("mujoco", {}).get("friction", 0.0)
+    for k in range(ex["f_tangential"].shape[1]):
+        a.plot(t, ex["f_tangential"][:, k], lw=0.8, label=f"tangential [{k}]")
+        if mu > 0:
+            a.plot(t, mu * np.maximum(result.f[:, k], 0), "k:", lw=0.8, label=f"mu f[{k}]")
+    a.set_ylabel("tangential force (N)")
+    a.set_title("friction force")
+    a.legend(fontsize=7)
+    a = ax[1, 0]
+    for k in range(ex["penetration"].shape[1]):
+        a.plot(t, 1e3 * ex["penetration"][:, k], lw=0.8, label=f"penetration [{k}]")
+    a.set_ylabel("penetration (mm)")
+    a.set_title("penetration depth")
+    a.legend(fontsize=7)
+    a.set_xlabel("t (s)")
+    a = ax[1, 1]
+    for k in range(result.phi.shape[1]):
+        a.plot(t, 1e3 * result.phi[:, k], lw=0.8, label=f"phi[{k}]")
+        a.plot(t, ex["in_contact"][:, k], lw=0.6, alpha=0.6, label=f"in contact [{k}] (0/1)")
+    a.set_ylabel("phi (mm) / contact")
+    a.set_title("surface residual phi(q) (negative: pressed in) and contact state")
+    a.legend(fontsize=7)
+    a.set_xlabel("t (s)")
+    m = result.meta.get("mujoco", {})
+    fig.suptitle(title or f"{result.meta['name']}: MuJoCo contact, stiffness "
+                 f"{m.get('stiffness', float('nan')):g} N/m, friction {mu:g}")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

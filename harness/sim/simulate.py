@@ -9,6 +9,10 @@ Two sensor modes (harness.oracle.plant.Sensor), both closed by harness.oracle.lo
   period. Before t = 0 the torque is the ideal-loop torque at t = 0 (the robot is already
   pressing with the force the controller would ask for).
 
+Plants (--plant): the reference plant (harness.oracle.plant, the rigid bilateral constraint the
+laws assume), or MuJoCo (harness.sim.mujoco_plant: one-sided compliant contact with friction,
+sampled mode only), both driven by the same sampled_ticks.
+
 The run starts on the desired trajectory at rest (q = q_d(0), dq = 0): the errors come from the
 wrong initial estimates and the payload (plus an optional initial offset q2_offset).
 
@@ -66,6 +70,7 @@ class Result:
     theta_true: np.ndarray     # (p,)
     summary: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)   # plant-specific series (N, k), e.g. MuJoCo's contact
 
 
 class Diverged(Exception):
@@ -141,32 +146,43 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         duration: float | None = None, controller: str = "python", progress: bool = True,
         formulation: str = "reduced", q2_offset=None, record_rate: float = IDEAL_RECORD_RATE,
         rtol: float = 1e-8, atol: float = 1e-8, diagnostics: bool = True,
-        c_dir: str | Path | None = None) -> Result:
+        c_dir: str | Path | None = None, plant: str = "reference") -> Result:
     """Simulate spec (with the given overrides) and summarise. `diagnostics` False skips the
     per-sample prediction error (faster sampled runs, e.g. the K_f bisection)."""
     # One BLAS thread: the loop solves many small systems (BDF's LU of ~150 x 150), and with
     # threads on a busy machine one LU took 300 ms instead of 0.2 ms.
     with threadpool_limits(1):
         return _run(spec, scheme, sensor, duration, controller, progress, formulation,
-                    q2_offset, record_rate, rtol, atol, diagnostics, c_dir)
+                    q2_offset, record_rate, rtol, atol, diagnostics, c_dir, plant)
 
 
 def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_offset,
-         record_rate, rtol, atol, diagnostics, c_dir) -> Result:
+         record_rate, rtol, atol, diagnostics, c_dir, plant_kind="reference") -> Result:
     spec = prepare(spec, scheme, sensor, duration)
     T = float(spec["trajectory.duration"])
     ref = Reference.from_spec(spec)
     traj = Trajectory(spec, ref)
     check_trajectory(spec, ref, traj)
-    plant = Plant(spec, ref.robot, ref.surfaces, ref.dep, ref.ind, formulation)
     sens = Sensor(spec)
+    if plant_kind == "mujoco":
+        if sens.ideal:
+            raise SpecError("--plant mujoco: MuJoCo is a sampled plant; use --sensor sampled "
+                            "(sim.sensor = \"sampled\")")
+        from .mujoco_plant import MujocoPlant
+        plant = MujocoPlant(spec, ref)
+    elif plant_kind == "reference":
+        plant = Plant(spec, ref.robot, ref.surfaces, ref.dep, ref.ind, formulation)
+    else:
+        raise SpecError(f"--plant: {plant_kind!r} is not reference or mujoco")
+    ctrl_errors: tuple = ()
     if controller == "python":
         ctrl = make_controller(spec, ref, traj)
     elif controller == "c":
         if sens.ideal:
             raise SpecError("--controller c: the compiled controller is a sampled one; use "
                             "--sensor sampled (sim.sensor = \"sampled\")")
-        from harness.compiled.cload import c_controller
+        from harness.compiled.cload import ControllerError, c_controller
+        ctrl_errors = (ControllerError,)
         # a generated directory (already built, e.g. by `ahc demo`), or generate from the spec
         ctrl = c_controller(c_dir if c_dir is not None else spec, ref, traj)
     else:
@@ -178,6 +194,8 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
     d0 = traj.desired(0.0)
     q2_0 = d0["q2"] + (0.0 if q2_offset is None else np.asarray(q2_offset, float))
     q0, dq0, _ = ref.complete(q2_0, np.zeros(ref.m), None, d0["q"][ref.dep])
+    if plant_kind == "mujoco":   # pressed in by the force the first torque makes on a rigid contact
+        plant.f_preload = ideal_loop(diag, plant.response(q0, dq0), 0.0, q0, dq0, diag.theta)[1]
     x0 = plant.initial_state(q0, dq0)
     rec = _Recorder()
     bar = Progress(T, progress, f"{spec.name} {spec['controller.scheme']} {sens.mode}")
@@ -190,6 +208,8 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                 else np.full(ref.m, np.nan))
         rec.add(t=t, q=q, dq=dq, q_d=d["q"], dq_d=d["dq"], q2d=d["q2"], tau=tau, f=f,
                 f_d=d["force"], theta=theta, prediction=pred, phi=plant.ref_true.phi(q))
+        if getattr(plant, "last_contact", None) is not None:   # MuJoCo: the tick's contact
+            rec.add(**plant.last_contact.series())
 
     try:
         if sens.ideal:
@@ -202,6 +222,11 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
         # A singular Phi1 / Mbar or Omega failing mid-run is a divergence of the state too.
         t_last = float(rec.rows["t"][-1]) if rec.rows.get("t") else 0.0
         div = Diverged(t_last, f"state ({str(e).splitlines()[0][:80]})", float("nan"))
+    except ctrl_errors as e:
+        # a compiled controller's error status, e.g. |phi| above controller.phi_tol when a
+        # one-sided contact lets go: the run stops there, like a divergence
+        t_last = float(rec.rows["t"][-1]) if rec.rows.get("t") else 0.0
+        div = Diverged(t_last, f"controller {e}", float("nan"))
     bar.close()
 
     n, m, r = ref.n, ref.m, ref.r
@@ -211,13 +236,19 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                  theta=rec.array("theta", ctrl.theta.size if hasattr(ctrl, "theta") else 0),
                  prediction=rec.array("prediction", m), phi=rec.array("phi", r),
                  theta_true=theta_true)
+    res.extra = {k: rec.array(k, r) for k in ("in_contact", "f_tangential", "penetration")
+                 if k in rec.rows}
     res.meta = dict(name=spec.name, spec_hash=spec.hash, scheme=spec["controller.scheme"],
                     estimates=spec["controller.estimates"], sensor=sens.mode,
                     controller=controller, formulation=formulation, duration=T,
                     rate=float(spec["controller.rate"]), joint_names=ref.robot.joint_names,
                     dep=ref.dep, ind=ref.ind, K_f=spec["gains.K_f"],
-                    wall_time_s=time.perf_counter() - wall)
+                    wall_time_s=time.perf_counter() - wall, plant=plant_kind)
     res.summary = summarise(res, div)
+    if res.extra:
+        from .mujoco_plant import contact_summary
+        res.summary.update(contact_summary(res))
+        res.meta["mujoco"] = plant.describe()
     return res
 
 
@@ -361,6 +392,7 @@ def write_json(res: Result, path: str | Path) -> Path:
     """{"summary", "meta", "series": {name: list}} with non-finite numbers as null."""
     series = {k: getattr(res, k) for k in ("t", "q", "dq", "q_d", "dq_d", "tau", "f", "f_d",
                                            "theta", "prediction", "phi")}
+    series.update(res.extra)
     doc = {"summary": res.summary, "meta": res.meta, "theta_true": res.theta_true,
            "series": series}
     path = Path(path)
@@ -384,6 +416,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the reference controller or the compiled C one (sampled mode)")
     p.add_argument("--formulation", choices=("reduced", "kkt"), default="reduced",
                    help="plant formulation")
+    p.add_argument("--plant", choices=("reference", "mujoco"), default="reference",
+                   help="the rigid reference plant, or MuJoCo's one-sided compliant contact "
+                        "(sampled mode; [mujoco] spec fields)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -395,7 +430,7 @@ def command(args) -> int:
             if warning:
                 print(f"ahc simulate: warning: {warning}", file=sys.stderr)
     res = run(spec, controller=args.controller, progress=not args.quiet,
-              formulation=args.formulation)
+              formulation=args.formulation, plant=args.plant)
     print(summary_table(res))
     if args.json:
         write_json(res, args.json)
@@ -404,6 +439,9 @@ def command(args) -> int:
         from .plots import plot
         plot(res, args.plot)
         print(f"wrote {args.plot}")
+        if res.extra:
+            from .plots import plot_contact
+            print(f"wrote {plot_contact(res, Path(args.plot).with_suffix('.contact.png'))}")
     if res.summary["diverged"]:
         print(f"ahc simulate: the run diverged at t = {res.summary['diverged_at']:.4f} s "
               f"({res.summary['diverged_quantity']})", file=sys.stderr)
