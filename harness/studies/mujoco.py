@@ -1,0 +1,681 @@
+"""Regenerate docs/mujoco.md and its plots (docs/img/mujoco-*.png): the generated controllers in
+closed loop with MuJoCo's contact (issue 10). Run: `make mujoco` (python -m harness.studies.mujoco).
+Every number in the document is computed here; a few minutes on one core.
+
+Sections: the model conversion (MuJoCo's inverse dynamics against Pinocchio), the contact law,
+the stiff frictionless contact against the reference plant, the compiled panda-plane controller
+at a stiff and a compliant contact with and without friction, why the laws degrade, the sampled
+force loop on a compliant contact (a gain bound), what holds contact, a second robot.
+"""
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from scipy.signal import cont2discrete
+
+from codegen import spec as specmod
+from codegen.emit import generate_c
+from codegen.model import build as build_model
+from harness.oracle.plant import true_theta
+from harness.oracle.reference import Reference
+from harness.sim import simulate
+from harness.sim.mujoco_plant import MujocoPlant, mujoco
+from harness.sim.plots import plot_contact, plt
+
+ROOT = Path(__file__).resolve().parents[2]
+DOCS = ROOT / "docs"
+IMG = DOCS / "img"
+
+PANDA, SECOND = "panda-plane", "ur5-cylinder"
+DURATION = 10.0                 # s, the compiled-controller runs
+STIFF, COMPLIANT = 1e6, 1e4     # N/m
+FRICTIONS = (0.0, 0.5)
+# The conversion check: the robots of tests/conftest.py, random states.
+ROBOTS = {"planar2": "planar2-line", "planar3": "planar3-line", "ur5": "ur5-plane",
+          "panda": "panda-plane"}
+STATES, SEED = 20, 7
+# The agreement runs (1 s, Python controller, frictionless): (stiffness N/m, timestep s).
+AGREEMENT = [(1e6, 1e-4), (1e7, 1e-4), (1e8, 1e-4), (1e8, 5e-5), (1e8, 2.5e-5)]
+AGREE_S = 1.0
+FLOOR = 20.0                    # N, the desired-force floor tried
+PHI_TOL_COMPLIANT = 0.02        # m, controller.phi_tol for the compliant runs (> f_max / K)
+FRICTION_FORCE = 40.0           # N, desired force of the friction remedies
+
+
+def fmt(x, digits=3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    return f"{x:.{digits}g}"
+
+
+def log(msg: str) -> None:
+    sys.stderr.write(msg + "\n")
+    sys.stderr.flush()
+
+
+# --- 1. the model conversion -----------------------------------------------------------------
+
+def conversion_errors() -> dict:
+    """robot -> max relative errors of mj_rne, mj_inverse (with joint damping) and mj_fullM
+    against Pinocchio (rnea, rnea + D dq, crba) at the plant's true parameters, random states."""
+    out = {}
+    D = 0.3
+    for robot, name in ROBOTS.items():
+        s = specmod.load(name).with_overrides([f"plant.friction={D}"])
+        ref = Reference.from_spec(s)
+        pl = MujocoPlant(s, ref)
+        m, d = pl.model, pl.data
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        model = pin.Model(ref.robot.pin_model)
+        for j, th in enumerate(true_theta(s, ref.robot).reshape(ref.n, 10)):
+            model.inertias[j + 1] = pin.Inertia.FromDynamicParameters(th)
+        data = model.createData()
+        rng = np.random.default_rng(SEED)
+        err = dict(rne=0.0, inverse=0.0, M=0.0)
+        for _ in range(STATES):
+            q = rng.uniform(-np.pi, np.pi, ref.n)
+            dq, ddq = rng.standard_normal(ref.n), rng.standard_normal(ref.n)
+            d.qpos[:], d.qvel[:], d.qfrc_applied[:] = q, dq, 0.0
+            mujoco.mj_forward(m, d)
+            d.qacc[:] = ddq
+            rne = np.zeros(ref.n)
+            mujoco.mj_rne(m, d, 1, rne)
+            tau = pin.rnea(model, data, ref.robot.pin_q(q), dq, ddq)
+            mujoco.mj_inverse(m, d)
+            M = np.zeros((ref.n, ref.n))
+            mujoco.mj_fullM(m, d, M)
+            Mp = pin.crba(model, data, ref.robot.pin_q(q))
+            Mp = np.triu(Mp) + np.triu(Mp, 1).T
+            rel = lambda a, b: float(np.linalg.norm(a - b) / np.linalg.norm(b))  # noqa: E731
+            err["rne"] = max(err["rne"], rel(rne, tau))
+            err["inverse"] = max(err["inverse"], rel(d.qfrc_inverse, tau + D * dq))
+            err["M"] = max(err["M"], rel(M, Mp))
+        out[robot] = dict(err, n=ref.n, spec=name)
+    return out
+
+
+def contact_law_check() -> dict:
+    """The calibration of harness.sim.mujoco_plant on panda-plane at 1e5 N/m: static
+    penetration and force under tau = G - Phi^T F, and the largest relative deviation of f
+    from max(0, -K r - B v - m_a Phi ddq) at random velocities and torques."""
+    F, K = 10.0, 1e5
+    s = specmod.load(PANDA).with_overrides([f"mujoco.stiffness={K}"])
+    ref = Reference.from_spec(s)
+    pl = MujocoPlant(s, ref, f_preload=np.array([F]))
+    q0, dq0, _ = ref.complete(ref.q_nominal[ref.ind], np.zeros(ref.m))
+    q = pl.initial_state(q0, dq0)[:ref.n]
+    rt = pl.ref_true
+    ddq, f = pl.accel_and_force(q, np.zeros(ref.n), rt.G(q) - rt.Phi(q)[0] * F)
+    out = dict(K=K, F=F, penetration=pl.last_contact.penetration[0], f=f[0],
+               ddq=float(np.max(np.abs(ddq))), A_hat=pl.A_hat, m_a=pl.m_virtual,
+               m_n=float(pl.normal_mass(q)[0]), B=float(pl.B[0]))
+    rng = np.random.default_rng(SEED)
+    worst, n_press, n_free = 0.0, 0, 0
+    for _ in range(50):
+        dq = 0.3 * rng.standard_normal(ref.n)
+        ddq, f = pl.accel_and_force(q, dq, rt.G(q) + 5 * rng.standard_normal(ref.n))
+        Phi = rt.Phi(q)[0]
+        law = -K * rt.phi(q)[0] - pl.B[0] * (Phi @ dq) - pl.m_virtual * (Phi @ ddq)
+        if law > 0:
+            n_press += 1
+            worst = max(worst, abs(f[0] - law) / law)
+        else:
+            n_free += 1
+            worst = max(worst, abs(f[0]))
+    out.update(law_error=worst, pressing=n_press, released=n_free)
+    return out
+
+
+# --- 2. agreement with the reference plant ---------------------------------------------------
+
+def agreement() -> tuple[list, Path]:
+    base = specmod.load(PANDA)
+    t0 = time.perf_counter()
+    ref = simulate.run(base, sensor="sampled", duration=AGREE_S, progress=False,
+                       diagnostics=False)
+    log(f"agreement: reference plant {time.perf_counter() - t0:.1f} s")
+    rows = []
+    fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    for K, h in AGREEMENT:
+        res = simulate.run(base.with_overrides([f"mujoco.stiffness={K}", f"mujoco.timestep={h}"]),
+                           sensor="sampled", duration=AGREE_S, progress=False,
+                           diagnostics=False, plant="mujoco")
+        dq = np.max(np.abs(res.q - ref.q), axis=1)
+        df = (res.f - ref.f)[:, 0]
+        rows.append(dict(K=K, h=h, dq=float(dq.max()), df_rms=float(np.sqrt(np.mean(df ** 2))),
+                         df_max=float(np.abs(df).max()),
+                         pen=res.summary["penetration_max_m"],
+                         kept=res.summary["contact_kept"],
+                         omega=res.meta["mujoco"]["contact_omega"]))
+        label = f"K = {K:.0e} N/m, h = {h * 1e6:g} us"
+        ax[0].semilogy(res.t, np.maximum(dq, 1e-12), lw=0.8, label=label)
+        ax[1].plot(res.t, df, lw=0.8, label=label)
+        log(f"agreement: K {K:g} h {h:g} done")
+    ax[0].set_ylabel("max_j |q_j - q_ref,j| (rad)")
+    ax[0].set_title(f"{PANDA}, {AGREE_S:g} s, Python NE controller, sampled 1 kHz: MuJoCo "
+                    "(frictionless) against the reference plant")
+    ax[0].legend(fontsize=7)
+    ax[1].set_ylabel("f - f_ref (N)")
+    ax[1].set_xlabel("t (s)")
+    fig.tight_layout()
+    png = IMG / "mujoco-agreement.png"
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    return rows, png
+
+
+# --- 3. compiled-controller runs ---------------------------------------------------------------
+
+@dataclass
+class Case:
+    label: str
+    plant: str                  # reference | mujoco
+    sets: list
+    slug: str = ""
+
+
+class Compiled:
+    """Generated C controllers in one temporary directory, one per distinct controller spec
+    (the [mujoco], [plant], [force] and [sim] fields do not change the generated code)."""
+
+    def __init__(self, root: Path):
+        self.root, self.dirs = root, {}
+
+    def dir_for(self, sp) -> Path:
+        # the controller's fields: all but the plant's, the force's (the reference carries
+        # force_d) and the simulation's
+        key = tuple(sorted((k, repr(v)) for k, v in sp.values.items()
+                           if not k.startswith(("mujoco.", "plant.", "force.", "sim."))))
+        if key not in self.dirs:
+            from harness.compiled.generate import sample_desired
+            model = build_model(sp)
+            desired = sample_desired(model) if sp["controller.scheme"] == "le-desired" else None
+            self.dirs[key] = generate_c(model, self.root / f"{sp.name}_{len(self.dirs)}",
+                                        desired)
+        return self.dirs[key]
+
+
+def run_case(compiled: Compiled, name: str, case: Case, duration: float = DURATION):
+    sp = specmod.load(name).with_overrides(case.sets)
+    t0 = time.perf_counter()
+    res = simulate.run(sp, sensor="sampled", duration=duration, progress=False,
+                       diagnostics=False, plant=case.plant, controller="c",
+                       c_dir=compiled.dir_for(sp))
+    log(f"{name}: {case.label} ({case.plant}) {time.perf_counter() - t0:.1f} s")
+    return res
+
+
+def row(case: Case, res) -> dict:
+    s = res.summary
+    mj = res.meta.get("mujoco", {})
+    return dict(label=case.label, plant=case.plant, K=mj.get("stiffness"),
+                mu=mj.get("friction"), pos=s["position_error_rms_last_s"],
+                f_rms=s["force_error_rms"], f_last=s["force_error_rms_last_s"],
+                kept=s.get("contact_kept", None if case.plant == "mujoco" else
+                           bool(np.min(res.f) > 0)),
+                lost=s.get("contact_lost_samples", int(np.sum(res.f <= 0))),
+                first=s.get("contact_lost_first_at_s"),
+                fmin=float(np.min(res.f)) if res.f.size else None,
+                fmax=float(np.max(res.f)) if res.f.size else None,
+                pen=(s.get("penetration_max_m") if case.plant == "mujoco"
+                     else float(np.max(np.abs(res.phi)))),
+                diverged=s["diverged"], at=s["diverged_at"], what=s["diverged_quantity"],
+                end=s["simulated_s"])
+
+
+def main_cases(phi_tol: bool = True) -> list[Case]:
+    cases = [Case("reference plant (rigid, bilateral)", "reference", [], "reference")]
+    for K, kname in ((STIFF, "stiff"), (COMPLIANT, "compliant")):
+        for mu in FRICTIONS:
+            sets = [f"mujoco.stiffness={K}", f"mujoco.friction={mu}"]
+            cases.append(Case(f"MuJoCo {kname}, friction {mu:g}", "mujoco", sets,
+                              f"{kname}-mu{mu:g}".replace(".", "")))
+    return cases
+
+
+def table(rows: list[dict]) -> list[str]:
+    L = ["| run | stiffness (N/m) | friction | pos. RMS last s (rad) | force RMS (N) | "
+         "force RMS last s (N) | contact kept | samples f <= 0 | first (s) | min f (N) | "
+         "max f (N) | worst penetration (mm) | stopped |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        stop = "no" if not r["diverged"] else f"{r['at']:.3f} s: {r['what']}"
+        pen = "-" if r["plant"] != "mujoco" else fmt(1e3 * r["pen"])
+        L.append(f"| {r['label']} | {fmt(r['K']) if r['K'] else 'rigid'} | "
+                 f"{fmt(r['mu']) if r['mu'] is not None else '-'} | {fmt(r['pos'])} | "
+                 f"{fmt(r['f_rms'])} | {fmt(r['f_last'])} | {fmt(r['kept'])} | "
+                 f"{fmt(r['lost'])} | {fmt(r['first'])} | {fmt(r['fmin'])} | "
+                 f"{fmt(r['fmax'])} | {pen} | {stop} |")
+    return L
+
+
+def force_figure(runs: list, png: Path, title: str) -> Path:
+    """Normal force against desired, one axis a run; red ticks where f <= 0."""
+    fig, ax = plt.subplots(len(runs), 1, figsize=(11, 2.0 * len(runs) + 0.6), sharex=True,
+                           squeeze=False)
+    for a, (label, res) in zip(ax[:, 0], runs):
+        a.plot(res.t, res.f[:, 0], lw=0.6, label="normal force")
+        a.plot(res.t, res.f_d[:, 0], "k--", lw=0.8, label="desired")
+        lost = res.f[:, 0] <= 0
+        if lost.any():
+            a.plot(res.t[lost], np.zeros(lost.sum()), "r|", ms=6, label="f <= 0")
+        top = max(3 * float(np.max(res.f_d)), 1.0)
+        a.set_ylim(min(-0.1 * top, float(np.min(res.f)) - 1), top)
+        stop = (f" - stopped at {res.summary['diverged_at']:.3f} s"
+                if res.summary["diverged"] else "")
+        a.set_title(label + stop, fontsize=9)
+        a.set_ylabel("N")
+        a.legend(fontsize=7, loc="upper right")
+    ax[-1, 0].set_xlabel("t (s)")
+    ax[-1, 0].set_xlim(0, DURATION)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    return png
+
+
+# --- 4. the sampled force loop on a compliant contact ------------------------------------------
+
+def force_loop_radius(K: float, m: float, zeta: float, K_f: float, K_fi: float,
+                      dt: float) -> float:
+    """Spectral radius of the sampled force loop on a compliant contact: the normal direction
+    as m r'' + B r' + K r = p (r pressed depth, B = 2 zeta sqrt(K m)), f = K r + B r', p held
+    over the period (ZOH), the law's force channel p_k = K_f f_d - (K_f - 1) f_k - K_fi z_k,
+    z_{k+1} = z_k + dt (f_k - f_d). As K -> inf it is harness.sim.analysis's rigid loop
+    e_{k+1} = (1 - K_f) e_k - K_fi z_k."""
+    B = 2 * zeta * np.sqrt(K * m)
+    A = np.array([[0.0, 1.0], [-K / m, -B / m]])
+    Bc = np.array([[0.0], [1.0 / m]])
+    C = np.array([[K, B]])
+    Ad, Bd, _, _, _ = cont2discrete((A, Bc, C, np.zeros((1, 1))), dt, method="zoh")
+    Acl = np.zeros((3, 3))
+    Acl[:2, :2] = Ad - (K_f - 1.0) * Bd @ C
+    Acl[:2, 2] = -K_fi * Bd[:, 0]
+    Acl[2, :2] = dt * C[0]
+    Acl[2, 2] = 1.0
+    return float(np.max(np.abs(np.linalg.eigvals(Acl))))
+
+
+def largest_stable(fun, hi: float, lo: float = 0.0, iters: int = 60) -> float:
+    """Bisection for the largest x in [lo, hi] with fun(x) < 1 (fun(lo) < 1 assumed)."""
+    if fun(hi) < 1:
+        return hi
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if fun(mid) < 1 else (lo, mid)
+    return lo
+
+
+def continuous_K_fi_bound(K: float, m: float, zeta: float, K_f: float) -> float:
+    """Routh on m s^3 + K_f B s^2 + (K_f K + K_fi B) s + K_fi K: stable iff
+    K_fi (1 - 4 zeta^2 K_f) < 2 zeta omega K_f^2 (omega = sqrt(K / m)); inf if 4 zeta^2 K_f >= 1."""
+    omega = np.sqrt(K / m)
+    den = 1.0 - 4.0 * zeta ** 2 * K_f
+    return float("inf") if den <= 0 else 2 * zeta * omega * K_f ** 2 / den
+
+
+# --- the document -----------------------------------------------------------------------------
+
+def main() -> int:
+    if mujoco is None:
+        print("make mujoco: the mujoco package is not installed (pip install 'ahc[mujoco]')",
+              file=sys.stderr)
+        return 2
+    IMG.mkdir(parents=True, exist_ok=True)
+    wall = time.perf_counter()
+    conv = conversion_errors()
+    law = contact_law_check()
+    agree, agree_png = agreement()
+    panda = specmod.load(PANDA)
+    dt = 1.0 / panda["controller.rate"]
+    with tempfile.TemporaryDirectory(prefix="ahc-mujoco-") as tmp:
+        compiled = Compiled(Path(tmp))
+        # 3. the compiled panda-plane controller as it is
+        cases = main_cases()
+        runs = [(c, run_case(compiled, PANDA, c)) for c in cases]
+        main_rows = [row(c, r) for c, r in runs]
+        pngs = {}
+        for c, r in runs:
+            if c.plant == "mujoco":
+                pngs[c.slug] = plot_contact(r, IMG / f"mujoco-panda-{c.slug}.png",
+                                            f"{PANDA}, compiled NE controller, {c.label}")
+        force_png = force_figure([(c.label, r) for c, r in runs], IMG / "mujoco-panda-force.png",
+                                 f"{PANDA}: compiled controller, sampled 1 kHz, {DURATION:g} s")
+        ref_run = runs[0][1]
+        m_n = float(MujocoPlant(panda, Reference.from_spec(panda)).normal_mass(
+            ref_run.q[0])[0])
+        # 5. the force loop on a compliant contact
+        loop_rows = []
+        K_f, K_fi = float(panda["gains.K_f"]), float(panda["gains.K_fi"])
+        for K in (1e4, 1e5, 1e6, 1e8):
+            for zeta in (0.1, 0.3, 1.0):
+                loop_rows.append(dict(
+                    K=K, zeta=zeta, omega=np.sqrt(K / m_n),
+                    rho=force_loop_radius(K, m_n, zeta, K_f, K_fi, dt),
+                    K_fi_max=largest_stable(
+                        lambda k: force_loop_radius(K, m_n, zeta, K_f, k, dt), 5.0 / dt),
+                    K_fi_cont=continuous_K_fi_bound(K, m_n, zeta, K_f)))
+        validation = []
+        zeta_v = 0.1
+        for k_fi in (K_fi, 5.0):
+            c = Case(f"compliant {COMPLIANT:g} N/m, damping ratio {zeta_v:g}, K_fi = {k_fi:g}",
+                     "mujoco", [f"mujoco.stiffness={COMPLIANT}", f"mujoco.damping_ratio={zeta_v}",
+                                f"gains.K_fi={k_fi}", f"controller.phi_tol={PHI_TOL_COMPLIANT}"])
+            validation.append((c, run_case(compiled, PANDA, c)))
+        loop_png = force_figure([(c.label, r) for c, r in validation],
+                                IMG / "mujoco-force-loop.png",
+                                "the force integral on a lightly damped compliant contact")
+        # 6. what holds contact
+        remedies = [
+            Case(f"stiff, friction 0, desired force {FLOOR:g} N", "mujoco",
+                 [f"mujoco.stiffness={STIFF}", f"force.desired={FLOOR}"]),
+            Case(f"compliant, friction 0, desired force {FLOOR:g} N, phi_tol "
+                 f"{PHI_TOL_COMPLIANT * 1e3:g} mm", "mujoco",
+                 [f"mujoco.stiffness={COMPLIANT}", f"force.desired={FLOOR}",
+                  f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
+            Case(f"reference plant, desired force {FLOOR:g} N", "reference",
+                 [f"force.desired={FLOOR}"]),
+            Case(f"stiff, friction 0.5, desired force {FRICTION_FORCE:g} N (adapting)", "mujoco",
+                 [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
+                  f"force.desired={FRICTION_FORCE}"]),
+            Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, estimates frozen "
+                 f"at theta0", "mujoco",
+                 [f"mujoco.stiffness={COMPLIANT}", "mujoco.friction=0.5",
+                  f"force.desired={FRICTION_FORCE}", "gains.sigma_j=1e12",
+                  f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
+            Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, estimates frozen "
+                 f"at the true links (no payload)", "mujoco",
+                 [f"mujoco.stiffness={COMPLIANT}", "mujoco.friction=0.5",
+                  f"force.desired={FRICTION_FORCE}", "gains.sigma_j=1e12",
+                  "controller.theta0=1.2", "plant.payload_mass=0.0",
+                  f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
+        ]
+        rem_runs = [(c, run_case(compiled, PANDA, c)) for c in remedies]
+        rem_rows = [row(c, r) for c, r in rem_runs]
+        rem_png = force_figure([(c.label, r) for c, r in rem_runs],
+                               IMG / "mujoco-remedies.png", "what holds contact")
+        # 7. a second robot
+        second = [(c, run_case(compiled, SECOND, c)) for c in main_cases()]
+        second_rows = [row(c, r) for c, r in second]
+        second_png = force_figure([(c.label, r) for c, r in second], IMG / "mujoco-ur5.png",
+                                  f"{SECOND}: compiled LE controller, sampled 1 kHz, "
+                                  f"{DURATION:g} s")
+    write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop_rows,
+              [row(c, r) for c, r in validation], loop_png, rem_rows, rem_png, second_rows,
+              second_png, time.perf_counter() - wall)
+    return 0
+
+
+def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop_rows,
+              val_rows, loop_png, rem_rows, rem_png, second_rows, second_png, wall) -> None:
+    panda = specmod.load(PANDA)
+    second = specmod.load(SECOND)
+    L: list[str] = []
+    add = L.append
+    ref_row = main_rows[0]
+    mj = {r["label"]: r for r in main_rows[1:]}
+    stiff0 = next(r for r in main_rows if r["K"] == STIFF and r["mu"] == 0.0)
+    comp0 = next(r for r in main_rows if r["K"] == COMPLIANT and r["mu"] == 0.0)
+    add("# The controllers on an independent plant: MuJoCo's contact")
+    add("")
+    add(f"Generated by `make mujoco` (`python -m harness.studies.mujoco`, {wall / 60:.1f} min, "
+        f"MuJoCo {mujoco.__version__}); every number below comes from that run. "
+        "`ahc simulate SPEC --plant mujoco --sensor sampled` runs any spec the same way "
+        "(`--controller c` for the compiled controller); `[mujoco]` in the spec sets the "
+        "contact (README, spec table).")
+    add("")
+    add("Every other closed-loop result of the project runs on the reference plant, which "
+        "enforces the same bilateral rigid constraint phi(q) = 0 that the laws assume. Here "
+        "the plant is MuJoCo: the tip is a small sphere that can press in (compliance), slide "
+        "with friction and lift off, and the controller reads the normal force that MuJoCo's "
+        "contact solver produces (mj_contactForce projected on the surface normal), through "
+        "the spec's sensor model.")
+    add("")
+    add("## The model")
+    add("")
+    add("`harness/sim/mujoco_plant.py` writes the MJCF itself from the Robot description "
+        "(not MuJoCo's URDF import, which would fuse fixed links on its own and know nothing "
+        "of locked joints): one body a joint of q placed by (R_i, p_i), the plant's true "
+        "inertial parameters (mass_scale, payload) moved from the joint origin to the centre "
+        "of mass, joint damping = plant.friction, armature, joint stiffness, frictionloss 0, "
+        "no joint limits, no meshes; one sphere of radius mujoco.tip_radius at the contact "
+        "point, and the surface (plane, sphere or cylinder geom) shrunk by that radius so that "
+        "MuJoCo's signed distance is phi(q). Only the tip-surface pair collides. "
+        "`python -m harness.sim.mujoco_plant SPEC` prints the MJCF.")
+    add("")
+    add(f"**Model conversion.** MuJoCo's inverse dynamics against Pinocchio at {STATES} random "
+        "states (q uniform in [-pi, pi], dq, ddq normal; contacts off), largest relative "
+        "error (tests/test_mujoco.py asserts < 1e-8):")
+    add("")
+    add("| robot | n | mj_rne vs rnea | mj_inverse vs rnea + D dq | mj_fullM vs crba |")
+    add("|---|---|---|---|---|")
+    for robot, e in conv.items():
+        add(f"| {robot} ({e['spec']}) | {e['n']} | {e['rne']:.1e} | {e['inverse']:.1e} | "
+            f"{e['M']:.1e} |")
+    add("")
+    add("**Contact law.** MuJoCo's soft constraint, for the normal row with impedance d "
+        "(solimp, dmin = dmax = d) and direct solref (-k_s, -b_s), gives "
+        "R f = a_ref - a1, a_ref = -(b_s/d) v - (k_s/d) r, R = (1 - d)/d A^ (A^ = MuJoCo's "
+        "constant estimate of the inverse inertia at the contact, efc_diagA), r the signed "
+        "distance, v its rate, a1 = J ddq. In newtons:")
+    add("")
+    add("    f = max(0, -K r - B v - m_a a1),   K = k_s / ((1 - d) A^),  B = b_s / ((1 - d) A^),"
+        "  m_a = d / ((1 - d) A^)")
+    add("")
+    add("so the plant sets k_s, b_s for the spec's stiffness K (mujoco.stiffness, N/m) and "
+        "damping B = 2 zeta sqrt(K m_n) (mujoco.damping_ratio zeta; m_n the robot's effective "
+        "mass along the normal at the start), with a small d (mujoco.impedance = 0.01) so that "
+        f"the virtual mass m_a stays negligible (panda-plane: A^ = {law['A_hat']:.4g} 1/kg, "
+        f"m_a = {law['m_a']:.3g} kg against m_n = {law['m_n']:.3g} kg). Checked on panda-plane "
+        f"at K = {law['K']:g} N/m: pressed in by F/K = {1e3 * law['F'] / law['K']:g} mm under "
+        f"tau = G - Phi^T F (F = {law['F']:g} N), MuJoCo gives f = {law['f']:.12g} N and "
+        f"max abs(ddq) = {law['ddq']:.1e}; at {law['pressing'] + law['released']} random "
+        f"velocities and torques ({law['pressing']} pressing, {law['released']} released) the "
+        f"force follows the law to {law['law_error']:.1e} (relative), and is exactly 0 when "
+        "the law is negative: the contact is one-sided. Friction: elliptic cone, coefficient "
+        "mujoco.friction (MuJoCo's regularised Coulomb law). Stepping: MuJoCo's semi-implicit "
+        "Euler at mujoco.timestep (default 0.1 ms, 10 steps a control period), the torque "
+        "held over the period; the force the controller reads at tick k is computed at the "
+        "state of tick k under the torque held from tick k-1, as on the reference plant "
+        "(harness.oracle.loop.sampled_ticks drives both).")
+    add("")
+    add("The run starts at rest on the desired trajectory (as on the reference plant), "
+        "pressed in by f0/K, f0 the force that the torque held before the first tick makes on "
+        "a rigid contact, so it starts in equilibrium along the normal (mujoco.initial = "
+        "\"preloaded\"). For panda-plane f0 is "
+        f"{ref_row['fmax']:.3g} N, not the desired {panda['force.desired']['value']:g} N: the "
+        "initial estimates (0.5 x the URDF) miss the weight the surface carries.")
+    add("")
+    add(f"## A stiff frictionless contact agrees with the reference plant")
+    add("")
+    add(f"{PANDA}, {AGREE_S:g} s, Python NE controller, sampled at 1 kHz, frictionless, the "
+        "spec as it is (reference plant: 4 RK4 substeps a period):")
+    add("")
+    add("| stiffness (N/m) | timestep (us) | contact mode omega h | max abs(q - q_ref) (rad) | "
+        "RMS f - f_ref (N) | max abs(f - f_ref) (N) | worst penetration (um) | contact kept |")
+    add("|---|---|---|---|---|---|---|---|")
+    for a in agree:
+        add(f"| {a['K']:.0e} | {a['h'] * 1e6:g} | {a['omega'] * a['h']:.3f} | {a['dq']:.2e} | "
+            f"{a['df_rms']:.3g} | {a['df_max']:.3g} | {1e6 * a['pen']:.3g} | "
+            f"{fmt(a['kept'])} |")
+    add("")
+    best = min(agree, key=lambda a: a["dq"])
+    add(f"At {best['K']:.0e} N/m and {best['h'] * 1e6:g} us the two plants agree to "
+        f"{best['dq']:.1e} rad and {best['df_rms']:.2g} N RMS (of "
+        f"{panda['force.desired']['value']:g} N) over the second. Why they differ at all: "
+        "(1) compliance: the contact is a spring, so the normal direction has its own mode "
+        "(omega = sqrt(K/m_n)), the tip sits f/K inside the surface, and the force follows "
+        "the torque through that mode instead of instantly; the gap falls as the stiffness "
+        "rises (first rows); (2) the integrator: MuJoCo's semi-implicit Euler is first order, "
+        "so at high stiffness what is left halves with the time step (last rows), against "
+        "the reference plant's RK4; (3) the contact solver's tolerance (1e-10 here). The "
+        "closed loop amplifies all three a little: the sampled NE loop has high-frequency "
+        "bursts (README) in both plants. tests/test_mujoco.py asserts the 1e8 N/m, 25 us "
+        "row below 1e-4 rad and 0.2 N, and that it is well below the 1e6 N/m row.")
+    add("")
+    add(f"![agreement](img/{agree_png.name})")
+    add("")
+    add(f"## {PANDA}: the compiled controller on MuJoCo")
+    add("")
+    add(f"The compiled NE controller of `{PANDA}` as it is (generated C, the spec's gains, "
+        f"K_fi = {panda['gains.K_fi']:g}, phi_tol = {panda['controller.phi_tol'] * 1e3:g} mm), "
+        f"sampled at 1 kHz, {DURATION:g} s, true plant 1.2 x the URDF masses plus a 1 kg "
+        f"payload, estimates starting at 0.5 x the URDF. Stiff contact {STIFF:.0e} N/m, "
+        f"compliant {COMPLIANT:.0e} N/m, both critically damped. "
+        "\"contact kept\": normal force > 0 at every 1 kHz sample; on the reference plant "
+        "(bilateral) the same column says whether its force stayed positive, i.e. whether a "
+        "one-sided contact could have produced it. \"stopped\": the run ended early "
+        "(a divergence bound, or the C step's error status, e.g. -4 when |phi(q)| exceeds "
+        "phi_tol).")
+    add("")
+    L += table(main_rows)
+    add("")
+    add(f"![force](img/{force_png.name})")
+    add("")
+    for slug, png in pngs.items():
+        add(f"![{slug}](img/{png.name})")
+        add("")
+    add("## Where the laws degrade, and why")
+    add("")
+    add("The laws assume a bilateral rigid constraint: the normal force is whatever "
+        "lambda = rows dep of (M ddq + C dq + G) - tau1 comes to, positive or negative, "
+        "instantly, and no tangential force exists.")
+    add("")
+    sep = ref_row["fmin"] is not None and ref_row["fmin"] <= 0
+    add(f"**Separation.** On the reference plant the force ranges from {fmt(ref_row['fmin'])} "
+        f"to {fmt(ref_row['fmax'])} N around the desired {panda['force.desired']['value']:g} N"
+        + (": the bilateral constraint *pulls* at times (during the sampled loop's "
+           "high-frequency bursts and the start transient). A one-sided contact cannot; "
+           "there the tip lets go." if sep else ".")
+        + f" On the stiff frictionless MuJoCo contact the force fell to 0 at "
+        f"{fmt(stiff0['lost'])} samples (first at {fmt(stiff0['first'])} s); minimum "
+        f"{fmt(stiff0['fmin'])} N. The criterion is simple and plant-independent: a "
+        "one-sided contact holds only where the law's force on the rigid plant stays "
+        "positive with a margin for the contact's own dynamics.")
+    add("")
+    add(f"**Compliance.** At {COMPLIANT:.0e} N/m the tip sits f/K inside the surface: "
+        f"{fmt(1e3 * comp0['pen'])} mm at the worst (the start, where f0 is "
+        f"{ref_row['fmax']:.3g} N), close to the C step's phi_tol of "
+        f"{panda['controller.phi_tol'] * 1e3:g} mm, which it reads as 'off the surface' (status "
+        "-4). The laws compute E, X and Omega at a q that is off the constraint, and nothing "
+        "in them damps the normal mode (omega = sqrt(K/m_n) = "
+        f"{np.sqrt(COMPLIANT / m_n):.3g} rad/s here): the contact's own damping must. The "
+        "force now follows the torque through that mode; the next section derives what this "
+        "does to the force gains.")
+    add("")
+    fr = [r for r in main_rows if r["mu"] and r["mu"] > 0]
+    add("**Friction.** " + "; ".join(
+        f"{r['label']}: contact kept {fmt(r['kept'])}, {fmt(r['lost'])} samples at f <= 0"
+        + (f", stopped at {r['at']:.3f} s ({r['what']})" if r["diverged"] else "")
+        for r in fr) + ". The tangential force mu f is in no regressor. It is a "
+        "disturbance of the motion that the position loop rejects only partly, and the "
+        "adaptation, driven by the motion error s, explains it with inertial parameters: "
+        "the estimates drift, the torques they produce load the normal direction, the tip "
+        "loses contact and comes back with impacts (the force spikes in the plots). The "
+        "frozen-estimate runs of the last section separate the two effects: without "
+        "adaptation the same friction leaves the contact held (and the tracking poor). The "
+        "rigid-body effect of friction on the normal force is small here: on a rigid "
+        "contact f = f0 / (1 - mu g), g = n^T A_c t / n^T A_c n with A_c = J M^-1 J^T the "
+        "contact point's inverse inertia and t the sliding direction (Painlevé's ratio), "
+        "and abs(g) < 1 on this pose, so mu g < 0.5 even at mu = 0.5.")
+    add("")
+    add("## The force loop on a compliant contact: a gain bound")
+    add("")
+    add("Along the normal the contact is m_n r'' + B r' + K r = p, f = K r + B r' (r the "
+        "pressed depth, p the pressing force the torque makes), and the laws' force channel "
+        "is p_k = K_f f_d - (K_f - 1) f_k - K_fi z_k, z_{k+1} = z_k + dt (f_k - f_d) "
+        "(kappa, with the integral term). Continuous time (Routh on "
+        "m s^3 + K_f B s^2 + (K_f K + K_fi B) s + K_fi K):")
+    add("")
+    add("    stable  iff  K_f > 0, K_fi >= 0 and  K_fi (1 - 4 zeta^2 K_f) < 2 zeta omega K_f^2,"
+        "   omega = sqrt(K / m_n)")
+    add("")
+    add("so with K_f = 1 any K_fi is stable for zeta >= 1/2, and K_fi < 2 zeta omega / "
+        "(1 - 4 zeta^2) below it: a lightly damped soft contact caps the integral gain near "
+        "2 zeta omega. The sampled loop (ZOH at 1 kHz, the force read at the tick) adds the "
+        "rigid limits of harness/sim/analysis.py (0 < K_f < 2, dt K_fi < 1) as K grows. "
+        f"Spectral radius of the sampled loop at the spec's K_f = {panda['gains.K_f']:g}, "
+        f"K_fi = {panda['gains.K_fi']:g}, and the largest stable K_fi (sampled, by "
+        f"bisection; continuous bound beside it), m_n = {m_n:.3g} kg:")
+    add("")
+    add("| stiffness (N/m) | damping ratio | omega (rad/s) | spectral radius | "
+        "largest stable K_fi, sampled (1/s) | continuous bound (1/s) |")
+    add("|---|---|---|---|---|---|")
+    for r in loop_rows:
+        add(f"| {r['K']:.0e} | {r['zeta']:g} | {r['omega']:.3g} | {r['rho']:.4f} | "
+            f"{r['K_fi_max']:.3g} | {fmt(r['K_fi_cont'])} |")
+    add("")
+    add("Closed-loop check on MuJoCo (frictionless, compliant, lightly damped; phi_tol "
+        f"{PHI_TOL_COMPLIANT * 1e3:g} mm so that the pressed-in tip is not read as off the "
+        "surface):")
+    add("")
+    L += table(val_rows)
+    add("")
+    add(f"![force loop](img/{loop_png.name})")
+    add("")
+    add("## What the controller needs to hold contact")
+    add("")
+    L += table(rem_rows)
+    add("")
+    add(f"![remedies](img/{rem_png.name})")
+    add("")
+    add("- **A desired-force floor.** The desired force must exceed the largest dip of the "
+        "law's force below it (on the reference plant: f_d - min f) with a margin: "
+        f"at {FLOOR:g} N the rigid plant's minimum is {fmt(rem_rows[2]['fmin'])} N and "
+        f"MuJoCo's stiff contact stays pressed ({fmt(rem_rows[0]['kept'])}), as does the "
+        f"compliant one ({fmt(rem_rows[1]['kept'])}). Check it on the reference plant before "
+        "hardware: min f > 0 there is necessary.")
+    add("- **phi_tol above the compression.** The C step refuses |phi(q)| > "
+        "controller.phi_tol; on a compliant contact phi = -f/K while pressing, so phi_tol "
+        "must exceed the largest force over K (here the start transient: f0/K), or the "
+        "controller stops a healthy run.")
+    add("- **Force gains within the compliant bound** of the previous section: K_fi below "
+        "2 zeta omega / (1 - 4 zeta^2) on a soft, lightly damped contact (the spec's 50 1/s "
+        "is fine for critically damped contacts at either stiffness, and unstable at "
+        f"{COMPLIANT:.0e} N/m with damping ratio 0.1), and damping along the normal from "
+        "the contact or a tool (the laws add none).")
+    add("- **Keep friction out of the adaptation.** With friction the adapting laws fail "
+        "even with a higher force; with the estimates frozen the same friction is only a "
+        "disturbance (rows 5-6: contact held, tracking error set by the motion gains). A "
+        "law that meets friction needs a friction term in its regressor (mu f_n along the "
+        "sliding direction is linear in mu, and f_n is measured), or a robust adaptation "
+        "(dead zone, projection, leakage) — work for codegen/laws.py, not done here.")
+    add("- **A contact-loss status.** The C step's status -4 (|phi| > phi_tol) is the only "
+        "contact-loss signal today, and it fires only once the tip is phi_tol away; a "
+        "one-sided contact is lost long before (the 'first (s)' column against 'stopped'). "
+        "A status on the measured force (f <= a threshold for some samples), with the "
+        "adaptation and the force integral frozen while it holds, would let the HAL react "
+        "before the impacts; the harness reports it already (contact_kept, "
+        "contact_lost_first_at_s in `ahc simulate`'s summary).")
+    add("")
+    add(f"## A second robot: {SECOND}")
+    add("")
+    sc = second.surfaces[0]
+    add(f"UR5, a point 5 cm beyond tool0 pressing on a horizontal cylinder (radius "
+        f"{sc.radius:g} m, axis {list(sc.normal)}), compiled {second['controller.scheme']} "
+        f"controller ({second['controller.estimates']} estimates, K_fi = "
+        f"{second['gains.K_fi']:g}), same true-plant changes, sampled at 1 kHz, "
+        f"{DURATION:g} s. MuJoCo's sphere-cylinder contact; the cylinder is "
+        "finite in MuJoCo (4 m long), far longer than the stroke.")
+    add("")
+    L += table(second_rows)
+    add("")
+    add(f"![ur5](img/{second_png.name})")
+    add("")
+    (DOCS / "mujoco.md").write_text("\n".join(L))
+    print(f"wrote {DOCS / 'mujoco.md'}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
