@@ -13,20 +13,19 @@ from __future__ import annotations
 
 import json
 
+import mujoco  # in the test extra: a missing install must fail here, not skip
 import numpy as np
 import pinocchio as pin
 import pytest
 from conftest import ROBOT_SPECS, pin_model_with, relerr
 
-mujoco = pytest.importorskip("mujoco")
-
-from codegen import spec  # noqa: E402
-from codegen.errors import SpecError  # noqa: E402
-from harness.cli import main as cli  # noqa: E402
-from harness.oracle.plant import true_theta  # noqa: E402
-from harness.oracle.reference import Reference  # noqa: E402
-from harness.sim import simulate  # noqa: E402
-from harness.sim.mujoco_plant import MujocoPlant  # noqa: E402
+from codegen import spec
+from codegen.errors import SpecError
+from harness.cli import main as cli
+from harness.oracle.plant import true_theta
+from harness.oracle.reference import Reference
+from harness.sim import simulate
+from harness.sim.mujoco_plant import MujocoPlant
 
 RNE_TOL = 1e-8          # relative, the bound for the model conversion
 FRICTION = 0.3          # N m s/rad, a joint damping to check plant.friction -> MuJoCo damping

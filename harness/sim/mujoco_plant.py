@@ -19,14 +19,15 @@ joints, merged fixed links and the true-plant changes are exactly those of the r
 - contacts only through explicit <pair>s tip-surface (every geom has contype = conaffinity = 0).
 
 Contact law. MuJoCo's soft constraint (Computation chapter, "soft constraints"): for the normal
-row, with residual r (the signed distance), its rate v, the constrained normal acceleration a1,
+row, with residual r (the signed distance), its rate v, the normal acceleration a1 = J ddq
+(MuJoCo's constraint acceleration has no dJ/dt dq term; tests/test_mujoco.py checks the law),
 impedance d (solimp with dmin = dmax = d), and solref = (-k_s, -b_s) (direct stiffness and
 damping), the force satisfies  R f = a_ref - a1,  a_ref = -(b_s/d) v - (k_s/d) r,
 R = (1 - d)/d A^, where A^ is MuJoCo's constant approximation of the inverse inertia at the
 contact (efc_diagA, from body_invweight0). In newtons and metres:
     f = -K r - B v - m_a a1,   K = k_s / ((1-d) A^),  B = b_s / ((1-d) A^),  m_a = d / ((1-d) A^).
 So choosing k_s = K (1-d) A^, b_s = B (1-d) A^ gives a contact of static stiffness K
-(mujoco.stiffness, N/m: penetration = force / K) and damping B = 2 zeta sqrt(K m_n)
+(mujoco.stiffness, N/m: penetration = force / K) and damping B = 2 zeta sqrt(K (m_n + m_a))
 (mujoco.damping_ratio zeta, m_n the robot's effective mass along the normal at the initial
 state), plus a virtual mass m_a that small d (mujoco.impedance) makes negligible. Large d makes
 MuJoCo's contact rigid-like instead (it passes a fraction d of any push straight through).

@@ -102,12 +102,16 @@ def plot_contact(result, path: str | Path, title: str | None = None) -> Path:
     a.legend(fontsize=7)
     a.set_xlabel("t (s)")
     a = ax[1, 1]
+    b = a.twinx()
     for k in range(result.phi.shape[1]):
         a.plot(t, 1e3 * result.phi[:, k], lw=0.8, label=f"phi[{k}]")
-        a.plot(t, ex["in_contact"][:, k], lw=0.6, alpha=0.6, label=f"in contact [{k}] (0/1)")
-    a.set_ylabel("phi (mm) / contact")
-    a.set_title("surface residual phi(q) (negative: pressed in) and contact state")
-    a.legend(fontsize=7)
+        b.plot(t, ex["in_contact"][:, k], "C1", lw=0.5, alpha=0.6, label=f"in contact [{k}]")
+    a.set_ylabel("phi (mm)")
+    b.set_ylabel("in contact (0/1)")
+    b.set_ylim(-0.05, 1.5)
+    a.set_title("surface residual phi(q) (negative: pressed in), contact state")
+    a.legend(fontsize=7, loc="upper left")
+    b.legend(fontsize=7, loc="upper right")
     a.set_xlabel("t (s)")
     m = result.meta.get("mujoco", {})
     fig.suptitle(title or f"{result.meta['name']}: MuJoCo contact, stiffness "

@@ -46,6 +46,10 @@ AGREE_S = 1.0
 FLOOR = 20.0                    # N, the desired-force floor tried
 PHI_TOL_COMPLIANT = 0.02        # m, controller.phi_tol for the compliant runs (> f_max / K)
 FRICTION_FORCE = 40.0           # N, desired force of the friction remedies
+SLOW_ADAPTATION = 100.0         # sigma_j x this: the NE adaptation 100 times slower
+FROZEN = 1e12                   # sigma_j: adaptation rate 1e-12, the estimates frozen
+# frozen at the true link parameters: theta0 = 1.2 x URDF = plant.mass_scale, payload removed
+FROZEN_TRUE = [f"gains.sigma_j={FROZEN}", "controller.theta0=1.2", "plant.payload_mass=0.0"]
 
 
 def fmt(x, digits=3) -> str:
@@ -138,12 +142,20 @@ def contact_law_check() -> dict:
 
 # --- 2. agreement with the reference plant ---------------------------------------------------
 
-def agreement() -> tuple[list, Path]:
+def agreement() -> tuple[list, Path, dict]:
     base = specmod.load(PANDA)
     t0 = time.perf_counter()
     ref = simulate.run(base, sensor="sampled", duration=AGREE_S, progress=False,
                        diagnostics=False)
     log(f"agreement: reference plant {time.perf_counter() - t0:.1f} s")
+    # the compiled controller against the Python one, on each plant (same run otherwise)
+    c_ref = simulate.run(base, sensor="sampled", duration=AGREE_S, progress=False,
+                         diagnostics=False, controller="c")
+    py_mj, c_mj = (simulate.run(base, sensor="sampled", duration=AGREE_S, progress=False,
+                                diagnostics=False, plant="mujoco", controller=c)
+                   for c in ("python", "c"))
+    c_vs_py = dict(reference=float(np.max(np.abs(c_ref.q - ref.q))),
+                   mujoco=float(np.max(np.abs(c_mj.q - py_mj.q))))
     rows = []
     fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
     for K, h in AGREEMENT:
@@ -171,7 +183,7 @@ def agreement() -> tuple[list, Path]:
     png = IMG / "mujoco-agreement.png"
     fig.savefig(png, dpi=90)
     plt.close(fig)
-    return rows, png
+    return rows, png, c_vs_py
 
 
 # --- 3. compiled-controller runs ---------------------------------------------------------------
@@ -224,7 +236,9 @@ def row(case: Case, res) -> dict:
                 kept=s.get("contact_kept", None if case.plant == "mujoco" else
                            bool(np.min(res.f) > 0)),
                 lost=s.get("contact_lost_samples", int(np.sum(res.f <= 0))),
-                first=s.get("contact_lost_first_at_s"),
+                first=s.get("contact_lost_first_at_s", float(res.t[np.argmax(res.f[:, 0] <= 0)])
+                            if np.any(res.f <= 0) else None),
+                t_fmin=float(res.t[np.argmin(res.f[:, 0])]) if res.f.size else None,
                 fmin=float(np.min(res.f)) if res.f.size else None,
                 fmax=float(np.max(res.f)) if res.f.size else None,
                 pen=(s.get("penetration_max_m") if case.plant == "mujoco"
@@ -248,6 +262,7 @@ def table(rows: list[dict]) -> list[str]:
          "force RMS last s (N) | contact kept | samples f <= 0 | first (s) | min f (N) | "
          "max f (N) | worst penetration (mm) | stopped |",
          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    # a stopped run's RMS columns cover what ran (its last second ends where it stopped)
     for r in rows:
         stop = "no" if not r["diverged"] else f"{r['at']:.3f} s: {r['what']}"
         pen = "-" if r["plant"] != "mujoco" else fmt(1e3 * r["pen"])
@@ -325,6 +340,52 @@ def continuous_K_fi_bound(K: float, m: float, zeta: float, K_f: float) -> float:
     return float("inf") if den <= 0 else 2 * zeta * omega * K_f ** 2 / den
 
 
+def friction_ratio(res, rt: Reference, every: int = 10) -> float:
+    """Largest abs(g) over a run's sliding samples, g = n^T A_c t / n^T A_c n (A_c = J M^-1 J^T,
+    t the sliding direction): on a rigid contact with friction mu the normal force is
+    f0 / (1 - mu g), f0 the frictionless one (Painleve's ratio; mu g >= 1 has no solution)."""
+    worst = 0.0
+    for q, dq in zip(res.q[::every], res.dq[::every]):
+        J = rt.Jh(q)
+        n = rt.normals(q)[0]
+        v = J @ dq
+        vt = v - (v @ n) * n
+        if np.linalg.norm(vt) < 1e-3:
+            continue
+        A = J @ np.linalg.solve(rt.M(q), J.T)
+        worst = max(worst, abs(n @ A @ vt) / np.linalg.norm(vt) / (n @ A @ n))
+    return worst
+
+
+def off_constraint_gap(compiled: "Compiled", name: str, depths, speeds) -> dict:
+    """max abs(tau_C - tau_Python) of the first step from fresh controllers at q_d(0) pressed
+    in by each depth (m), and at q_d(0) with each normal speed (m/s) added to a tangential
+    dq = X dq2: states a real contact produces and the reference plant never does."""
+    from harness.compiled.cload import c_controller
+    from harness.oracle.controllers import make_controller
+    from harness.oracle.trajectory import Trajectory
+    sp = specmod.load(name).with_overrides(['sim.sensor="sampled"'])
+    ref = Reference.from_spec(sp)
+    traj = Trajectory(sp, ref)
+    c = c_controller(compiled.dir_for(sp), ref, traj)
+    q0 = traj.desired(0.0)["q"]
+    normal = np.linalg.pinv(ref.Phi(q0))[:, 0]         # joint velocity of unit normal speed
+    dq_t = ref.X(q0) @ np.full(ref.m, 0.1)
+    f = np.atleast_1d(traj.force_d(0.0))
+
+    def gap(q, dq):
+        py = make_controller(sp, ref, traj)
+        c.init()
+        return float(np.max(np.abs(c.step(0.0, q, dq, f) - py.step(0.0, q, dq, f))))
+    out = {"on": gap(q0, dq_t)}
+    for dep in depths:
+        q = q0 - dep * normal          # Phi normal = 1: phi(q) is about -dep
+        out[("depth", dep)] = (gap(q, dq_t), float(ref.phi(q)[0]))
+    for v in speeds:
+        out[("speed", v)] = gap(q0, dq_t + v * normal)
+    return out
+
+
 # --- the document -----------------------------------------------------------------------------
 
 def main() -> int:
@@ -336,7 +397,7 @@ def main() -> int:
     wall = time.perf_counter()
     conv = conversion_errors()
     law = contact_law_check()
-    agree, agree_png = agreement()
+    agree, agree_png, c_vs_py = agreement()
     panda = specmod.load(PANDA)
     dt = 1.0 / panda["controller.rate"]
     with tempfile.TemporaryDirectory(prefix="ahc-mujoco-") as tmp:
@@ -353,8 +414,11 @@ def main() -> int:
         force_png = force_figure([(c.label, r) for c, r in runs], IMG / "mujoco-panda-force.png",
                                  f"{PANDA}: compiled controller, sampled 1 kHz, {DURATION:g} s")
         ref_run = runs[0][1]
-        m_n = float(MujocoPlant(panda, Reference.from_spec(panda)).normal_mass(
-            ref_run.q[0])[0])
+        true_model = MujocoPlant(panda, Reference.from_spec(panda))
+        m_n = float(true_model.normal_mass(ref_run.q[0])[0])
+        g_max = friction_ratio(runs[1][1], true_model.ref_true)
+        f0 = float(ref_run.f[0, 0])
+        gap = off_constraint_gap(compiled, PANDA, (f0 / STIFF, f0 / COMPLIANT), (1e-3, 1e-2))
         # 5. the force loop on a compliant contact
         loop_rows = []
         K_f, K_fi = float(panda["gains.K_f"]), float(panda["gains.K_fi"])
@@ -386,20 +450,28 @@ def main() -> int:
                   f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
             Case(f"reference plant, desired force {FLOOR:g} N", "reference",
                  [f"force.desired={FLOOR}"]),
-            Case(f"stiff, friction 0.5, desired force {FRICTION_FORCE:g} N (adapting)", "mujoco",
+            Case(f"stiff, friction 0.5, desired {FRICTION_FORCE:g} N, adapting", "mujoco",
                  [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
                   f"force.desired={FRICTION_FORCE}"]),
-            Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, estimates frozen "
-                 f"at theta0", "mujoco",
+            Case(f"stiff, friction 0.5, desired {FRICTION_FORCE:g} N, adapting "
+                 f"{SLOW_ADAPTATION:g}x slower", "mujoco",
+                 [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
+                  f"force.desired={FRICTION_FORCE}",
+                  f"gains.sigma_j={panda['gains.sigma_j'] * SLOW_ADAPTATION}"]),
+            Case(f"stiff, friction 0.5, desired {FRICTION_FORCE:g} N, frozen at the true "
+                 f"links", "mujoco", [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
+                                      f"force.desired={FRICTION_FORCE}", *FROZEN_TRUE]),
+            Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, adapting", "mujoco",
                  [f"mujoco.stiffness={COMPLIANT}", "mujoco.friction=0.5",
-                  f"force.desired={FRICTION_FORCE}", "gains.sigma_j=1e12",
-                  f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
-            Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, estimates frozen "
-                 f"at the true links (no payload)", "mujoco",
-                 [f"mujoco.stiffness={COMPLIANT}", "mujoco.friction=0.5",
-                  f"force.desired={FRICTION_FORCE}", "gains.sigma_j=1e12",
-                  "controller.theta0=1.2", "plant.payload_mass=0.0",
-                  f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
+                  f"force.desired={FRICTION_FORCE}", f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
+            Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, frozen at theta0",
+                 "mujoco", [f"mujoco.stiffness={COMPLIANT}", "mujoco.friction=0.5",
+                            f"force.desired={FRICTION_FORCE}", f"gains.sigma_j={FROZEN}",
+                            f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
+            Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, frozen at the true "
+                 f"links", "mujoco", [f"mujoco.stiffness={COMPLIANT}", "mujoco.friction=0.5",
+                                      f"force.desired={FRICTION_FORCE}", *FROZEN_TRUE,
+                                      f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
         ]
         rem_runs = [(c, run_case(compiled, PANDA, c)) for c in remedies]
         rem_rows = [row(c, r) for c, r in rem_runs]
@@ -413,12 +485,13 @@ def main() -> int:
                                   f"{DURATION:g} s")
     write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop_rows,
               [row(c, r) for c, r in validation], loop_png, rem_rows, rem_png, second_rows,
-              second_png, time.perf_counter() - wall)
+              second_png, time.perf_counter() - wall, g_max, gap, c_vs_py)
     return 0
 
 
 def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop_rows,
-              val_rows, loop_png, rem_rows, rem_png, second_rows, second_png, wall) -> None:
+              val_rows, loop_png, rem_rows, rem_png, second_rows, second_png, wall, g_max,
+              gap, c_vs_py) -> None:
     panda = specmod.load(PANDA)
     second = specmod.load(SECOND)
     L: list[str] = []
@@ -474,8 +547,8 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         "  m_a = d / ((1 - d) A^)")
     add("")
     add("so the plant sets k_s, b_s for the spec's stiffness K (mujoco.stiffness, N/m) and "
-        "damping B = 2 zeta sqrt(K m_n) (mujoco.damping_ratio zeta; m_n the robot's effective "
-        "mass along the normal at the start), with a small d (mujoco.impedance = 0.01) so that "
+        "damping B = 2 zeta sqrt(K (m_n + m_a)) (mujoco.damping_ratio zeta; m_n the robot's "
+        "effective mass along the normal at the start), with a small d (mujoco.impedance = 0.01) so that "
         f"the virtual mass m_a stays negligible (panda-plane: A^ = {law['A_hat']:.4g} 1/kg, "
         f"m_a = {law['m_a']:.3g} kg against m_n = {law['m_n']:.3g} kg). Checked on panda-plane "
         f"at K = {law['K']:g} N/m: pressed in by F/K = {1e3 * law['F'] / law['K']:g} mm under "
@@ -519,8 +592,8 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         "the torque through that mode instead of instantly; the gap falls as the stiffness "
         "rises (first rows); (2) the integrator: MuJoCo's semi-implicit Euler is first order, "
         "so at high stiffness what is left halves with the time step (last rows), against "
-        "the reference plant's RK4; (3) the contact solver's tolerance (1e-10 here). The "
-        "closed loop amplifies all three a little: the sampled NE loop has high-frequency "
+        "the reference plant's RK4. The "
+        "closed loop amplifies both a little: the sampled NE loop has high-frequency "
         "bursts (README) in both plants. tests/test_mujoco.py asserts the 1e8 N/m, 25 us "
         "row below 1e-4 rad and 0.2 N, and that it is well below the 1e6 N/m row.")
     add("")
@@ -554,41 +627,55 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
     add("")
     sep = ref_row["fmin"] is not None and ref_row["fmin"] <= 0
     add(f"**Separation.** On the reference plant the force ranges from {fmt(ref_row['fmin'])} "
-        f"to {fmt(ref_row['fmax'])} N around the desired {panda['force.desired']['value']:g} N"
-        + (": the bilateral constraint *pulls* at times (during the sampled loop's "
-           "high-frequency bursts and the start transient). A one-sided contact cannot; "
-           "there the tip lets go." if sep else ".")
-        + f" On the stiff frictionless MuJoCo contact the force fell to 0 at "
-        f"{fmt(stiff0['lost'])} samples (first at {fmt(stiff0['first'])} s); minimum "
-        f"{fmt(stiff0['fmin'])} N. The criterion is simple and plant-independent: a "
-        "one-sided contact holds only where the law's force on the rigid plant stays "
-        "positive with a margin for the contact's own dynamics.")
+        f"N (at t = {fmt(ref_row['t_fmin'])} s) to {fmt(ref_row['fmax'])} N (at t = "
+        f"{fmt(ref_row['t_fmax'])} s) around "
+        f"the desired {panda['force.desired']['value']:g} N"
+        + (": the bilateral constraint *pulls* at times, in the short high-frequency bursts "
+           "of the sampled NE loop (README). A one-sided contact cannot; there the tip lets "
+           "go." if sep else ".")
+        + f" On the stiff frictionless MuJoCo contact the force was 0 at {fmt(stiff0['lost'])} "
+        f"samples (first at {fmt(stiff0['first'])} s), the same bursts. The criterion is "
+        "plant-independent: a one-sided contact holds only where the law's force on the "
+        "rigid plant stays positive, with a margin for the contact's own dynamics.")
     add("")
     add(f"**Compliance.** At {COMPLIANT:.0e} N/m the tip sits f/K inside the surface: "
-        f"{fmt(1e3 * comp0['pen'])} mm at the worst (the start, where f0 is "
-        f"{ref_row['fmax']:.3g} N), close to the C step's phi_tol of "
-        f"{panda['controller.phi_tol'] * 1e3:g} mm, which it reads as 'off the surface' (status "
-        "-4). The laws compute E, X and Omega at a q that is off the constraint, and nothing "
-        "in them damps the normal mode (omega = sqrt(K/m_n) = "
+        f"{fmt(1e3 * comp0['pen'])} mm at the worst, which is f0/K at the start "
+        f"({fmt(ref_row['fmax'])} N / {COMPLIANT:.0e} N/m), "
+        f"{'under' if comp0['pen'] < panda['controller.phi_tol'] else 'over'} the C step's "
+        f"phi_tol of {panda['controller.phi_tol'] * 1e3:g} mm; beyond it the step reads 'off the "
+        "surface' (status -4). The laws compute E, X and Omega at a q that is off the "
+        "constraint, and nothing in them damps the normal mode (omega = sqrt(K/m_n) = "
         f"{np.sqrt(COMPLIANT / m_n):.3g} rad/s here): the contact's own damping must. The "
-        "force now follows the torque through that mode; the next section derives what this "
-        "does to the force gains.")
+        "force follows the torque through that mode instead of instantly; the next section "
+        "derives what this does to the force gains. Critically damped, the compliant contact "
+        f"tracks the force {'better' if comp0['f_last'] < ref_row['f_last'] else 'worse'} "
+        "in the last second than the rigid plant "
+        f"({fmt(comp0['f_last'])} N against {fmt(ref_row['f_last'])} N RMS)"
+        + (": the spring filters the bursts." if comp0["f_last"] < ref_row["f_last"] else "."))
     add("")
     fr = [r for r in main_rows if r["mu"] and r["mu"] > 0]
-    add("**Friction.** " + "; ".join(
-        f"{r['label']}: contact kept {fmt(r['kept'])}, {fmt(r['lost'])} samples at f <= 0"
-        + (f", stopped at {r['at']:.3f} s ({r['what']})" if r["diverged"] else "")
-        for r in fr) + ". The tangential force mu f is in no regressor. It is a "
-        "disturbance of the motion that the position loop rejects only partly, and the "
-        "adaptation, driven by the motion error s, explains it with inertial parameters: "
-        "the estimates drift, the torques they produce load the normal direction, the tip "
-        "loses contact and comes back with impacts (the force spikes in the plots). The "
-        "frozen-estimate runs of the last section separate the two effects: without "
-        "adaptation the same friction leaves the contact held (and the tracking poor). The "
-        "rigid-body effect of friction on the normal force is small here: on a rigid "
+    add("**Friction.** With friction " + ", ".join(sorted({fmt(r["mu"]) for r in fr}))
+        + " the contact is lost within "
+        + " and ".join(f"{fmt(r['first'])} s ({r['label'].replace('MuJoCo ', '')})"
+                       for r in fr)
+        + ("; the C step then stops the runs at "
+           + " and ".join(f"{r['at']:.3f} s" for r in fr if r["diverged"])
+           + " (status -4: the tip has left the surface by more than phi_tol)"
+           if any(r["diverged"] for r in fr) else "")
+        + ". The tip bounces: each return is an impact (the force spikes of the plots, up to "
+        f"{fmt(max(r['fmax'] for r in fr))} N). The tangential force "
+        "mu f is in no regressor: it is a disturbance of the motion, and the adaptation, "
+        "driven by the motion error s that friction creates, moves the estimates to explain "
+        "a force the regressor cannot represent. The runs of the last section separate the "
+        "two: at the same friction and a higher desired force, "
+        + "; ".join(f"{r['label'].split(', ', 2)[-1]} ({r['label'].split(',')[0]}): "
+                    f"{'kept' if r['kept'] else 'lost'} contact"
+                    for r in rem_rows if "friction 0.5" in r["label"])
+        + ". The rigid-body effect of friction on the normal force is small here: on a rigid "
         "contact f = f0 / (1 - mu g), g = n^T A_c t / n^T A_c n with A_c = J M^-1 J^T the "
-        "contact point's inverse inertia and t the sliding direction (Painlevé's ratio), "
-        "and abs(g) < 1 on this pose, so mu g < 0.5 even at mu = 0.5.")
+        "contact point's inverse inertia and t the sliding direction (Painlevé's ratio; "
+        f"mu g >= 1 would jam); along the stiff run max abs(g) = {g_max:.3g}, so mu g <= "
+        f"{0.5 * g_max:.2g} at mu = 0.5.")
     add("")
     add("## The force loop on a compliant contact: a gain bound")
     add("")
@@ -616,9 +703,10 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         add(f"| {r['K']:.0e} | {r['zeta']:g} | {r['omega']:.3g} | {r['rho']:.4f} | "
             f"{r['K_fi_max']:.3g} | {fmt(r['K_fi_cont'])} |")
     add("")
-    add("Closed-loop check on MuJoCo (frictionless, compliant, lightly damped; phi_tol "
-        f"{PHI_TOL_COMPLIANT * 1e3:g} mm so that the pressed-in tip is not read as off the "
-        "surface):")
+    add("The analysis takes the normal direction alone (the motion loop and the adaptation "
+        "as slow disturbances). Closed-loop check on MuJoCo (frictionless, compliant, lightly "
+        f"damped; phi_tol {PHI_TOL_COMPLIANT * 1e3:g} mm so that the pressed-in tip is not "
+        "read as off the surface):")
     add("")
     L += table(val_rows)
     add("")
@@ -630,27 +718,48 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
     add("")
     add(f"![remedies](img/{rem_png.name})")
     add("")
+    floor = {r["label"]: r for r in rem_rows if f"desired force {FLOOR:g} N" in r["label"]}
+    ref_floor = next(r for r in floor.values() if r["plant"] == "reference")
     add("- **A desired-force floor.** The desired force must exceed the largest dip of the "
         "law's force below it (on the reference plant: f_d - min f) with a margin: "
-        f"at {FLOOR:g} N the rigid plant's minimum is {fmt(rem_rows[2]['fmin'])} N and "
-        f"MuJoCo's stiff contact stays pressed ({fmt(rem_rows[0]['kept'])}), as does the "
-        f"compliant one ({fmt(rem_rows[1]['kept'])}). Check it on the reference plant before "
-        "hardware: min f > 0 there is necessary.")
+        f"at {FLOOR:g} N the rigid plant's minimum is {fmt(ref_floor['fmin'])} N, and on "
+        "MuJoCo " + "; ".join(f"{r['label'].split(',')[0]}: contact kept {fmt(r['kept'])} "
+                               f"(min f {fmt(r['fmin'])} N)"
+                               for r in floor.values() if r["plant"] == "mujoco")
+        + ". Check it on the reference plant before hardware: min f > 0 there is necessary.")
     add("- **phi_tol above the compression.** The C step refuses |phi(q)| > "
         "controller.phi_tol; on a compliant contact phi = -f/K while pressing, so phi_tol "
-        "must exceed the largest force over K (here the start transient: f0/K), or the "
-        "controller stops a healthy run.")
+        "must exceed the largest force over K (here the start: f0/K = "
+        f"{1e3 * ref_row['fmax'] / COMPLIANT:.3g} mm at {COMPLIANT:.0e} N/m, "
+        f"{1e3 * (ref_row['fmax'] + FLOOR - panda['force.desired']['value']) / COMPLIANT:.3g}"
+        f" mm with the {FLOOR:g} N floor), or the controller stops a healthy run.")
+    unstable = [r for r in loop_rows if r["rho"] >= 1]
     add("- **Force gains within the compliant bound** of the previous section: K_fi below "
-        "2 zeta omega / (1 - 4 zeta^2) on a soft, lightly damped contact (the spec's 50 1/s "
-        "is fine for critically damped contacts at either stiffness, and unstable at "
-        f"{COMPLIANT:.0e} N/m with damping ratio 0.1), and damping along the normal from "
-        "the contact or a tool (the laws add none).")
-    add("- **Keep friction out of the adaptation.** With friction the adapting laws fail "
-        "even with a higher force; with the estimates frozen the same friction is only a "
-        "disturbance (rows 5-6: contact held, tracking error set by the motion gains). A "
-        "law that meets friction needs a friction term in its regressor (mu f_n along the "
-        "sliding direction is linear in mu, and f_n is measured), or a robust adaptation "
-        "(dead zone, projection, leakage) — work for codegen/laws.py, not done here.")
+        "2 zeta omega / (1 - 4 zeta^2) on a soft, lightly damped contact. The spec's "
+        f"K_fi = {panda['gains.K_fi']:g} 1/s is unstable at "
+        + (", ".join(f"{r['K']:.0e} N/m with damping ratio {r['zeta']:g}" for r in unstable)
+           if unstable else "none of the tabulated contacts")
+        + "; and damping along the normal must come from the contact or the tool (the laws "
+        "add none).")
+    fric = [r for r in rem_rows if "friction 0.5" in r["label"]]
+    adapting = [r for r in fric if "adapting" in r["label"]]
+    frozen = [r for r in fric if "frozen" in r["label"]]
+    theta0 = next((r for r in frozen if "theta0" in r["label"]), None)
+    if not any(r["kept"] for r in adapting) and all(r["kept"] for r in frozen):
+        verdict = ("every adapting law lost contact under friction 0.5, even at "
+                   f"{FRICTION_FORCE:g} N and with the adaptation {SLOW_ADAPTATION:g} x "
+                   "slower, and every run with the estimates frozen kept it")
+    else:
+        verdict = ("under friction 0.5 at " f"{FRICTION_FORCE:g} N, adapting: "
+                   + ", ".join(f"{'kept' if r['kept'] else 'lost'}" for r in adapting)
+                   + "; frozen: " + ", ".join(f"{'kept' if r['kept'] else 'lost'}"
+                                              for r in frozen))
+    add("- **Keep friction out of the adaptation.** In these runs " + verdict + ", at a "
+        "tracking error set by the estimates and the motion gains"
+        + (f" ({fmt(theta0['pos'])} rad RMS frozen at 0.5 x the URDF)" if theta0 else "")
+        + ". A law that meets friction needs a friction term in its regressor (mu f along "
+        "the sliding direction is linear in mu, and f is measured), or a robust adaptation "
+        "(dead zone, projection, leakage): work for codegen/laws.py, not done here.")
     add("- **A contact-loss status.** The C step's status -4 (|phi| > phi_tol) is the only "
         "contact-loss signal today, and it fires only once the tip is phi_tol away; a "
         "one-sided contact is lost long before (the 'first (s)' column against 'stopped'). "
@@ -658,6 +767,27 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         "adaptation and the force integral frozen while it holds, would let the HAL react "
         "before the impacts; the harness reports it already (contact_kept, "
         "contact_lost_first_at_s in `ahc simulate`'s summary).")
+    add("")
+    add("## Noticed: the compiled controller and its reference differ off the constraint")
+    add("")
+    add("On the reference plant the compiled controller and the Python reference agree to "
+        f"round-off (`ahc verify`; over {AGREE_S:g} s of closed loop "
+        f"{c_vs_py['reference']:.1e} rad). A real contact "
+        "produces states the rigid plant never does: q pressed in (phi = -f/K) and a normal "
+        "velocity (dq not equal to X dq2). There the two implementations give different "
+        f"torques (first step of fresh controllers at q_d(0) of {PANDA}): "
+        f"on the surface {gap['on']:.1e} N m; "
+        + "; ".join(f"pressed in by {-1e3 * v[1]:.3g} mm: {v[0]:.1e} N m"
+                    for k, v in gap.items() if isinstance(k, tuple) and k[0] == "depth")
+        + "; " + "; ".join(f"normal speed {1e3 * k[1]:g} mm/s: {v:.1e} N m"
+                           for k, v in gap.items() if isinstance(k, tuple) and k[0] == "speed")
+        + ". The gap scales with the depth and the normal speed: some term is evaluated "
+        "differently off the constraint (the measured q, dq against the "
+        "constraint-consistent q1 = Omega(q2), dq = X dq2, for instance); the paper does not "
+        "say which, and `ahc verify` only samples states on the constraint. In closed loop on "
+        f"MuJoCo ({STIFF:.0e} N/m) the two controllers drift apart by "
+        f"{c_vs_py['mujoco']:.1e} rad in {AGREE_S:g} s (tests/test_mujoco.py bounds it); "
+        "which reading is right is a question for the laws.")
     add("")
     add(f"## A second robot: {SECOND}")
     add("")
