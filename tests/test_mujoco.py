@@ -123,6 +123,19 @@ def test_contact_law_is_spring_damper_and_one_sided(impedance):
     assert pressing and released
 
 
+def test_printed_mjcf_reloads_with_the_calibration(capsys):
+    """`python -m harness.sim.mujoco_plant SPEC` prints an MJCF that MuJoCo loads with the
+    calibrated contact of the plant (exactly: repr of a float reads back)."""
+    from harness.sim.mujoco_plant import main
+    assert main(["panda-sphere"]) == 0
+    m = mujoco.MjModel.from_xml_string(capsys.readouterr().out)
+    _, _, pl, _, _ = plant_of("panda-sphere")
+    pl._calibrate(pl.ref.q_nominal)
+    assert np.array_equal(m.pair_solref, pl.model.pair_solref)
+    assert np.array_equal(m.pair_solimp, pl.model.pair_solimp)
+    assert m.nbody == pl.model.nbody and m.ngeom == pl.model.ngeom
+
+
 def test_bad_mujoco_fields_name_the_field(capsys):
     def err(*args):
         code = cli(["simulate", "panda-plane", "--plant", "mujoco", "--quiet", "--duration",

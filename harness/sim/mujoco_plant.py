@@ -346,6 +346,16 @@ class MujocoPlant:
                     solref=self.model.pair_solref[:self.r].tolist(),
                     mujoco_version=mujoco.__version__)
 
+    def calibrated_mjcf(self) -> str:
+        """The MJCF with each pair's calibrated solref / solimp written in (self.xml carries
+        MuJoCo's defaults there: the calibration needs the compiled model)."""
+        out = self.xml
+        for i in range(self.r):
+            tag = f'geom2="{SURFACE}{i}"'
+            out = out.replace(tag, f'{tag} solref="{_f(self.model.pair_solref[i])}" '
+                                   f'solimp="{_f(self.model.pair_solimp[i])}"', 1)
+        return out
+
     def constraint_residual(self, x: np.ndarray) -> float:
         """max |phi(q)|, metres: the penetration or the gap."""
         return float(np.max(np.abs(self.ref_true.phi(x[:self.n]))))
@@ -371,8 +381,8 @@ def contact_summary(res) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m harness.sim.mujoco_plant SPEC`: print the MJCF of a spec (to look at it in
-    MuJoCo's viewer, or to diff it)."""
+    """`python -m harness.sim.mujoco_plant SPEC`: print the MJCF of a spec, contact calibrated
+    at nominal_q (to look at it in MuJoCo's viewer, or to diff it)."""
     from codegen.spec import load
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 1:
@@ -380,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         spec = load(argv[0])
-        sys.stdout.write(mjcf(spec, Reference.from_spec(spec)))
+        sys.stdout.write(MujocoPlant(spec, Reference.from_spec(spec)).calibrated_mjcf())
     except SpecError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

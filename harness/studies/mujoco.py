@@ -239,6 +239,7 @@ def row(case: Case, res) -> dict:
                 first=s.get("contact_lost_first_at_s", float(res.t[np.argmax(res.f[:, 0] <= 0)])
                             if np.any(res.f <= 0) else None),
                 t_fmin=float(res.t[np.argmin(res.f[:, 0])]) if res.f.size else None,
+                t_fmax=float(res.t[np.argmax(res.f[:, 0])]) if res.f.size else None,
                 fmin=float(np.min(res.f)) if res.f.size else None,
                 fmax=float(np.max(res.f)) if res.f.size else None,
                 pen=(s.get("penetration_max_m") if case.plant == "mujoco"
@@ -294,7 +295,7 @@ def force_figure(runs: list, png: Path, title: str) -> Path:
     ax[-1, 0].set_xlabel("t (s)")
     ax[-1, 0].set_xlim(0, DURATION)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / fig.get_figheight()))
     fig.savefig(png, dpi=90)
     plt.close(fig)
     return png
@@ -458,6 +459,9 @@ def main() -> int:
                  [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
                   f"force.desired={FRICTION_FORCE}",
                   f"gains.sigma_j={panda['gains.sigma_j'] * SLOW_ADAPTATION}"]),
+            Case(f"stiff, friction 0.5, desired {FRICTION_FORCE:g} N, frozen at theta0",
+                 "mujoco", [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
+                            f"force.desired={FRICTION_FORCE}", f"gains.sigma_j={FROZEN}"]),
             Case(f"stiff, friction 0.5, desired {FRICTION_FORCE:g} N, frozen at the true "
                  f"links", "mujoco", [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
                                       f"force.desired={FRICTION_FORCE}", *FROZEN_TRUE]),
@@ -658,19 +662,18 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         + " the contact is lost within "
         + " and ".join(f"{fmt(r['first'])} s ({r['label'].replace('MuJoCo ', '')})"
                        for r in fr)
-        + ("; the C step then stops the runs at "
-           + " and ".join(f"{r['at']:.3f} s" for r in fr if r["diverged"])
-           + " (status -4: the tip has left the surface by more than phi_tol)"
+        + ("; the runs stop at "
+           + " and ".join(f"{r['at']:.3f} s ({r['what'].split(':')[0]})"
+                          for r in fr if r["diverged"])
+           + ("; status -4: the tip has left the surface by more than phi_tol"
+              if any("-4" in (r["what"] or "") for r in fr) else "")
            if any(r["diverged"] for r in fr) else "")
         + ". The tip bounces: each return is an impact (the force spikes of the plots, up to "
         f"{fmt(max(r['fmax'] for r in fr))} N). The tangential force "
         "mu f is in no regressor: it is a disturbance of the motion, and the adaptation, "
         "driven by the motion error s that friction creates, moves the estimates to explain "
-        "a force the regressor cannot represent. The runs of the last section separate the "
-        "two: at the same friction and a higher desired force, "
-        + "; ".join(f"{r['label'].split(', ', 2)[-1]} ({r['label'].split(',')[0]}): "
-                    f"{'kept' if r['kept'] else 'lost'} contact"
-                    for r in rem_rows if "friction 0.5" in r["label"])
+        "a force the regressor cannot represent; the friction runs of the last section "
+        "(adapting against frozen estimates) separate the two"
         + ". The rigid-body effect of friction on the normal force is small here: on a rigid "
         "contact f = f0 / (1 - mu g), g = n^T A_c t / n^T A_c n with A_c = J M^-1 J^T the "
         "contact point's inverse inertia and t the sliding direction (Painlevé's ratio; "
@@ -744,20 +747,21 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
     fric = [r for r in rem_rows if "friction 0.5" in r["label"]]
     adapting = [r for r in fric if "adapting" in r["label"]]
     frozen = [r for r in fric if "frozen" in r["label"]]
-    theta0 = next((r for r in frozen if "theta0" in r["label"]), None)
-    if not any(r["kept"] for r in adapting) and all(r["kept"] for r in frozen):
-        verdict = ("every adapting law lost contact under friction 0.5, even at "
-                   f"{FRICTION_FORCE:g} N and with the adaptation {SLOW_ADAPTATION:g} x "
-                   "slower, and every run with the estimates frozen kept it")
-    else:
-        verdict = ("under friction 0.5 at " f"{FRICTION_FORCE:g} N, adapting: "
-                   + ", ".join(f"{'kept' if r['kept'] else 'lost'}" for r in adapting)
-                   + "; frozen: " + ", ".join(f"{'kept' if r['kept'] else 'lost'}"
-                                              for r in frozen))
-    add("- **Keep friction out of the adaptation.** In these runs " + verdict + ", at a "
-        "tracking error set by the estimates and the motion gains"
-        + (f" ({fmt(theta0['pos'])} rad RMS frozen at 0.5 x the URDF)" if theta0 else "")
-        + ". A law that meets friction needs a friction term in its regressor (mu f along "
+    true_links = [r for r in frozen if "true links" in r["label"]]
+
+    def short(r):
+        return f"{r['label'].split(',')[0]} {r['label'].split(', ')[-1]}"
+    add("- **Keep friction out of the adaptation.** Under friction 0.5 at "
+        f"{FRICTION_FORCE:g} N: "
+        + "; ".join(f"{short(r)}: {'kept' if r['kept'] else 'lost'} contact, "
+                    f"{fmt(r['pos'])} rad RMS" for r in adapting + frozen) + ". "
+        + ("Every adapting run lost contact, also with the adaptation "
+           f"{SLOW_ADAPTATION:g} x slower, and every run frozen at the true links kept it: "
+           "the friction itself is a disturbance the loop survives, the adaptation that "
+           "feeds on it is not. Frozen at wrong estimates the arm hardly tracks. "
+           if not any(r["kept"] for r in adapting) and all(r["kept"] for r in true_links)
+           else "")
+        + "A law that meets friction needs a friction term in its regressor (mu f along "
         "the sliding direction is linear in mu, and f is measured), or a robust adaptation "
         "(dead zone, projection, leakage): work for codegen/laws.py, not done here.")
     add("- **A contact-loss status.** The C step's status -4 (|phi| > phi_tol) is the only "
