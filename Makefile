@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test regen paper-claims bench clean
+.PHONY: demo test regen paper-claims mujoco soak bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -24,6 +24,15 @@ regen: $(STAMP)
 
 paper-claims: $(STAMP)
 	$(PY) -m harness.studies.claims
+
+# docs/soak.md and docs/img/soak.png: an hour of the compiled panda-plane controller with sensor
+# noise on the compiled plant (about 20 minutes on one core).
+soak: $(STAMP)
+	$(PY) -m harness.studies.soak
+
+# docs/mujoco.md and docs/img/mujoco-*.png: the controllers on MuJoCo's contact (a few minutes).
+mujoco: $(STAMP)
+	$(PY) -m harness.studies.mujoco
 
 # About 25 minutes on 2 cores (the Pinocchio C++ peer needs the bench extra's headers).
 bench: $(STAMP)

@@ -132,7 +132,8 @@ int main(void)
 def test_pa_and_pa_casadi_link_into_one_program(tmp_path):
     """pa's CasADi file once exported pa_casadi_version, the NAME_version of pa_casadi."""
     from codegen.emit import generate_c
-    from harness.compiled.build import CFLAGS, build as cbuild
+    from harness.compiled.build import CFLAGS
+    from harness.compiled.build import build as cbuild
     mdl = build(planar3())
     libs = {}
     for name in ("pa", "pa_casadi"):

@@ -9,6 +9,10 @@ Two sensor modes (harness.oracle.plant.Sensor), both closed by harness.oracle.lo
   period. Before t = 0 the torque is the ideal-loop torque at t = 0 (the robot is already
   pressing with the force the controller would ask for).
 
+Plants (--plant): the reference plant (harness.oracle.plant, the rigid bilateral constraint the
+laws assume), or MuJoCo (harness.sim.mujoco_plant: one-sided compliant contact with friction,
+sampled mode only), both driven by the same sampled_ticks.
+
 The run starts on the desired trajectory at rest (q = q_d(0), dq = 0): the errors come from the
 wrong initial estimates and the payload (plus an optional initial offset q2_offset).
 
@@ -40,7 +44,7 @@ from threadpoolctl import threadpool_limits
 from codegen.errors import SpecError
 from codegen.spec import Spec, load, parse
 from harness.oracle.adaptation import physical
-from harness.oracle.controllers import make_controller
+from harness.oracle.controllers import ControllerFault, make_controller
 from harness.oracle.loop import ideal_loop, sampled_ticks
 from harness.oracle.plant import Plant, Sensor
 from harness.oracle.reference import Reference
@@ -84,6 +88,7 @@ class Result:
     theta_true: np.ndarray     # (p,)
     summary: dict = field(default_factory=dict)
     meta: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)   # plant-specific series (N, k), e.g. MuJoCo's contact
 
 
 class Diverged(Exception):
@@ -238,7 +243,7 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
         formulation: str = "reduced", q2_offset=None, record_rate: float = IDEAL_RECORD_RATE,
         rtol: float = 1e-8, atol: float = 1e-8, diagnostics: bool = True,
         c_dir: str | Path | None = None, max_record_mb: float = RECORD_BUDGET_MB,
-        json_out: bool = False) -> Result:
+        json_out: bool = False, plant: str = "reference") -> Result:
     """Simulate spec (with the given overrides) and summarise. `diagnostics` False skips the
     per-sample prediction error (faster sampled runs, e.g. the K_f bisection). The recorded
     series (and, json_out, their JSON) must fit max_record_mb: SpecError before the run."""
@@ -247,11 +252,12 @@ def run(spec: Spec, scheme: str | None = None, sensor: str | None = None,
     with threadpool_limits(1):
         return _run(spec, scheme, sensor, duration, controller, progress, formulation,
                     q2_offset, record_rate, rtol, atol, diagnostics, c_dir, max_record_mb,
-                    json_out)
+                    json_out, plant)
 
 
 def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_offset,
-         record_rate, rtol, atol, diagnostics, c_dir, max_record_mb, json_out) -> Result:
+         record_rate, rtol, atol, diagnostics, c_dir, max_record_mb, json_out,
+         plant_kind="reference") -> Result:
     spec = prepare(spec, scheme, sensor, duration)
     T = float(spec["trajectory.duration"])
     ref = Reference.from_spec(spec)
@@ -262,16 +268,21 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
     traj = Trajectory(spec, ref)
     check_trajectory(spec, ref, traj)
     sens = Sensor(spec)
-    if formulation == "compiled":
-        if sens.ideal:
-            raise SpecError("--formulation compiled: the compiled plant steps a sampled loop; "
-                            "use --sensor sampled")
+    if plant_kind != "reference" and sens.ideal:
+        raise SpecError(f"--plant {plant_kind}: a sampled plant; use --sensor sampled "
+                        f"(sim.sensor = \"sampled\")")
+    if plant_kind == "mujoco":
+        from .mujoco_plant import MujocoPlant
+        plant = MujocoPlant(spec, ref)
+    elif plant_kind == "compiled":
         from codegen.model import build as build_model
 
         from .compiled_plant import CompiledPlant
         plant = CompiledPlant(spec, build_model(spec))
-    else:
+    elif plant_kind == "reference":
         plant = Plant(spec, ref.robot, ref.surfaces, ref.dep, ref.ind, formulation)
+    else:
+        raise SpecError(f"--plant: {plant_kind!r} is not reference, compiled or mujoco")
     if controller == "python":
         ctrl = make_controller(spec, ref, traj)
     elif controller == "c":
@@ -290,6 +301,9 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
     d0 = traj.desired(0.0)
     q2_0 = d0["q2"] + (0.0 if q2_offset is None else np.asarray(q2_offset, float))
     q0, dq0, _ = ref.complete(q2_0, np.zeros(ref.m), None, d0["q"][ref.dep])
+    if plant_kind == "mujoco":   # pressed in by the force the first torque makes on a rigid contact
+        plant.f_preload = ideal_loop(diag, plant.response(q0, dq0), 0.0, q0, dq0,
+                                     diag.state(0.0, q0, dq0))[1]
     x0 = plant.initial_state(q0, dq0)
     rec = _Recorder()
     bar = Progress(T, progress, f"{spec.name} {spec['controller.scheme']} {sens.mode}")
@@ -302,6 +316,8 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                 else np.full(ref.m, np.nan))
         rec.add(t=t, q=q, dq=dq, q_d=d["q"], dq_d=d["dq"], q2d=d["q2"], tau=tau, f=f,
                 f_d=d["force"], theta=theta, prediction=pred, phi=plant.ref_true.phi(q))
+        if getattr(plant, "last_contact", None) is not None:   # MuJoCo: the tick's contact
+            rec.add(**plant.last_contact.series())
 
     try:
         if sens.ideal:
@@ -314,6 +330,11 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
         # A singular Phi1 / Mbar or Omega failing mid-run is a divergence of the state too.
         t_last = float(rec.rows["t"][-1]) if rec.rows.get("t") else 0.0
         div = Diverged(t_last, f"state ({str(e).splitlines()[0][:80]})", float("nan"))
+    except ControllerFault as e:
+        # the controller's error status (C or reference), e.g. |phi| above controller.phi_tol
+        # when a one-sided contact lets go, or a rejected sample: the run stops there
+        t_last = float(rec.rows["t"][-1]) if rec.rows.get("t") else 0.0
+        div = Diverged(t_last, f"controller {e}", float("nan"))
     bar.close()
 
     n, m, r = ref.n, ref.m, ref.r
@@ -323,17 +344,23 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                  theta=rec.array("theta", ctrl.theta.size if hasattr(ctrl, "theta") else 0),
                  prediction=rec.array("prediction", m), phi=rec.array("phi", r),
                  theta_true=theta_true)
+    res.extra = {k: rec.array(k, r) for k in ("in_contact", "f_tangential", "penetration")
+                 if k in rec.rows}
     res.meta = dict(name=spec.name, spec_hash=spec.hash, scheme=spec["controller.scheme"],
                     estimates=spec["controller.estimates"], sensor=sens.mode,
                     controller=controller, c_dir=None if c_dir is None else str(c_dir),
                     formulation=formulation, duration=T,
                     rate=float(spec["controller.rate"]), joint_names=ref.robot.joint_names,
                     dep=ref.dep, ind=ref.ind, K_f=spec["gains.K_f"],
-                    wall_time_s=time.perf_counter() - wall)
+                    wall_time_s=time.perf_counter() - wall, plant=plant_kind)
     res.summary = summarise(res, div)
     if res.theta.shape[0]:
         res.summary["model_force_error_rms"] = analysis.model_force_error_rms(
             ref, traj, plant.ref_true, spec.vector("plant.friction", n), res.theta[-1][:ref.p])
+    if res.extra:
+        from .mujoco_plant import contact_summary
+        res.summary.update(contact_summary(res))
+        res.meta["mujoco"] = plant.describe()
     return res
 
 
@@ -511,6 +538,7 @@ def write_json(res: Result, path: str | Path) -> Path:
     """{"summary", "meta", "series": {name: list}} with non-finite numbers as null."""
     series = {k: getattr(res, k) for k in ("t", "q", "dq", "q_d", "dq_d", "tau", "f", "f_d",
                                            "theta", "prediction", "phi")}
+    series.update(res.extra)
     doc = {"summary": res.summary, "meta": res.meta, "theta_true": res.theta_true,
            "series": series}
     path = Path(path)
@@ -535,9 +563,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override one spec field, e.g. gains.K_f=2.0 (repeatable)")
     p.add_argument("--controller", choices=("python", "c"), default="python",
                    help="the reference controller or the compiled C one (sampled mode)")
-    p.add_argument("--formulation", choices=("reduced", "kkt", "compiled"), default="reduced",
-                   help="plant formulation (compiled: the KKT form as compiled C, sampled runs, "
-                        "about 15x faster)")
+    p.add_argument("--formulation", choices=("reduced", "kkt"), default="reduced",
+                   help="formulation of the reference plant")
+    p.add_argument("--plant", choices=("reference", "compiled", "mujoco"), default="reference",
+                   help="the rigid reference plant (Pinocchio), its compiled twin (KKT, about "
+                        "15x faster, sampled mode) or MuJoCo's one-sided compliant contact "
+                        "(sampled mode; [mujoco] spec fields)")
     p.add_argument("--max-record-mb", type=float, default=RECORD_BUDGET_MB, metavar="MB",
                    help=f"largest recorded series in memory, and JSON (default "
                         f"{RECORD_BUDGET_MB:g}); refused above it before the run")
@@ -633,7 +664,7 @@ def command(args) -> int:
                 print(f"ahc simulate: warning: {warning}", file=sys.stderr)
     res = run(spec, controller=args.controller, progress=not args.quiet,
               formulation=args.formulation, c_dir=c_dir, max_record_mb=args.max_record_mb,
-              json_out=bool(args.json))
+              json_out=bool(args.json), plant=args.plant)
     print(summary_table(res))
     if args.json:
         write_json(res, args.json)
@@ -642,6 +673,9 @@ def command(args) -> int:
         from .plots import plot
         plot(res, args.plot)
         print(f"wrote {args.plot}")
+        if res.extra:
+            from .plots import plot_contact
+            print(f"wrote {plot_contact(res, Path(args.plot).with_suffix('.contact.png'))}")
     for line in after_run(res.summary):
         print(f"ahc simulate: {line}", file=sys.stderr)
     return 1 if res.summary["diverged"] else 0
