@@ -116,7 +116,8 @@ def _ne(model: Model, q: SX, dq: SX, sig: dict):
     shared: e = X s. One forward pass serves both halves, the torque and the adaptation."""
     rob, part, m = model.robot, model.part, model.m
     s = sig["s"]
-    links = ne.forward(rob, q, dq, sig["dqr"], sig["ddqr"], model.spec["gains.mu"])
+    links = ne.forward(rob, q, dq, sig["dqr"], sig["ddqr"], model.spec["gains.mu"],
+                       sig["X"] @ s)
     if model.spec["controller.estimates"] == "split":
         e1 = constraint.scatter_rows(part, sig["E"] @ s, SX.zeros(m, 1))
         e2 = constraint.scatter_rows(part, SX.zeros(model.r, 1), s)

@@ -25,12 +25,15 @@ from .robot import Robot
 SX = ca.SX
 
 
-def forward(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu) -> list[Link]:
-    """The forward pass at the joint acceleration ddqr - mu (dq - dqr): in every link the
+def forward(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu,
+            e: SX | None = None) -> list[Link]:
+    """The forward pass at the joint acceleration ddqr - mu e, e the velocity error (default
+    dq - dqr; the control step passes X s, the same on the constraint and what the paper's
+    reduced analysis (4.6) uses when a measured dq leaves its tangent): in every link the
     reference acceleration becomes a_j - mu v~_j, since the pass is linear in it. It does not
     depend on the estimates: the step evaluates it once for both estimate halves, the torque
     and the adaptation."""
-    return forward_pass(robot, q, dq, dqr, ddqr - mu * (dq - dqr))
+    return forward_pass(robot, q, dq, dqr, ddqr - mu * (dq - dqr if e is None else e))
 
 
 def ne_torque(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX, mu) -> SX:

@@ -4,9 +4,9 @@
    (harness.oracle.reference): regressor (Slotine-Li Y), constraint (phi), E, ne_torque
    (M^ (ddqr - mu (dq - dqr)) + C^(q, dq) dqr + G^ at the given theta), omega (Newton's
    q1 = Omega(q2));
-2. NAME_step on random states on the constraint (harness.oracle.controllers' step, the same
-   discrete rule), torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see
-   below);
+2. NAME_step on random states on the constraint and, a quarter of them, off it within phi_tol
+   as a compliant contact leaves it (harness.oracle.controllers' step, the same discrete rule),
+   torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see below);
 3. a short sampled closed loop: the C controller and the Python one each in the reference plant
    from the same start, trajectories (q, dq, tau, theta) to 1000 x the step tolerance (1e-6).
 Prints the max errors; exit status 1 when a check fails. Errors are relative:
@@ -168,14 +168,25 @@ def check_functions(s: Setup, rng, samples: int) -> list[Check]:
     return [Check(f"function {k}", v, TOL_FUNCTION, samples) for k, v in errs.items()]
 
 
-def random_state(s: Setup, rng, k: int):
-    """(t, q, dq, f) near the desired state at sample k, on the constraint (dq = X dq2)."""
+OFF_PHI = 0.5        # x controller.phi_tol: how far off the surface an off-constraint state is
+OFF_SPEED = 0.01     # m/s, its velocity along the normals
+
+
+def random_state(s: Setup, rng, k: int, off: bool = False):
+    """(t, q, dq, f) near the desired state at sample k, on the constraint (dq = X dq2), or,
+    off, moved off it as a compliant contact or a noisy sensor leaves it: q by up to
+    OFF_PHI x phi_tol along the normals, dq with a normal velocity of up to OFF_SPEED."""
     t = k * s.dt
     d = s.traj.desired(t)
     q2 = d["q2"] + 0.05 * rng.standard_normal(s.model.m)
     q1 = s.ref.omega(q2, d["q"][s.model.part.dep])
     q = s.ref.join(q1, q2)
     dq = s.ref.X(q) @ (d["dq2"] + 0.2 * rng.standard_normal(s.model.m))
+    if off:
+        P = np.linalg.pinv(s.ref.Phi(q))
+        r = s.model.r
+        q = q + P @ (OFF_PHI * s.spec["controller.phi_tol"] * rng.uniform(-1, 1, r))
+        dq = dq + P @ (OFF_SPEED * rng.uniform(-1, 1, r))
     f = d["force"] + 2.0 * rng.standard_normal(s.model.r)
     return t, q, dq, f
 
@@ -188,7 +199,7 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
     e_tau = e_theta = e_dtheta = 0.0
     for i in range(samples):
         k = int(rng.integers(0, max(s.steps, 1))) if s.steps else int(rng.integers(0, 1000))
-        t, q, dq, f = random_state(s, rng, k)
+        t, q, dq, f = random_state(s, rng, k, off=i % 4 == 3)    # a quarter off the surface
         theta = np.tile(s.random_theta(rng), py.theta.size // s.model.p)
         py.theta = theta.copy()
         py.seek()           # unrelated random states: no q history for the plausibility checks
