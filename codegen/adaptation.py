@@ -122,7 +122,7 @@ def projected_rate(th: SX, g: SX, R: np.ndarray, floor: float, logdet0: float) -
 def bounded(step: SX, bound: float) -> tuple[SX, SX]:
     """(step shortened to Euclidean length <= bound, shortened 0/1): the envelope's
     limits.theta_step, so that one bad sample cannot move an estimate far."""
-    size = ca.norm_2(step)
+    size = ca.sqrt(ca.sumsqr(step) + 1e-300)     # + 1e-300: differentiable at 0 (the check)
     return step * (bound / ca.fmax(size, bound)), size > bound
 
 

@@ -161,8 +161,11 @@ def table_regressor(model: Model) -> ca.Function:
                        ["q_d", "dq_d", "ddq_d"], ["Yd", "Ed"])
 
 
-def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | None]:
-    """The one step Function of the spec's scheme; see the module docstring for its I/O."""
+def step_function(model: Model, name: str,
+                  explicit: bool = False) -> tuple[ca.Function, ca.Sparsity | None]:
+    """The one step Function of the spec's scheme; see the module docstring for its I/O.
+    explicit: tau_k with theta_k, the explicit Euler rule this project used before (for the
+    stability analysis of docs/paper-claims.md only; never generated)."""
     spec, rob, part = model.spec, model.robot, model.part
     n, r, m, p, P = model.n, model.r, model.m, model.p, model.n_estimates
     scheme = spec["controller.scheme"]
@@ -201,7 +204,7 @@ def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | N
     # the envelope: torque saturated at limits.effort (what the HAL applies, so the composite
     # filters pair it with the next force), the force integral clamped (anti-windup)
     effort = ca.DM(env.effort)
-    tau_raw = torque(theta_next)
+    tau_raw = torque(theta if explicit else theta_next)
     tau = ca.fmin(ca.fmax(tau_raw, -effort), effort)
     z_raw = z + dt * sig["dz"]
     z_max = ca.DM(env.z_max)

@@ -47,8 +47,12 @@ def _example(args) -> int:
 
 def _model(args) -> int:
     from codegen import model, spec
+    from harness.compiled.generate import cached_check, sample_desired
     s = spec.load(args.spec).with_overrides(args.set)
-    print(model.summary(model.build(s)))
+    mdl = model.build(s)
+    print(model.summary(mdl))
+    # the design-time check generate-c applies (codegen.stability)
+    print(f"  {cached_check(mdl, sample_desired(mdl)).line()}")
     return 0
 
 

@@ -2,7 +2,7 @@
  * for spec panda_plane_le_desired (sha256 1c2b85080c60f9db). Do not edit: regenerate instead. */
 /* panda_plane_le_desired: the checked control step around the CasADi function panda_plane_le_desired_law.
  * Functions exported by panda_plane_le_desired_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_desired_law (15610)
+ *   step        panda_plane_le_desired_law (15624)
  *   regressor   panda_plane_le_desired_regressor (5134)
  *   constraint  panda_plane_le_desired_constraint (67)
  *   E           panda_plane_le_desired_E (119)

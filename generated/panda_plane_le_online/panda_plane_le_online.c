@@ -2,7 +2,7 @@
  * for spec panda_plane_le_online (sha256 1f5ac1a375fcaaa0). Do not edit: regenerate instead. */
 /* panda_plane_le_online: the checked control step around the CasADi function panda_plane_le_online_law.
  * Functions exported by panda_plane_le_online_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_online_law (19043)
+ *   step        panda_plane_le_online_law (19057)
  *   regressor   panda_plane_le_online_regressor (5134)
  *   constraint  panda_plane_le_online_constraint (67)
  *   E           panda_plane_le_online_E (119)

@@ -2,7 +2,7 @@
  * for spec panda_plane_ne (sha256 b946afc274f82f06). Do not edit: regenerate instead. */
 /* panda_plane_ne: the checked control step around the CasADi function panda_plane_ne_law.
  * Functions exported by panda_plane_ne_casadi.c (role, symbol, instructions):
- *   step        panda_plane_ne_law (17678)
+ *   step        panda_plane_ne_law (17692)
  *   regressor   panda_plane_ne_regressor (5134)
  *   constraint  panda_plane_ne_constraint (67)
  *   E           panda_plane_ne_E (119)

@@ -4,10 +4,16 @@ the arrays to codegen.emit, which never imports the harness."""
 from __future__ import annotations
 
 import argparse
+import hashlib
+import os
+import pickle
+import sys
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
+from codegen import __version__, stability
 from codegen import spec as spec_mod
 from codegen.emit import Desired, generate_all, generate_c
 from codegen.emit.generate import MAX_TABLE_MB, desired_steps, renamed, resolve_output
@@ -25,6 +31,7 @@ def _checkout_generated() -> Path | None:
 
 
 GENERATED = _checkout_generated()
+STABILITY_CACHE = Path(os.environ.get("AHC_CACHE", Path.home() / ".cache" / "ahc")) / "stability"
 
 
 def reference_of(model: Model) -> Reference:
@@ -57,6 +64,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-table-mb", type=float, default=MAX_TABLE_MB, metavar="MB",
                    help=f"largest embedded trajectory + regressor table, MB of arrays "
                         f"(default {MAX_TABLE_MB:g}); refused above it before any sampling")
+    p.add_argument("--allow-unstable", action="store_true",
+                   help="write the controller even when the design-time check finds the "
+                        "sampled closed loop unstable (spectral radius >= 1)")
 
 
 def command(args) -> int:
@@ -72,10 +82,60 @@ def command(args) -> int:
     root = None if Path(out).is_absolute() else Path.cwd()
     resolve_output(out, root)
     model = build(sp)
-    path = generate_c(model, out, lambda: sample_desired(model), root=root,
-                      max_table_mb=args.max_table_mb)
+
+    def desired():          # after the size budget, before anything is written
+        des = sample_desired(model)
+        stability_gate(model, des, args.allow_unstable)
+        return des
+    path = generate_c(model, out, desired, root=root, max_table_mb=args.max_table_mb)
     print(f"wrote {path}")
     return 0
+
+
+def stability_gate(model: Model, desired: Desired, allow_unstable: bool) -> stability.Result:
+    """The design-time check of the sampled closed loop (codegen.stability), cached by spec:
+    a SpecError at a spectral radius >= 1 (unless allow_unstable), a warning on stderr above
+    stability.WARN for an oscillating mode."""
+    res = cached_check(model, desired)
+    if res.radius >= 1.0 and not allow_unstable:
+        raise SpecError(f"{res.line().replace('; stable below 1', '')}: at or above the limit "
+                        f"1 the generated loop diverges; lower the gains of that mode "
+                        f"({gains_of(res.mode)}) or raise controller.rate, or pass "
+                        f"--allow-unstable")
+    if res.radius >= 1.0 or res.lightly_damped:
+        print(f"ahc generate-c: warning: {res.line()}", file=sys.stderr)
+    return res
+
+
+def gains_of(mode: str) -> str:
+    """The gains that shape a mode of the given state block."""
+    return {"q2": "gains.K_v, gains.K_p, gains.k_r, gains.mu",
+            "dq2": "gains.K_v, gains.k_r, gains.mu",
+            "tau_prev": "gains.K_f, gains.K_fi, gains.K_v",
+            "theta": "gains.Gamma / gains.sigma_j, gains.gamma_f",
+            "z": "gains.K_fi", "comp": "gains.gamma_f, gains.a_f"}.get(mode, "the gains")
+
+
+def cached_check(model: Model, desired: Desired) -> stability.Result:
+    """stability.check, from the cache when this spec (hash, tool and CasADi versions) was
+    checked before: the check costs seconds for a 7-axis arm."""
+    key = hashlib.sha256(f"{model.spec.hash}|{model.spec.text}|{__version__}|{ca.__version__}"
+                         .encode()).hexdigest()[:20]
+    path = STABILITY_CACHE / f"{key}.pkl"
+    if path.is_file():
+        try:
+            return pickle.loads(path.read_bytes())
+        except (OSError, pickle.PickleError, EOFError, AttributeError):
+            pass
+    res = stability.check(model, desired)
+    try:
+        STABILITY_CACHE.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(pickle.dumps(res))
+        os.replace(tmp, path)
+    except OSError:
+        pass                 # a read-only home: no cache, the check still ran
+    return res
 
 
 def add_regen_arguments(p: argparse.ArgumentParser) -> None:

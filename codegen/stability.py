@@ -1,0 +1,203 @@
+"""The design-time stability check (THEORY 10): the sampled closed loop that the generated code
+will run, linearised along the desired trajectory with the nominal model, as one linear map a
+control period; its spectral radius above 1 means the loop diverges, whatever the
+continuous-time proof says.
+
+The map acts on xi = (q2, dq2, tau_prev, theta, z, comp):
+- the plant is the nominal robot (URDF parameters, no payload, no friction) on the rigid
+  surface, in the reduced form of codegen.reduced: Mbar ddq2 + Cbar dq2 + Gbar = X^T tau,
+  q1 = Omega(q2), force from (2.9); linearised at the trajectory point and discretised exactly
+  for the torque held over the period (zero-order hold: the matrix exponential);
+- at the tick the sensor sees (q, dq) and the force the held torque tau_prev makes;
+- the controller is the generated step Function itself (codegen.laws: the same graph the C
+  runs, envelope included), differentiated by CasADi with respect to its state inputs.
+The estimates are at the nominal parameters (what the adaptation converges to, s = 0 on the
+trajectory), the force integral at 0, the composite filters at their steady values.
+
+Parameter directions the motion does not excite have eigenvalue 1 exactly (theta_{k+1} =
+theta_k there): they are neutral, not unstable, and left out (|lambda - 1| < NEUTRAL). The
+radius reported is the largest of the others.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import expm
+
+from . import composite, constraint, dynamics, laws
+from .model import Model
+from .reduced import reduced_dynamics
+
+SX = ca.SX
+NEUTRAL = 1e-9         # eigenvalues this close to 1: unexcited parameter directions
+POINTS = 12            # trajectory points of the check (the radius is flat along them)
+WARN = 0.99            # generate-c warns above for an oscillating mode, refuses at or above 1
+OSCILLATING_HZ = 1.0   # modes slower than this count as the slow, real modes of the design
+NEWTON = 12            # iterations of Omega in the plant model (from the desired q1)
+PARTS = ("q2", "dq2", "tau_prev", "theta", "z", "comp")
+
+
+@dataclass
+class Result:
+    radius: float          # the worst spectral radius over the points (neutral modes left out)
+    t: float               # where, s
+    mode: str              # the state block the worst mode lives in most
+    eigenvalue: complex    # that mode's eigenvalue
+    dt: float
+    radii: np.ndarray      # (POINTS,) radius at each point
+    times: np.ndarray      # (POINTS,)
+
+    @property
+    def frequency(self) -> float:
+        """Hz of the worst mode (0: a real, non-oscillating one)."""
+        return abs(np.angle(self.eigenvalue)) / (2 * np.pi * self.dt)
+
+    @property
+    def lightly_damped(self) -> bool:
+        """Above WARN and oscillating: a fast mode close to instability (slow real modes, such
+        as the position error's e^{-k_r dt} = 0.995 at 1 kHz, sit that close to 1 by design)."""
+        return self.radius > WARN and self.frequency > OSCILLATING_HZ
+
+    def line(self) -> str:
+        what = f"{self.frequency:.1f} Hz" if self.frequency > OSCILLATING_HZ else "not oscillating"
+        return (f"sampled closed loop: spectral radius {self.radius:.4f} (worst at t = "
+                f"{self.t:.3f} s, a mode in {self.mode}, {what}); stable below 1")
+
+
+def _plant(model: Model):
+    """(x = [q2; dq2], tau, q1_guess) -> (xdot, f, q, dq): the nominal reduced plant."""
+    rob, part, m, r, n = model.robot, model.part, model.m, model.r, model.n
+    qs, dq2, tau = SX.sym("q", n), SX.sym("dq2", m), SX.sym("tau", n)
+    theta = ca.DM(rob.theta_vector())
+    cq = constraint.constraint_quantities(rob, model.surfaces, part, qs, dq2)
+    Mbar, Cbar, Gbar = reduced_dynamics(rob, model.surfaces, part, qs, dq2, theta, cq)
+    ddq2 = ca.solve(Mbar, cq["X"].T @ tau - Cbar @ dq2 - Gbar)
+    dq = cq["dq"]
+    ddq = cq["X"] @ ddq2 + cq["dX"] @ dq2
+    lam = (dynamics.rnea(rob, qs, dq, ddq, theta) - tau)[part.dep]
+    f = ca.solve(cq["Phi1"].T, lam)
+    at_q = ca.Function("plant_at_q", [qs, dq2, tau], [ddq2, f, dq])
+    x, g = SX.sym("x", 2 * m), SX.sym("q1_guess", r)
+    q1 = constraint.omega_newton(rob, model.surfaces, part, x[:m], g, NEWTON)
+    q = constraint.scatter_rows(part, q1, x[:m])
+    ddq2_x, f_x, dq_x = at_q(q, x[m:], tau)
+    return ca.Function("plant", [x, tau, g], [ca.vertcat(x[m:], ddq2_x), f_x, q, dq_x])
+
+
+class Check:
+    """The map's pieces for one model, built once (the CasADi graphs), evaluated per point."""
+
+    def __init__(self, model: Model, explicit: bool = False):
+        self.model = model
+        spec = model.spec
+        self.step, self.table_sp = laws.step_function(model, "stability_step", explicit)
+        self.dt = 1.0 / spec["controller.rate"]
+        self.plant = _plant(model)
+        m, n, r, p, P = model.m, model.n, model.r, model.p, model.n_estimates
+        self.comp_n = composite.state_size(r, p) if spec["gains.gamma_f"] > 0 else 0
+        self.sizes = dict(q2=m, dq2=m, tau_prev=n, theta=P, z=r, comp=self.comp_n)
+        # the closed-loop tick as one graph in the state xi and the time-dependent data
+        xi = SX.sym("xi", sum(self.sizes.values()))
+        parts, k = {}, 0
+        for name in PARTS:
+            parts[name] = xi[k:k + self.sizes[name]]
+            k += self.sizes[name]
+        g, ref = SX.sym("q1_guess", r), SX.sym("ref", 3 * m + r)
+        extra = [SX.sym("Yd", self.table_sp), SX.sym("Ed", r, m)] if self.table_sp else []
+        x = ca.vertcat(parts["q2"], parts["dq2"])
+        _, f, q, dq = self.plant(x, parts["tau_prev"], g)
+        ins = [q, dq, f, ref, parts["theta"], parts["z"], *extra]
+        if self.comp_n:
+            ins.append(parts["comp"])
+        outs = self.step(*ins)
+        tau, theta_n, z_n = outs[0], outs[1], outs[4]
+        nxt = [tau, theta_n, z_n] + ([outs[6]] if self.comp_n else [])
+        xs, taus, gs = SX.sym("x", 2 * m), SX.sym("tau", n), SX.sym("g", r)
+        xdot = self.plant(xs, taus, gs)[0]
+        lin = ca.Function("lin", [xs, taus, gs],
+                          [ca.jacobian(xdot, xs), ca.jacobian(xdot, taus)])
+        A, B = lin(x, tau, g)
+        data = [g, ref, *extra]
+        self.tick = ca.Function("tick", [xi, *data],
+                                [ca.jacobian(ca.vertcat(*nxt), xi), ca.jacobian(tau, xi), A, B,
+                                 ca.vertcat(*nxt), f])
+
+    def state(self, d: dict, table_row=None) -> tuple[np.ndarray, list]:
+        """(xi, data) at a desired sample d (q, dq2, ...): the nominal operating point."""
+        model, part = self.model, self.model.part
+        m, r = model.m, model.r
+        ref = np.concatenate([d["q2"], d["dq2"], d["ddq2"], d["force"]])
+        g = d["q"][part.dep]
+        extra = list(table_row) if self.table_sp else []
+        theta = np.tile(model.robot.theta_vector(), model.n_estimates // model.p)
+        xi = np.concatenate([d["q2"], d["dq2"], np.zeros(model.n), theta, np.zeros(r),
+                             np.zeros(self.comp_n)])
+        # a steady operating point: the torque held is the law's at this point (two passes)
+        # and the composite filters sit at their inputs
+        for _ in range(3):
+            _, _, _, _, nxt, f = (np.array(v) for v in self.tick(xi, g, ref, *extra))
+            nxt = nxt.reshape(-1)
+            k = 2 * m
+            xi[k:k + model.n] = nxt[:model.n]
+            if self.comp_n:
+                c0 = k + model.n + self.sizes["theta"] + r
+                xi[c0:] = nxt[model.n + self.sizes["theta"] + r:]
+        return xi, [g, ref, *extra]
+
+    def radius(self, xi: np.ndarray, data: list) -> tuple[float, str, complex]:
+        """(spectral radius without the neutral modes, the block its mode lives in, the
+        eigenvalue)."""
+        model = self.model
+        m, n = model.m, model.n
+        J_nxt, J_tau, A, B, _, _ = (np.array(v) for v in self.tick(xi, *data))
+        # the plant over one period, torque held: exact ZOH of the linearisation
+        ns = 2 * m
+        big = np.zeros((ns + n, ns + n))
+        big[:ns, :ns], big[:ns, ns:] = A, B
+        E = expm(big * self.dt)
+        Ad, Bd = E[:ns, :ns], E[:ns, ns:]
+        N = xi.size
+        T = np.zeros((N, N))
+        T[:ns] = Bd @ J_tau
+        T[:ns, :ns] += Ad
+        T[ns:] = J_nxt
+        lam, V = np.linalg.eig(T)
+        live = np.abs(lam - 1.0) > NEUTRAL
+        if not np.any(live):
+            return 0.0, "none", 0j
+        k = int(np.argmax(np.where(live, np.abs(lam), -1.0)))
+        weight, start = {}, 0
+        v = np.abs(V[:, k])
+        for name in PARTS:
+            weight[name] = float(np.sum(v[start:start + self.sizes[name]] ** 2))
+            start += self.sizes[name]
+        return float(np.abs(lam[k])), max(weight, key=weight.get), complex(lam[k])
+
+
+def check(model: Model, desired, points: int = POINTS, explicit: bool = False) -> Result:
+    """The worst spectral radius along `desired` (codegen.emit.Desired at the control rate; the
+    full desired state q_d, dq_d and, for le-desired, the table rows are needed). explicit:
+    the explicit Euler rule instead of the generated one (docs only)."""
+    chk = Check(model, explicit)
+    N = len(desired)
+    idx = np.unique(np.linspace(0, N - 1, points).round().astype(int))
+    radii, modes = [], []
+    row_fn = laws.table_regressor(model) if chk.table_sp else None
+    for i in idx:
+        row = None
+        if row_fn is not None:      # le-desired: the table row of the sample, as the C stores it
+            Yd, Ed = row_fn(desired.q_d[i], desired.dq_d[i], desired.ddq_d[i])
+            row = [ca.project(Yd, chk.table_sp), Ed]
+        d = {"q": desired.q_d[i], "q2": desired.q2d[i], "dq2": desired.dq2d[i],
+             "ddq2": desired.ddq2d[i], "force": desired.f_d[i]}
+        xi, data = chk.state(d, row)
+        rho, mode, lam = chk.radius(xi, data)
+        radii.append(rho)
+        modes.append((mode, lam))
+    radii = np.array(radii)
+    k = int(np.argmax(radii))
+    times = idx / model.spec["controller.rate"]
+    return Result(float(radii[k]), float(times[k]), modes[k][0], modes[k][1], chk.dt, radii,
+                  times)
