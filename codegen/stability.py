@@ -62,7 +62,7 @@ class Result:
 
     def line(self) -> str:
         what = f"{self.frequency:.1f} Hz" if self.frequency > OSCILLATING_HZ else "not oscillating"
-        return (f"sampled closed loop: spectral radius {self.radius:.4f} (worst at t = "
+        return (f"sampled closed loop: spectral radius {self.radius:.6f} (worst at t = "
                 f"{self.t:.3f} s, a mode in {self.mode}, {what}); stable below 1")
 
 

@@ -294,9 +294,12 @@ def test_sensor_ideal_and_sampled():
 
 def test_partition_automatic_given_and_singular():
     from harness.oracle.reference import choose_partition
-    ref = ref_of("ur5-plane")                    # automatic: the max smallest singular value
+    auto = spec.load("ur5-plane")                 # automatic: the max smallest singular value
+    auto.values["partition.dependent"] = None
+    ref = Reference.from_spec(auto)
     Phi = ref.Phi(ref.q_nominal)
     assert ref.dep == [int(np.argmax(np.abs(Phi[0])))]
+    assert ref_of("ur5-plane").dep == [2]        # the spec's elbow_joint
     assert ref_of("panda-plane").dep == [3]      # the spec's panda_joint4
     names = ["a", "b", "c"]
     assert choose_partition(np.array([[1.0, 0.0, 2.0]]), names) == ([2], [0, 1])

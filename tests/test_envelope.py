@@ -1,0 +1,171 @@
+"""The runtime envelope of the generated step and of the reference controller (issue 9): the
+same semantics in C and Python, status codes from codegen.status.
+
+- torque saturation at limits.effort: counted, not an error;
+- plausibility: a sample with an implausible velocity, q jump or force is rejected with
+  nothing changed (estimates, force integral, trajectory clock);
+- a glitch sample leaves the next normal step within 1 % of the run without it;
+- a frozen sensor gives ERR_STALE_SENSOR, a lost contact the warning CONTACT_LOST;
+- the C refuses to compile under -ffast-math.
+"""
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from codegen import spec as specmod
+from codegen.emit import generate_c
+from codegen.model import build as build_model
+from codegen.status import STATUS
+from harness.compiled.build import CFLAGS, build
+from harness.compiled.cload import CLibrary, ControllerError
+from harness.compiled.generate import sample_desired
+from harness.oracle.controllers import ControllerFault, make_controller
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import Trajectory
+from harness.sim import simulate
+
+CODE = {macro: code for code, (macro, _) in STATUS.items()}
+
+
+def spec(*sets):
+    return specmod.load("planar3-line").with_overrides(["trajectory.duration=1.0", *sets])
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    """planar3-line ne (the built-in: physical adaptation, composite), compiled, with a low
+    effort limit on joint 1 so that saturation happens in a short run."""
+    sp = spec("limits.effort=[8.0, 200.0, 200.0]", 'name="env"')
+    mdl = build_model(sp)
+    d = generate_c(mdl, tmp_path_factory.mktemp("env") / "env", sample_desired(mdl))
+    return sp, CLibrary(d, build(d).shared)
+
+
+@pytest.fixture(scope="module")
+def record(lib):
+    """(t, q, dq, f) measurements of a 0.4 s sampled run of the reference controller."""
+    sp, _ = lib
+    res = simulate.run(sp, sensor="sampled", duration=0.4, progress=False, diagnostics=False)
+    return res.t, res.q, res.dq, res.f
+
+
+def pair(lib):
+    sp, clib = lib
+    ref = Reference.from_spec(sp)
+    traj = Trajectory(sp, ref)
+    return make_controller(sp, ref, traj), clib.controller(ref=ref, traj=traj)
+
+
+def replay(ctrl, record, upto: int):
+    t, q, dq, f = record
+    for k in range(upto):
+        ctrl.step(t[k], q[k], dq[k], f[k])
+
+
+def test_saturation_is_counted_not_an_error(lib, record):
+    py, c = pair(lib)
+    t, q, dq, f = record
+    for k in range(len(t)):
+        tp, tc = py.step(t[k], q[k], dq[k], f[k]), c.step(t[k], q[k], dq[k], f[k])
+        assert abs(tp[0]) <= 8.0 + 1e-12 and abs(tc[0]) <= 8.0 + 1e-12
+        np.testing.assert_allclose(tc, tp, rtol=1e-9, atol=1e-9)
+    assert py.diag["saturated"] > 10 and py.diag == c.diag
+    assert py.diag["steps"] == len(t) and py.last_status == c.last_status == 0
+
+
+@pytest.mark.parametrize("glitch, code", [
+    ({"dq": 10.0}, "ERR_IMPLAUSIBLE_VELOCITY"),
+    ({"dq": 1e3}, "ERR_IMPLAUSIBLE_VELOCITY"),
+    ({"q": 0.5}, "ERR_IMPLAUSIBLE_JUMP"),
+    ({"f": 1e4}, "ERR_IMPLAUSIBLE_FORCE"),
+])
+def test_a_glitch_is_rejected_and_forgotten(lib, record, glitch, code):
+    """At tick K a sample with dq[0] + 10 rad/s (or 1e3), q[0] + 0.5 rad or a force of 1e4 N
+    instead of the true one: the step returns the status, tau = 0, nothing changes (theta, z;
+    with the embedded reference the clock too: the next step takes the sample the glitch
+    would have); the next true sample's torque is within 1 % of the run without the glitch."""
+    t, q, dq, f = record
+    K = 200
+    for which in ("python", "c"):
+        hit = pair(lib)[0 if which == "python" else 1]
+        replay(hit, record, K)
+        th, z = hit.theta.copy(), np.array(hit.z if which == "python" else 0.0)
+        bad_q, bad_dq, bad_f = q[K].copy(), dq[K].copy(), f[K].copy()
+        bad_q[0] += glitch.get("q", 0.0)
+        bad_dq[0] += glitch.get("dq", 0.0)
+        if "f" in glitch:
+            bad_f[:] = glitch["f"]
+        with pytest.raises(ControllerFault) as err:
+            hit.step(t[K], bad_q, bad_dq, bad_f)
+        assert err.value.status == CODE[code]
+        np.testing.assert_array_equal(hit.theta, th)
+        if which == "python":
+            np.testing.assert_array_equal(hit.z, z)
+        assert hit.diag["rejected"] == 1
+        tau_hit = hit.step(t[K + 1], q[K + 1], dq[K + 1], f[K + 1])   # the next true sample
+        tau_clean = clean_tau(lib, record, K + 1, which)
+        assert np.linalg.norm(tau_hit - tau_clean) <= 0.01 * np.linalg.norm(tau_clean), which
+
+
+def clean_tau(lib, record, k, which):
+    ctrl = pair(lib)[0 if which == "python" else 1]
+    t, q, dq, f = record
+    replay(ctrl, record, k)
+    return ctrl.step(t[k], q[k], dq[k], f[k])
+
+
+def test_rejection_keeps_the_clock(lib, record):
+    """C, embedded reference (ref = NULL): after a rejected sample the next step uses the
+    sample the rejected one would have, so it equals the clean run's step at that sample."""
+    _, clib = lib
+    t, q, dq, f = record
+    a, b = clib.controller(), clib.controller()
+    for k in range(50):
+        a.step_raw(q[k], dq[k], f[k])
+        b.step_raw(q[k], dq[k], f[k])
+    st, tau = a.step_raw(q[50], dq[50] + 100.0, f[50])
+    assert st == CODE["ERR_IMPLAUSIBLE_VELOCITY"] and not tau.any()
+    np.testing.assert_array_equal(a.step_raw(q[50], dq[50], f[50])[1],
+                                  b.step_raw(q[50], dq[50], f[50])[1])
+
+
+def test_frozen_sensor_and_lost_contact(lib, record):
+    """q bit-identical for limits.stale_samples (50) samples while the reference moves:
+    ERR_STALE_SENSOR (C and Python, at the same sample); a force below limits.contact_min for
+    limits.contact_samples (20) samples: CONTACT_LOST, a warning with the torque computed."""
+    t, q, dq, f = record
+    py, c = pair(lib)
+    replay(py, record, 150)
+    replay(c, record, 150)
+    codes = {}
+    for name, ctrl in (("python", py), ("c", c)):
+        for k in range(150, 260):
+            try:
+                ctrl.step(t[k], q[149], dq[k], f[k])      # the joint sensors froze at 149
+            except ControllerFault as e:
+                codes[name] = (k, e.status)
+                break
+    assert codes["python"] == codes["c"] == (149 + 50, CODE["ERR_STALE_SENSOR"])
+    py, c = pair(lib)
+    for ctrl in (py, c):
+        replay(ctrl, record, 100)
+        for k in range(100, 130):
+            tau = ctrl.step(t[k], q[k], dq[k], np.zeros_like(f[k]))     # lifted off
+            assert (ctrl.last_status == CODE["CONTACT_LOST"]) == (k >= 100 + 19)
+        assert np.abs(tau).max() > 0.1
+    assert py.diag == c.diag and py.diag["contact_lost"] == 11
+
+
+def test_fast_math_is_refused(lib, tmp_path):
+    _, clib = lib
+    src = clib.directory / f"{clib.name}.c"
+    res = subprocess.run(["gcc", *CFLAGS, "-ffast-math", "-I", str(clib.directory), "-c",
+                          str(src), "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+    assert res.returncode != 0 and "fast-math" in res.stderr
+
+
+def test_c_error_type_is_the_fault_type():
+    assert issubclass(ControllerError, ControllerFault)

@@ -1,0 +1,56 @@
+"""The design-time stability check (codegen.stability) against what is known of the sampled loop:
+the force loop's boundary K_f = 2 (harness.sim.analysis: radius |1 - K_f| without the integral),
+the refusal and the report of `ahc generate-c` / `ahc model`, and the explicit Euler rule's
+unstable wrist mode that update-then-use removes (panda-plane: measured 1.09-1.23 against 0.995;
+the Panda case is in docs/paper-claims.md, it takes seconds)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from codegen import spec as specmod
+from codegen import stability
+from codegen.model import build
+from harness.cli import main
+from harness.compiled.generate import sample_desired
+
+
+def radius(*sets, explicit=False):
+    sp = specmod.load("planar3-line").with_overrides(["trajectory.duration=2.0", *sets])
+    mdl = build(sp)
+    return stability.check(mdl, sample_desired(mdl), points=4, explicit=explicit)
+
+
+@pytest.mark.parametrize("K_f", [1.999, 2.001, 2.2])
+def test_force_loop_boundary(K_f):
+    """Without K_fi the sampled force loop has the eigenvalue 1 - K_f (THEORY 9): the check
+    finds |1 - K_f| when it is the worst mode, and puts the boundary at K_f = 2."""
+    res = radius(f"gains.K_f={K_f}", "gains.K_fi=0.0")
+    if K_f > 2.0:
+        assert res.radius == pytest.approx(K_f - 1, abs=1e-6)
+        assert res.frequency == pytest.approx(500.0)      # a period-2 oscillation at 1 kHz
+    assert (res.radius >= 1.0) == (K_f > 2.0)
+
+
+def test_builtin_is_stable_and_slow_modes_do_not_warn():
+    res = radius()
+    assert 0.99 < res.radius < 1.0                       # e^{-k_r dt}, the position error
+    assert not res.lightly_damped and res.frequency < stability.OSCILLATING_HZ
+
+
+def test_refusal_is_one_line_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "x"
+    code = main(["generate-c", "planar3-line", "-o", str(out), "--set", "gains.K_f=3.0",
+                 "--set", "trajectory.duration=1.0"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and not out.exists()
+    assert "spectral radius 2.00" in err and "gains.K_f" in err and "limit" in err
+    code = main(["generate-c", "planar3-line", "-o", str(out), "--set", "gains.K_f=3.0",
+                 "--set", "trajectory.duration=1.0", "--allow-unstable"])
+    assert code == 0 and (out / "manifest.json").is_file()
+    assert "warning" in capsys.readouterr().err
+
+
+def test_model_prints_the_radius(capsys):
+    assert main(["model", "planar3-line", "--set", "trajectory.duration=1.0"]) == 0
+    assert "sampled closed loop: spectral radius 0.99" in capsys.readouterr().out
