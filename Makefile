@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test regen paper-claims mujoco soak bench clean
+.PHONY: demo test regen paper-claims mujoco soak tune-study bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ paper-claims: $(STAMP)
 # noise on the compiled plant (about 20 minutes on one core).
 soak: $(STAMP)
 	$(PY) -m harness.studies.soak
+
+# docs/tune.md: `ahc tune` against gains by hand on three specs (a few minutes).
+tune-study: $(STAMP)
+	$(PY) -m harness.studies.tuning
 
 # docs/mujoco.md and docs/img/mujoco-*.png: the controllers on MuJoCo's contact (a few minutes).
 mujoco: $(STAMP)

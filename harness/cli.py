@@ -25,6 +25,7 @@ COMMANDS = {
     "build": ("harness.compiled.build", "compile a generated directory (gcc, -Werror)"),
     "verify": ("harness.compiled.verify", "check compiled C against the Python reference"),
     "simulate": ("harness.sim.simulate", "closed-loop simulation with the reference plant"),
+    "tune": ("harness.compiled.tune", "choose gains that keep the sampled closed loop stable"),
     "bench": ("harness.bench.run", "time the controllers against Pinocchio"),
     "regen": ("harness.compiled.generate", "regenerate generated/ for the built-in examples"),
     "demo": ("harness.demo", "the main job on panda-plane: generate, build, simulate"),

@@ -194,6 +194,8 @@ class Controller:
     theta), `z` the force integral, `comp` the composite filters; `step` is the sampled law
     with the discrete rule; `state`/`affine`/`derivative` the continuous law."""
 
+    explicit = False    # True: tau_k with theta_k, the explicit Euler rule (docs' comparison only)
+
     def __init__(self, spec: Spec, ref: Reference, traj):
         self.spec, self.ref, self.traj = spec, ref, traj
         self.scheme = spec["controller.scheme"]
@@ -342,7 +344,7 @@ class Controller:
             grad = grad.copy()
             grad[:p] += self.gains.gamma_f * learn
         theta = self.update.step(self.theta, grad, self.dt)
-        tau0, B = torque(theta, self.z)
+        tau0, B = torque(self.theta if self.explicit else theta, self.z)
         tau_raw = tau0 + B @ f
         tau = np.clip(tau_raw, -self.limits.effort, self.limits.effort)
         z_raw = self.z + self.dt * (sig.Phi1.T @ (f - sig.f_d))

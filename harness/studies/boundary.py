@@ -23,15 +23,19 @@ def loop_grows(res, window: float = 0.1) -> bool:
 
 
 def bisect_boundary(spec: Spec, lo: float = 1.0, hi: float = 3.0, tol: float = 0.01,
-                    duration: float = 0.6, **run_kw) -> dict:
-    """The largest stable scalar K_f in sampled mode, by bisection on closed-loop runs.
-    Returns {"K_f_stable": lo, "K_f_unstable": hi, "runs": [(K_f, grows), ...]}."""
+                    duration: float = 0.6, key: str = "gains.K_f", diverged_only: bool = False,
+                    **run_kw) -> dict:
+    """The largest stable value of a scalar gain `key` (default K_f) in sampled mode, by
+    bisection on closed-loop runs: unstable when `loop_grows` (the force loop's fast mode), or,
+    diverged_only, when the run diverges (a motion mode, whose growth the force may not show
+    first). Returns {"K_f_stable": lo, "K_f_unstable": hi, "runs": [(value, grows), ...]} (the
+    K_f names kept whatever the key)."""
     runs = []
 
     def grows(K):
-        s = spec.with_overrides([f"gains.K_f={K!r}", 'sim.sensor="sampled"'])
+        s = spec.with_overrides([f"{key}={K!r}", 'sim.sensor="sampled"'])
         res = run(s, duration=duration, progress=False, diagnostics=False, **run_kw)
-        g = loop_grows(res)
+        g = res.summary["diverged"] if diverged_only else loop_grows(res)
         runs.append((K, g))
         return g
 
@@ -44,3 +48,20 @@ def bisect_boundary(spec: Spec, lo: float = 1.0, hi: float = 3.0, tol: float = 0
         else:
             lo = mid
     return {"K_f_stable": lo, "K_f_unstable": hi, "runs": runs}
+
+
+def predicted_boundary(spec: Spec, key: str, lo: float, hi: float, tol: float,
+                       points: int = 4) -> float:
+    """The value of a scalar gain at which the design-time check's spectral radius crosses 1
+    (codegen.stability), by bisection between lo (stable) and hi (unstable)."""
+    from codegen import stability
+    from codegen.model import build
+    from harness.compiled.generate import sample_desired
+
+    def radius(K):
+        mdl = build(spec.with_overrides([f"{key}={K!r}"]))
+        return stability.check(mdl, sample_desired(mdl), points=points).radius
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+    return 0.5 * (lo + hi)

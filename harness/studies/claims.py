@@ -28,6 +28,10 @@ SCHEMES = ("le-online", "le-desired", "ne")
 # (sigma_j = 0.02), everything else from the built-in specs; start 0.1 rad off in every q2 joint.
 GAINS = ["gains.Gamma=0.1", "gains.sigma_j=0.02", "gains.K_fi=0.0", "gains.gamma_f=0.0",
          'controller.adaptation="gradient"']                        # the paper's law
+# the paper's adaptation (gradient, no composite term, no integral) with the specs' own rates:
+# what the sections on the sampled loop start from
+PAPER = ["gains.K_fi=0.0", "gains.gamma_f=0.0", 'controller.adaptation="gradient"']
+TARGETS = ("panda-plane", "planar3-line", "ur5-plane")     # the adaptation issue's targets
 OFFSET = 0.1
 ROBOTS = {"planar3-line": 10.0, "panda-plane": 5.0}       # spec -> duration, s
 RANK_TOL = (1e-1, 1e-2)         # singular value / largest: strongly, moderately excited
@@ -95,14 +99,14 @@ def sampled_section() -> tuple[list, list, Path]:
     for name, extra in (("planar3-line", ["sim.substeps=1"]),
                         ("planar3-line", ["sim.substeps=1", "sim.delay=2"]),
                         ("panda-plane", ["sim.substeps=1"])):
-        spec = specmod.load(name).with_overrides(extra + ["gains.K_fi=0.0"])  # the paper's kappa
+        spec = specmod.load(name).with_overrides(extra + PAPER)
         out = boundary.bisect_boundary(spec, lo=1.5, hi=2.5, tol=0.01, duration=0.5)
         rows.append((name, int(spec["sim.delay"]), out))
     # force error time series at a few gains, planar3, sampled
     fig, ax = plt.subplots(1, 1, figsize=(9, 4))
     series = []
     for K in (0.5, 1.0, 1.9, 1.98, 2.02):
-        spec = specmod.load("planar3-line").with_overrides(["sim.substeps=1", "gains.K_fi=0.0",
+        spec = specmod.load("planar3-line").with_overrides(["sim.substeps=1", *PAPER,
                                                             f"gains.K_f={K}"])
         res = simulate.run(spec, sensor="sampled", duration=0.5, progress=False,
                            diagnostics=False)
@@ -125,10 +129,105 @@ def integral_section() -> list:
     rows = []
     for name, dur in (("planar3-line", 3.0), ("panda-plane", 2.0)):
         for K in (0.0, 50.0):
-            res = simulate.run(specmod.load(name).with_overrides([f"gains.K_fi={K}"]),
+            res = simulate.run(specmod.load(name).with_overrides([*PAPER, f"gains.K_fi={K}"]),
                                sensor="sampled", duration=dur, progress=False,
                                diagnostics=False)
             rows.append((name, dur, K, res.summary))
+    return rows
+
+
+def hf_rms(res, window: float = 0.02, after: float = 0.5) -> float:
+    """RMS of the force error's high-frequency part (minus its moving average over `window`),
+    after `after` seconds: the bursts of the explicit rule."""
+    e = np.linalg.norm(res.f - res.f_d, axis=1)
+    k = max(1, int(round(window * res.meta["rate"])) if res.meta["sensor"] == "sampled"
+            else int(round(window * 200)))
+    smooth = np.convolve(e, np.ones(k) / k, mode="same")
+    m = res.t >= after
+    m[:k] = m[-k:] = False
+    return float(np.sqrt(np.mean((e - smooth)[m] ** 2)))
+
+
+def discrete_rule_section() -> dict:
+    """panda-plane, the paper's law with the spec's rates: the linearised sampled map along the
+    trajectory under the explicit rule and update-then-use (codegen.stability), and the force's
+    high-frequency RMS sampled (both rules, the Python reference) against ideal."""
+    from codegen import stability
+    from codegen.model import build
+    from harness.compiled.generate import sample_desired
+    from harness.oracle.controllers import Controller
+    spec = specmod.load("panda-plane").with_overrides(PAPER + ["trajectory.duration=5.0"])
+    mdl = build(spec)
+    des = sample_desired(mdl)
+    checks = {ex: stability.check(mdl, des, points=40, explicit=ex) for ex in (True, False)}
+    fig, ax = plt.subplots(1, 1, figsize=(9, 3.5))
+    for ex, res in checks.items():
+        ax.plot(res.times, res.radii, "o-", ms=3,
+                label="explicit Euler (tau_k with theta_k)" if ex else "update, then use")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("spectral radius")
+    ax.set_title("panda-plane, the paper's law at 1 kHz: the linearised sampled closed loop")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    png = IMG / "claims-discrete-rule.png"
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    runs = {}
+    for label, sensor, explicit in (("sampled, explicit", "sampled", True),
+                                    ("sampled, update then use", "sampled", False),
+                                    ("ideal (continuous)", "ideal", False)):
+        Controller.explicit = explicit
+        try:
+            res = simulate.run(spec, sensor=sensor, duration=3.0, progress=False,
+                               diagnostics=False)
+        finally:
+            Controller.explicit = False
+        runs[label] = res
+    return {"checks": checks, "png": png, "runs": runs}
+
+
+def long_runs(name: str, sets: list) -> dict:
+    """10 s of the compiled controller, sampled at 1 kHz, on the compiled plant."""
+    res = simulate.run(specmod.load(name).with_overrides(sets), sensor="sampled",
+                       duration=10.0, progress=False, diagnostics=False, controller="c",
+                       plant="compiled")
+    return res.summary
+
+
+def adaptation_section() -> dict:
+    """The targets of the adaptation issue: every built-in target spec, K_fi = 0, with the
+    spec's adaptation (physical, composite) and with the paper's law."""
+    rows = []
+    for name in TARGETS:
+        for label, sets in (("paper's law (gradient, gamma_f = 0)", PAPER),
+                            ("gradient + composite", ["gains.K_fi=0.0",
+                                                      'controller.adaptation="gradient"']),
+                            ("spec: physical + composite", ["gains.K_fi=0.0"])):
+            print(f"{name}: {label}", file=sys.stderr)
+            rows.append((name, label, long_runs(name, sets)))
+    return {"rows": rows}
+
+
+def check_section() -> list:
+    """The design-time check's boundary against the boundary found by simulation."""
+    base = specmod.load("panda-plane").with_overrides(
+        PAPER + ['controller.scheme="le-online"', "limits.effort=1e6"])
+    nominal = base.with_overrides(["plant.mass_scale=1.0", "plant.payload_mass=0.0",
+                                   'controller.theta0="urdf"'])
+    rows = []
+    p3 = specmod.load("planar3-line").with_overrides(PAPER + ["trajectory.duration=2.0"])
+    rows.append(("planar3-line ne", "gains.K_f", "spec's plant",
+                 boundary.predicted_boundary(p3, "gains.K_f", 1.5, 2.5, 0.005),
+                 boundary.bisect_boundary(p3, lo=1.5, hi=2.5, tol=0.01, duration=0.5,
+                                          plant="compiled")))
+    pred = boundary.predicted_boundary(base.with_overrides(["trajectory.duration=1.0"]),
+                                       "gains.K_v", 5.0, 40.0, 0.05)
+    for label, sp in (("nominal plant, theta0 = URDF", nominal), ("spec's plant", base)):
+        rows.append(("panda-plane le-online", "gains.K_v", label, pred,
+                     boundary.bisect_boundary(sp, lo=8.0, hi=20.0, tol=0.05, duration=1.0,
+                                              key="gains.K_v", plant="compiled",
+                                              diverged_only=True)))
     return rows
 
 
@@ -140,11 +239,14 @@ def main() -> int:
     doubling.append(kf_doubling("panda-plane", "ne", 0.5))
     bis, sampled, sampled_png = sampled_section()
     integral = integral_section()
-    write(cases, doubling, bis, sampled, sampled_png, integral, time.perf_counter() - t_start)
+    beyond = {"rule": discrete_rule_section(), "adapt": adaptation_section(),
+              "check": check_section()}
+    write(cases, doubling, bis, sampled, sampled_png, integral, beyond,
+          time.perf_counter() - t_start)
     return 0
 
 
-def write(cases, doubling, bis, sampled, sampled_png, integral, wall) -> None:
+def write(cases, doubling, bis, sampled, sampled_png, integral, beyond, wall) -> None:
     L = []
     add = L.append
     add("# The paper's claims, measured")
@@ -335,8 +437,116 @@ def write(cases, doubling, bis, sampled, sampled_png, integral, wall) -> None:
             f"{fmt(s['force_error_rms_last_s'])} | {fmt(s['position_error_rms_last_s'])} | "
             f"{fmt(s['torque_max'])} |")
     add("")
+    write_beyond(add, beyond)
     (DOCS / "paper-claims.md").write_text("\n".join(L))
     print(f"wrote {DOCS / 'paper-claims.md'}")
+
+
+def write_beyond(add, b: dict) -> None:
+    """The sections of the adaptation and safety-envelope issues."""
+    rule = b["rule"]
+    ex, ut = rule["checks"][True], rule["checks"][False]
+    add("## Beyond the paper: the discrete adaptation rule")
+    add("")
+    add("The adaptation vector g_k (omega s) depends on the measured state only, not on the "
+        "estimates, so the step can compute theta_{k+1} first and build tau_k with it "
+        "(\"update, then use\", THEORY 10) at no cost. For the fast exchange between s and "
+        "theta~ it behaves like symplectic Euler, stable for omega dt < 2, where the explicit "
+        "rule (tau_k with theta_k) needs omega dt < 2 zeta. The generated step and the "
+        "reference use update-then-use for every scheme and both adaptation modes.")
+    add("")
+    add("**The linearised sampled loop** (`codegen/stability.py`, the design-time check of "
+        "`ahc generate-c`): the generated step itself and the nominal plant held over the "
+        "period, at 40 points of panda-plane's trajectory (paper's law, spec rates "
+        "sigma_j = 0.05, 1 kHz):")
+    add("")
+    add("| rule | spectral radius, smallest over the points | largest | its mode |")
+    add("|---|---|---|---|")
+    for label, r in (("explicit Euler", ex), ("update, then use", ut)):
+        add(f"| {label} | {fmt(float(np.min(r.radii)), 4)} | {fmt(r.radius, 4)} | "
+            f"{r.mode}, {r.frequency:.0f} Hz |")
+    add("")
+    add(f"![discrete rule](img/{rule['png'].name})")
+    add("")
+    add("**The force's high-frequency content** (panda-plane, 3 s, the Python reference, the "
+        "force error minus its 20 ms moving average, RMS after 0.5 s):")
+    add("")
+    add("| run | HF force RMS (N) | force RMS last s (N) | pos. RMS last s (rad) |")
+    add("|---|---|---|---|")
+    for label, res in rule["runs"].items():
+        s = res.summary
+        add(f"| {label} | {fmt(hf_rms(res))} | {fmt(s['force_error_rms_last_s'])} | "
+            f"{fmt(s['position_error_rms_last_s'])} |")
+    add("")
+    add("## Beyond the paper: physically consistent estimates and composite force learning")
+    add("")
+    add("**Physical estimates** (`controller.adaptation = \"physical\"`, the built-in "
+        "examples; `codegen/adaptation.py`). A link's 10 parameters are a real body iff its "
+        "pseudo-inertia J = [[tr(I)/2 1 - I, h], [h^T, m]] is positive definite (Wensing, "
+        "Kim & Slotine 2017). The update keeps J - floor e4 e4^T so with: (1) a constant gain "
+        "per link, the paper's rate where the body is thick, slowed along the directions in "
+        "which it is thin (the Hessian of -log det J at theta0: the metric of Lee, Wensing & "
+        "Park's natural adaptation, frozen), which keeps the paper's Lyapunov proof; (2) the "
+        "smooth parameter projection of Ioannou & Sun and Lavretsky & Gibson onto a log-det "
+        "sublevel set inside the physical set, which slides the estimate along the boundary; "
+        "(3) an LDL^T certificate that refuses a link's step if it would leave the set anyway. "
+        "The log-det natural adaptation itself was tried first and dropped: its gain grows "
+        "with the estimate (J (x) J), and matched to the paper's rate it tracked planar3 20x "
+        "worse and diverged sampled.")
+    add("")
+    add("**Composite force learning** (`gains.gamma_f`, `codegen/composite.py`). Rows dep of "
+        "A^T are the identity, so rows dep of the dynamics read [M ddq + C dq + G]_dep = "
+        "tau1 + lambda: a measurement of the model every sample. With the Christoffel C, "
+        "M ddq + C dq = d/dt(M dq) - C^T dq, and both Y_P theta = [M dq]_dep and "
+        "Y_R theta = [G - C^T dq]_dep are linear in theta and need no acceleration. Filtered "
+        "by H = a/(s + a): eps = W1 theta^ - H[tau1 + lambda], W1 = a (Y_P - H[Y_P]) + "
+        "H[Y_R], and eps = W1 theta~ after the filter's transient. The law adds "
+        "gamma_f W1^T eps to the adaptation vector of theta1 (shared: theta). "
+        "Lyapunov: with V = 1/2 s^T Mbar s + 1/2 q2~^T K_p q2~ + 1/2 theta~^T R^{-1} theta~ "
+        "(R the adaptation gain), the paper's V_dot <= -s^T K s gains the term "
+        "theta~^T R^{-1} (-R gamma_f W1^T W1 theta~) = -gamma_f |W1 theta~|^2 <= 0: the "
+        "model error of the force equation goes to zero without persistent excitation of the "
+        "motion, and with it the force error (which differs from -eps by terms in s and ds/dt). "
+        "Discrete bound: the sampled term alone maps theta~ to (I - dt gamma_f R W1^T W1) "
+        "theta~, which diverges unless dt gamma_f lambda_max(W1 R W1^T) < 2 and is well "
+        "behaved below 1; `ahc simulate` warns outside (`analysis.composite_warning`, W1 "
+        "estimated along the desired trajectory) and the built-in specs sit at about 0.4.")
+    add("")
+    add("**Measured** (10 s, the compiled controller, sampled at 1 kHz, on the compiled plant; "
+        "K_fi = 0; `model_force_error_rms`: the RMS over the whole desired trajectory of the "
+        "force the final estimate mispredicts in the force equation, against the true plant):")
+    add("")
+    add("| spec | adaptation | force RMS last s (N) | mispredicted force (N) | "
+        "non-physical fraction | pos. RMS last s (rad) | abs(theta) first | last |")
+    add("|---|---|---|---|---|---|---|---|")
+    for name, label, s in b["adapt"]["rows"]:
+        add(f"| {name} | {label} | {fmt(s['force_error_rms_last_s'])} | "
+            f"{fmt(s['model_force_error_rms'])} | {fmt(s['nonphysical_fraction'])} | "
+            f"{fmt(s['position_error_rms_last_s'])} | {fmt(s['theta_norm_first'])} | "
+            f"{fmt(s['theta_norm_last'])} |")
+    add("")
+    add("## Beyond the paper: the design-time stability check, against simulation")
+    add("")
+    add("`ahc generate-c` refuses gains whose linearised sampled loop has a spectral radius "
+        ">= 1 (`--allow-unstable` overrides). The boundary it predicts, by bisection of the "
+        "check's radius, against the boundary found by bisection of closed-loop runs (compiled "
+        "plant; the K_v runs without torque saturation, which would turn the divergence into a "
+        "bounded limit cycle; a K_v run counts as unstable when it diverges within 1 s):")
+    add("")
+    add("| spec | gain | simulated plant | predicted boundary | largest stable found | "
+        "smallest unstable |")
+    add("|---|---|---|---|---|---|")
+    for spec, gain, label, pred, out in b["check"]:
+        add(f"| {spec} | {gain} | {label} | {fmt(pred, 4)} | {fmt(out['K_f_stable'], 4)} | "
+            f"{fmt(out['K_f_unstable'], 4)} |")
+    add("")
+    add("The check linearises at the nominal model (the URDF's inertia, estimates at the "
+        "URDF values). On the nominal plant the K_v boundary agrees within the runs' "
+        "resolution (a loop just past the boundary grows too slowly to diverge in 1 s); the "
+        "spec's plant (masses x 1.2 and a 1 kg payload) is heavier, so the sampled motion loop "
+        "dt eig(Mbar^-1 K_v) < 2 holds to a larger K_v, as it should: the check is conservative "
+        "for a heavier robot and optimistic for a lighter one.")
+    add("")
 
 
 if __name__ == "__main__":

@@ -501,7 +501,6 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
     L: list[str] = []
     add = L.append
     ref_row = main_rows[0]
-    mj = {r["label"]: r for r in main_rows[1:]}
     stiff0 = next(r for r in main_rows if r["K"] == STIFF and r["mu"] == 0.0)
     comp0 = next(r for r in main_rows if r["K"] == COMPLIANT and r["mu"] == 0.0)
     add("# The controllers on an independent plant: MuJoCo's contact")

@@ -1,0 +1,202 @@
+"""`ahc tune SPEC -o TUNED.toml`: gains for a spec's robot, rate and task, chosen so that the
+design-time check of the sampled closed loop (codegen.stability) passes with margin; written as
+the spec with its [gains] replaced, each gain with the reason it was chosen.
+
+The rules, at the spec's rate 1/dt and with the URDF's reduced inertia Mbar(q) on the desired
+trajectory (diagonal shaping: a light wrist gets a small gain, a heavy shoulder a large one):
+- the sliding variable's loop: rate w_v = V_DT / dt (dt w_v = 0.1). LE: K_v,i = w_v Mbar_ii
+  (so dt eig(Mbar^-1 K_v) is about 0.1, well below the sampled motion loop's limit of 2); NE:
+  mu = w_v, the NE law's own inertia-shaped damping;
+- the position error: k_r = w_v / 10, K_p,i = k_r^2 Mbar_ii (LE);
+- the adaptation: link j's rate such that its exchange with s, the eigenvalues of
+  Mbar^-1 X^T Y_j Y_j^T X rate_j, stays at A_DT^2 / (n dt^2) (together dt w_a ~ A_DT): the
+  wrist mode of the adaptation issue was this exchange at dt w_a = 0.6;
+- the composite force learning: gamma_f with dt gamma_f |W1|^2_R = COMPOSITE (0.4; the sampled
+  update diverges at 2);
+- the force loop: K_f = 1 (deadbeat in the sampled loop, THEORY 9); K_fi kept from the spec
+  within dt K_fi <= 0.1 (the integral loop is stable below 1 and does not oscillate below 1/4).
+Then the check runs; while its spectral radius is >= 1 - MARGIN for an oscillating mode, or
+>= 1 at all, w_v and w_a shrink by SHRINK and the gains are chosen again.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+from codegen import spec as spec_mod
+from codegen import stability
+from codegen.errors import SpecError
+from codegen.model import build
+from harness.oracle.reference import Reference
+from harness.oracle.trajectory import Trajectory
+from harness.sim import analysis
+
+from .generate import sample_desired
+
+V_DT = 0.1             # dt w_v
+A_DT = 0.3             # dt w_a, the adaptation's exchange with s, all links together
+COMPOSITE = 0.4        # dt gamma_f |W1|^2_R
+K_FI_DT = 0.1          # the largest dt K_fi kept
+MARGIN = 0.01          # an oscillating mode must stay below 1 - MARGIN
+SHRINK = 0.7
+TRIES = 6
+POINTS = 8             # trajectory points for the inertia and regressor scales
+
+
+def _scales(spec, ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
+    """(Mbar_ii (m,), per-link exchange lambda_max(Mbar^-1 X^T Y_j Y_j^T X) (n,)), the largest
+    over POINTS samples of the desired trajectory, regressor at the desired motion."""
+    n, m = ref.n, ref.m
+    mbar = np.zeros(m)
+    ex = np.zeros(n)
+    for t in np.linspace(0.0, traj.duration, POINTS):
+        d = traj.desired(t)
+        q, dq, ddq = d["q"], d["dq"], d["ddq"]
+        X = ref.X(q)
+        Mbar = X.T @ ref.M(q) @ X
+        mbar = np.maximum(mbar, np.diag(Mbar))
+        Y = ref.regressor(q, dq, dq, ddq)
+        Mi = np.linalg.inv(Mbar)
+        for j in range(n):
+            W = X.T @ Y[:, 10 * j:10 * j + 10]
+            ex[j] = max(ex[j], float(np.max(np.abs(np.linalg.eigvals(Mi @ W @ W.T)))))
+    return mbar, ex
+
+
+def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray) -> tuple[dict, dict]:
+    """(gains, reasons): the [gains] table for the rates w_v, w_a (module docstring)."""
+    dt = 1.0 / spec["controller.rate"]
+    n = ex.size
+    k_r = w_v / 10.0
+    g, why = {}, {}
+    g["k_r"] = _r(k_r)
+    why["k_r"] = f"w_v / 10: the position error decays 10x slower than s (w_v = {w_v:.4g} 1/s)"
+    if spec["controller.scheme"] == "ne":
+        g["mu"] = _r(w_v)
+        why["mu"] = f"w_v = {w_v / spec['controller.rate']:.3g} / dt: the NE law's damping"
+    else:
+        g["K_v"] = [_r(w_v * x) for x in mbar]
+        why["K_v"] = (f"w_v x Mbar_ii (dt eig(Mbar^-1 K_v) about {w_v * dt:.3g}; the sampled "
+                      f"loop diverges at 2)")
+        g["K_p"] = [_r(k_r ** 2 * x) for x in mbar]
+        why["K_p"] = "k_r^2 x Mbar_ii"
+    rates = (w_a ** 2 / n) / np.maximum(ex, 1e-12)
+    key = "sigma_j" if spec["controller.scheme"] == "ne" else "Gamma"
+    g[key] = [_r(1.0 / x) for x in rates]
+    why[key] = (f"one a link: its exchange with s at (dt w_a)^2 / n, dt w_a = {w_a * dt:.3g} "
+                f"(the adaptation's wrist mode diverged at dt w_a = 0.6 with explicit Euler)")
+    g["K_f"] = 1.0
+    why["K_f"] = "deadbeat in the sampled force loop (stable for 0 < K_f < 2)"
+    K_fi = spec.vector("gains.K_fi", len(spec.surfaces))
+    g["K_fi"] = _r(float(min(np.max(K_fi), K_FI_DT / dt)))
+    why["K_fi"] = f"the spec's, at most {K_FI_DT:g} / dt (stable below 1 / dt, smooth below 0.25 / dt)"
+    return g, why
+
+
+def _r(x: float) -> float:
+    """Four significant digits: gains are not precise quantities."""
+    return float(f"{x:.4g}")
+
+
+def with_gains(spec, gains: dict):
+    raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in spec.raw.items()}
+    raw["gains"] = dict(raw.get("gains", {}), **gains)
+    out = spec_mod.parse(raw, text=to_toml(raw), source=spec.source)
+    out.extra.update(spec.extra)
+    return out
+
+
+def tune(spec, progress=print) -> tuple[object, dict, stability.Result]:
+    """(tuned spec, reasons, the check's result)."""
+    model = build(spec)
+    ref = Reference(model.robot, model.surfaces, model.part.dep, model.part.ind)
+    traj = Trajectory(spec, ref)
+    mbar, ex = _scales(spec, ref, traj)
+    rate = spec["controller.rate"]
+    w_v, w_a = V_DT * rate, A_DT * rate
+    for attempt in range(TRIES):
+        gains, why = choose(spec, w_v, w_a, mbar, ex)
+        # the composite force learning, scaled to these adaptation rates
+        b = analysis.composite_number(with_gains(spec, dict(gains, gamma_f=1.0)))
+        gains["gamma_f"] = _r(COMPOSITE / b) if b > 0 else 0.0
+        why["gamma_f"] = (f"dt gamma_f |W1|^2_R = {COMPOSITE:g} (the sampled composite update "
+                          f"diverges at 2)")
+        cand = with_gains(spec, gains)
+        mdl = build(cand)
+        res = stability.check(mdl, sample_desired(mdl))
+        progress(f"  try {attempt + 1}: dt w_v = {w_v / rate:.3g}, dt w_a = {w_a / rate:.3g}: "
+                 f"{res.line()}")
+        if res.radius < 1.0 and not (res.frequency > stability.OSCILLATING_HZ
+                                      and res.radius >= 1.0 - MARGIN):
+            return cand, why, res
+        w_v, w_a = SHRINK * w_v, SHRINK * w_a
+    raise SpecError(f"ahc tune: no gains found that keep the sampled loop stable at "
+                    f"{rate:g} Hz after {TRIES} tries ({res.line()}); raise controller.rate")
+
+
+# --- TOML out ---------------------------------------------------------------------------------
+
+def _value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) and math.isfinite(v) else repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(type(v))
+
+
+def to_toml(raw: dict, comments: dict | None = None) -> str:
+    """A spec as TOML (tables for sections, [[constraint]] for several), with a comment line
+    before the keys of `comments` ({"gains.K_v": "why"})."""
+    comments = comments or {}
+    lines = [f"{k} = {_value(v)}" for k, v in raw.items() if not isinstance(v, (dict, list))
+             or (isinstance(v, list) and k != "constraint")]
+    for sec, tbl in raw.items():
+        if sec == "constraint":
+            for c in (tbl if isinstance(tbl, list) else [tbl]):
+                head = "[[constraint]]" if isinstance(tbl, list) else "[constraint]"
+                lines += ["", head] + [f"{k} = {_value(v)}" for k, v in c.items()]
+        elif isinstance(tbl, dict):
+            lines += ["", f"[{sec}]"]
+            for k, v in tbl.items():
+                if f"{sec}.{k}" in comments:
+                    lines.append(f"# {comments[f'{sec}.{k}']}")
+                lines.append(f"{k} = {_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help="a spec file or a built-in example name")
+    p.add_argument("-o", "--output", required=True, metavar="TUNED.toml",
+                   help="the tuned spec to write (the same spec, its [gains] replaced)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one spec field before tuning (e.g. controller.rate=2000.0)")
+
+
+def command(args) -> int:
+    out = Path(args.output)
+    if out.suffix != ".toml":
+        raise SpecError(f"-o {args.output!r}: the tuned spec is a .toml file")
+    if not out.parent.is_dir():
+        raise SpecError(f"-o {args.output!r}: {str(out.parent)!r} is not a directory")
+    spec = spec_mod.load(args.spec).with_overrides(args.set)
+    print(f"tuning {spec.name} at {spec['controller.rate']:g} Hz ({spec['controller.scheme']})")
+    tuned, why, res = tune(spec)
+    gains = tuned.raw["gains"]
+    for k, v in gains.items():
+        print(f"  gains.{k} = {_value(v)}: {why.get(k, 'from the spec')}")
+    print(f"  {res.line()}")
+    text = (f"# Tuned by `ahc tune` from {spec.source}: the gains below, each with the reason it "
+            f"was chosen;\n# the design-time check: {res.line()}.\n"
+            + to_toml(tuned.raw, {f"gains.{k}": v for k, v in why.items()}))
+    out.write_text(text)
+    print(f"wrote {out}")
+    return 0
