@@ -1,0 +1,40 @@
+"""`ahc tune` on a built-in example: the tuned spec is the same spec with new gains, each with
+its reason in the file, and it passes the design-time check the way tune says it does; a spec
+whose gains the check refuses comes out stable."""
+from __future__ import annotations
+
+import tomllib
+
+from codegen import spec as specmod
+from codegen import stability
+from codegen.model import build
+from harness.cli import main
+from harness.compiled.generate import sample_desired
+
+
+def test_tune_writes_a_stable_spec_with_reasons(tmp_path, capsys):
+    out = tmp_path / "tuned.toml"
+    # start from gains the check refuses: K_f past the force loop's bound
+    assert main(["tune", "planar3-line", "-o", str(out), "--set", "gains.K_f=3.0",
+                 "--set", "trajectory.duration=2.0"]) == 0
+    text = out.read_text()
+    printed = capsys.readouterr().out
+    raw = tomllib.loads(text)
+    base = specmod.load("planar3-line")
+    assert {k: v for k, v in raw.items() if k != "gains"} == \
+        {k: (dict(v, duration=2.0) if k == "trajectory" else v)
+         for k, v in base.raw.items() if k != "gains"}
+    g = raw["gains"]
+    assert g["K_f"] == 1.0 and len(g["sigma_j"]) == 3 and g["gamma_f"] > 0
+    for key in ("K_f", "sigma_j", "mu", "k_r", "gamma_f"):
+        assert f"gains.{key} = " in printed                       # said why
+        assert text.split(f"\n{key} = ")[0].rsplit("\n", 1)[-1].startswith("# ")
+    tuned = specmod.load(str(out))
+    res = stability.check(build(tuned), sample_desired(build(tuned)))
+    assert res.radius < 1.0 and not res.lightly_damped
+    assert f"{res.radius:.6f}" in printed
+
+
+def test_tune_refuses_a_bad_output(tmp_path, capsys):
+    assert main(["tune", "planar3-line", "-o", str(tmp_path / "x.txt")]) == 2
+    assert "toml" in capsys.readouterr().err
