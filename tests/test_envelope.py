@@ -169,3 +169,14 @@ def test_fast_math_is_refused(lib, tmp_path):
 
 def test_c_error_type_is_the_fault_type():
     assert issubclass(ControllerError, ControllerFault)
+
+
+def test_simulate_reports_the_steps_own_account():
+    """A sampled run's summary carries the step's counters and its first CONTACT_LOST: with
+    limits.contact_min above every force the warning fires at the contact_samples-th tick."""
+    sp = spec("limits.contact_min=400.0", "limits.contact_samples=5")
+    res = simulate.run(sp, sensor="sampled", duration=0.05, progress=False, diagnostics=False)
+    s, dt = res.summary, 1.0 / float(sp["controller.rate"])
+    assert not s["diverged"] and s["controller_diagnostics"]["steps"] == s["samples"]
+    assert s["contact_lost_status_first_at_s"] == pytest.approx(4 * dt)
+    assert s["controller_diagnostics"]["contact_lost"] == s["samples"] - 4

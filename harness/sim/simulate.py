@@ -319,11 +319,12 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
         if getattr(plant, "last_contact", None) is not None:   # MuJoCo: the tick's contact
             rec.add(**plant.last_contact.series())
 
+    warned: dict[int, float] = {}       # a warning status of the step -> its first tick
     try:
         if sens.ideal:
             _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol, limits)
         else:
-            _run_sampled(spec, ctrl, diag, plant, sens, x0, T, record, bar, limits)
+            _run_sampled(spec, ctrl, diag, plant, sens, x0, T, record, bar, limits, warned)
     except Diverged as e:
         div = e
     except (np.linalg.LinAlgError, SpecError) as e:
@@ -354,6 +355,10 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                     dep=ref.dep, ind=ref.ind, K_f=spec["gains.K_f"],
                     wall_time_s=time.perf_counter() - wall, plant=plant_kind)
     res.summary = summarise(res, div)
+    if not sens.ideal:
+        # what the step itself reported: its counters and its first CONTACT_LOST
+        res.summary["controller_diagnostics"] = dict(ctrl.diag)
+        res.summary["contact_lost_status_first_at_s"] = warned.get(1)
     if res.theta.shape[0]:
         res.summary["model_force_error_rms"] = analysis.model_force_error_rms(
             ref, traj, plant.ref_true, spec.vector("plant.friction", n), res.theta[-1][:ref.p])
@@ -414,10 +419,10 @@ def _run_ideal(spec, ctrl, plant, x0, T, record, bar, record_rate, rtol, atol, l
     ctrl.set_state(x[ns:])
 
 
-def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar, limits):
+def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar, limits, warned):
     """ZOH at the control rate (harness.oracle.loop). Before the first tick the held torque is
     the one the law gives at t = 0 with the exact force (from the Python twin, so a C and a
-    Python run start alike)."""
+    Python run start alike). `warned` collects the first tick of each warning status."""
     dt = 1.0 / float(spec["controller.rate"])
     q, dq = plant.full(x0)
     tau0 = ideal_loop(twin, plant.response(q, dq), 0.0, q, dq, twin.state(0.0, q, dq))[0]
@@ -431,6 +436,8 @@ def _run_sampled(spec, ctrl, twin, plant, sens, x0, T, record, bar, limits):
     for tick in ticks:
         # theta after the tick: the estimate the torque applied from t on was computed with
         record(tick.t, tick.q, tick.dq, tick.tau_held, tick.f, np.array(ctrl.theta, float))
+        if ctrl.last_status > 0:
+            warned.setdefault(ctrl.last_status, tick.t)
         check_bounds(tick.t, tau=tick.tau, theta=ctrl.theta)
         limits.check(tick.t, tau=tick.tau)
         if tick.k % 50 == 0:
@@ -515,6 +522,8 @@ def summary_table(res: Result) -> str:
         unit = next((u for key, u in units.items() if k.startswith(key)), "")
         if isinstance(v, float):
             v = f"{v:.4g}"
+        elif isinstance(v, dict):
+            v = " ".join(f"{a}={b}" for a, b in v.items())
         rows.append((k, f"{v} {unit}".strip() if v is not None else "-"))
     w = max(len(a) for a, _ in rows)
     return "\n".join(f"{a:<{w}}  {b}" for a, b in rows)

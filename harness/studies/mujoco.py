@@ -245,7 +245,8 @@ def row(case: Case, res) -> dict:
                 pen=(s.get("penetration_max_m") if case.plant == "mujoco"
                      else float(np.max(np.abs(res.phi)))),
                 diverged=s["diverged"], at=s["diverged_at"], what=s["diverged_quantity"],
-                end=s["simulated_s"])
+                end=s["simulated_s"], warned=s.get("contact_lost_status_first_at_s"),
+                refused=s.get("controller_diagnostics", {}).get("refused"))
 
 
 def main_cases(phi_tol: bool = True) -> list[Case]:
@@ -260,9 +261,9 @@ def main_cases(phi_tol: bool = True) -> list[Case]:
 
 def table(rows: list[dict]) -> list[str]:
     L = ["| run | stiffness (N/m) | friction | pos. RMS last s (rad) | force RMS (N) | "
-         "force RMS last s (N) | contact kept | samples f <= 0 | first (s) | min f (N) | "
-         "max f (N) | worst penetration (mm) | stopped |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "force RMS last s (N) | contact kept | samples f <= 0 | first (s) | CONTACT_LOST (s) | "
+         "min f (N) | max f (N) | worst penetration (mm) | stopped |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     # a stopped run's RMS columns cover what ran (its last second ends where it stopped)
     for r in rows:
         stop = "no" if not r["diverged"] else f"{r['at']:.3f} s: {r['what']}"
@@ -270,7 +271,7 @@ def table(rows: list[dict]) -> list[str]:
         L.append(f"| {r['label']} | {fmt(r['K']) if r['K'] else 'rigid'} | "
                  f"{fmt(r['mu']) if r['mu'] is not None else '-'} | {fmt(r['pos'])} | "
                  f"{fmt(r['f_rms'])} | {fmt(r['f_last'])} | {fmt(r['kept'])} | "
-                 f"{fmt(r['lost'])} | {fmt(r['first'])} | {fmt(r['fmin'])} | "
+                 f"{fmt(r['lost'])} | {fmt(r['first'])} | {fmt(r['warned'])} | {fmt(r['fmin'])} | "
                  f"{fmt(r['fmax'])} | {pen} | {stop} |")
     return L
 
@@ -502,6 +503,7 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
     add = L.append
     ref_row = main_rows[0]
     stiff0 = next(r for r in main_rows if r["K"] == STIFF and r["mu"] == 0.0)
+    stiff_mu = next(r for r in main_rows if r["K"] == STIFF and r["mu"] and r["mu"] > 0)
     comp0 = next(r for r in main_rows if r["K"] == COMPLIANT and r["mu"] == 0.0)
     add("# The controllers on an independent plant: MuJoCo's contact")
     add("")
@@ -595,9 +597,7 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         "the torque through that mode instead of instantly; the gap falls as the stiffness "
         "rises (first rows); (2) the integrator: MuJoCo's semi-implicit Euler is first order, "
         "so at high stiffness what is left halves with the time step (last rows), against "
-        "the reference plant's RK4. The "
-        "closed loop amplifies both a little: the sampled NE loop has high-frequency "
-        "bursts (README) in both plants. tests/test_mujoco.py asserts the 1e8 N/m, 25 us "
+        "the reference plant's RK4. tests/test_mujoco.py asserts the 1e8 N/m, 25 us "
         "row below 1e-4 rad and 0.2 N, and that it is well below the 1e6 N/m row.")
     add("")
     add(f"![agreement](img/{agree_png.name})")
@@ -611,9 +611,12 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         f"compliant {COMPLIANT:.0e} N/m, both critically damped. "
         "\"contact kept\": normal force > 0 at every 1 kHz sample; on the reference plant "
         "(bilateral) the same column says whether its force stayed positive, i.e. whether a "
-        "one-sided contact could have produced it. \"stopped\": the run ended early "
-        "(a divergence bound, or the C step's error status, e.g. -4 when |phi(q)| exceeds "
-        "phi_tol).")
+        "one-sided contact could have produced it. \"CONTACT_LOST\": when the C step "
+        "first returned its warning status 1 (the measured force below limits.contact_min "
+        "for limits.contact_samples samples; README, the status contract). \"stopped\": the "
+        "run ended early (a divergence bound, or an error status of the C step, e.g. -4 when "
+        "|phi(q)| exceeds phi_tol, -12 when a force sample is above limits.force_max; the "
+        "harness stops at the first, where a HAL would apply its safe torque).")
     add("")
     L += table(main_rows)
     add("")
@@ -633,11 +636,12 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         f"N (at t = {fmt(ref_row['t_fmin'])} s) to {fmt(ref_row['fmax'])} N (at t = "
         f"{fmt(ref_row['t_fmax'])} s) around "
         f"the desired {panda['force.desired']['value']:g} N"
-        + (": the bilateral constraint *pulls* at times, in the short high-frequency bursts "
-           "of the sampled NE loop (README). A one-sided contact cannot; there the tip lets "
-           "go." if sep else ".")
-        + f" On the stiff frictionless MuJoCo contact the force was 0 at {fmt(stiff0['lost'])} "
-        f"samples (first at {fmt(stiff0['first'])} s), the same bursts. The criterion is "
+        + (": the bilateral constraint *pulls* at times. A one-sided contact cannot; there "
+           "the tip lets go." if sep else ": it never pulls.")
+        + " On the stiff frictionless MuJoCo contact the force was 0 at "
+        + (f"{fmt(stiff0['lost'])} samples (first at {fmt(stiff0['first'])} s)."
+           if stiff0["lost"] else "no sample.")
+        + " The criterion is "
         "plant-independent: a one-sided contact holds only where the law's force on the "
         "rigid plant stays positive, with a margin for the contact's own dynamics.")
     add("")
@@ -654,7 +658,7 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         f"tracks the force {'better' if comp0['f_last'] < ref_row['f_last'] else 'worse'} "
         "in the last second than the rigid plant "
         f"({fmt(comp0['f_last'])} N against {fmt(ref_row['f_last'])} N RMS)"
-        + (": the spring filters the bursts." if comp0["f_last"] < ref_row["f_last"] else "."))
+        + ".")
     add("")
     fr = [r for r in main_rows if r["mu"] and r["mu"] > 0]
     add("**Friction.** With friction " + ", ".join(sorted({fmt(r["mu"]) for r in fr}))
@@ -760,37 +764,46 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
            "feeds on it is not. Frozen at wrong estimates the arm hardly tracks. "
            if not any(r["kept"] for r in adapting) and all(r["kept"] for r in true_links)
            else "")
-        + "A law that meets friction needs a friction term in its regressor (mu f along "
-        "the sliding direction is linear in mu, and f is measured), or a robust adaptation "
-        "(dead zone, projection, leakage): work for codegen/laws.py, not done here.")
-    add("- **A contact-loss status.** The C step's status -4 (|phi| > phi_tol) is the only "
-        "contact-loss signal today, and it fires only once the tip is phi_tol away; a "
-        "one-sided contact is lost long before (the 'first (s)' column against 'stopped'). "
-        "A status on the measured force (f <= a threshold for some samples), with the "
-        "adaptation and the force integral frozen while it holds, would let the HAL react "
-        "before the impacts; the harness reports it already (contact_kept, "
-        "contact_lost_first_at_s in `ahc simulate`'s summary).")
+        + "The physical adaptation keeps the estimates physical meanwhile (its certificate "
+        + (f"refused {fmt(stiff_mu['refused'])} link updates in the {stiff_mu['end']:.3g} s "
+           "of the stiff friction run" if stiff_mu["refused"] else "refused none")
+        + ") but cannot tell friction from inertia. A law that meets friction needs a "
+        "friction term in its regressor (mu f along the sliding direction is linear in mu, "
+        "and f is measured), or a dead zone on s: work for codegen/laws.py, not done here.")
+    warned = [(robot, r) for robot, rows in ((PANDA, main_rows), (SECOND, second_rows))
+              for r in rows if r["warned"] is not None]
+    add("- **The contact-loss status.** The C step returns CONTACT_LOST (status 1, a "
+        "warning: the torque is still computed) once the measured force has stayed below "
+        f"limits.contact_min for limits.contact_samples samples ({panda['limits.contact_samples']} "
+        "here); the HAL decides what to do (retract, stop the task, re-approach). "
+        + ("In the runs above it fired " + "; ".join(
+            f"{robot} {r['label'].replace('MuJoCo ', '')}: at {fmt(r['warned'])} s (first f <= 0 at "
+            f"{fmt(r['first'])} s" + (f", stopped at {r['at']:.3f} s)" if r["diverged"] else ")")
+            for robot, r in warned) + ": before the error statuses, which come only once the tip is "
+           "phi_tol away or hits back." if warned else "It never fired in the runs above.")
+        + " The adaptation and the force integral still run while it holds; a HAL that "
+        "keeps the controller in the loop without contact should stop calling step, or "
+        "seek it back to the trajectory after re-approaching.")
     add("")
-    add("## Noticed: the compiled controller and its reference differ off the constraint")
+    add("## The compiled controller and its reference off the constraint")
     add("")
     add("On the reference plant the compiled controller and the Python reference agree to "
         f"round-off (`ahc verify`; over {AGREE_S:g} s of closed loop "
         f"{c_vs_py['reference']:.1e} rad). A real contact "
         "produces states the rigid plant never does: q pressed in (phi = -f/K) and a normal "
-        "velocity (dq not equal to X dq2). There the two implementations give different "
-        f"torques (first step of fresh controllers at q_d(0) of {PANDA}): "
+        "velocity (dq not equal to X dq2). The two implementations must agree there too "
+        f"(first step of fresh controllers at q_d(0) of {PANDA}): "
         f"on the surface {gap['on']:.1e} N m; "
         + "; ".join(f"pressed in by {-1e3 * v[1]:.3g} mm: {v[0]:.1e} N m"
                     for k, v in gap.items() if isinstance(k, tuple) and k[0] == "depth")
         + "; " + "; ".join(f"normal speed {1e3 * k[1]:g} mm/s: {v:.1e} N m"
                            for k, v in gap.items() if isinstance(k, tuple) and k[0] == "speed")
-        + ". The gap scales with the depth and the normal speed: some term is evaluated "
-        "differently off the constraint (the measured q, dq against the "
-        "constraint-consistent q1 = Omega(q2), dq = X dq2, for instance); the paper does not "
-        "say which, and `ahc verify` only samples states on the constraint. In closed loop on "
-        f"MuJoCo ({STIFF:.0e} N/m) the two controllers drift apart by "
-        f"{c_vs_py['mujoco']:.1e} rad in {AGREE_S:g} s (tests/test_mujoco.py bounds it); "
-        "which reading is right is a question for the laws.")
+        + f"; in closed loop on MuJoCo ({STIFF:.0e} N/m) they drift apart by "
+        f"{c_vs_py['mujoco']:.1e} rad in {AGREE_S:g} s (tests/test_mujoco.py bounds it). "
+        "An earlier version differed here by 0.1 N m at a 1 cm/s normal speed: the NE recursion's damping "
+        "term took the measured dq where the reference took X s, which agree only on the "
+        "constraint; both now take X s, and `ahc verify` samples a quarter of its states off "
+        "the surface so that such a term cannot hide again.")
     add("")
     add(f"## A second robot: {SECOND}")
     add("")
