@@ -125,16 +125,18 @@ class Setup:
         self.decimation = self.spec["table.decimation"]
 
     def random_theta(self, rng) -> np.ndarray:
-        """(10 n,) physical (above the mass floors the physical update keeps): each link's
-        initial estimate (codegen.estimates: the URDF's, made physical) scaled by one factor in
-        [0.5, 1.5], drawn again for a link the scaling makes non-physical."""
+        """(10 n,) each link's initial estimate (codegen.estimates: the URDF's, made physical in
+        physical mode) scaled by one factor in [0.5, 1.5]; in physical mode drawn again for a
+        link the scaling makes non-physical (below the mass floor the update keeps). The
+        gradient law has no such set (and Panda's URDF links 2, 3 and 6 are not in it)."""
         base = estimates.initial(self.spec, self.model.robot.theta_vector()).reshape(-1, 10)
         floor = estimates.floors(self.spec, self.model.robot.theta_vector())
+        need = self.spec["controller.adaptation"] == "physical"
         out = []
         for th, fl in zip(base, floor):
             while True:
                 cand = th * rng.uniform(0.5, 1.5)
-                if physical(cand, [fl]):
+                if not need or physical(cand, [fl]):
                     break
             out.append(cand)
         return np.concatenate(out)
