@@ -1,6 +1,9 @@
 """The discrete parameter update of the laws (THEORY 10): `gradient` (the paper's law) or
 `physical` (the paper's law with a gain that respects the geometry of rigid bodies, kept
-inside the set of physical bodies).
+inside the set of physical bodies). The generated step runs it in C between its two CasADi
+stages (templates/update.c.j2, over the constant tables of `tables`): the projection and the
+certificate are branches there, so a step pays for them only where they act, and the update
+is a loop over the links instead of straight-line code per link.
 
 Both are "update, then use": theta_{k+1} is computed from theta_k and the adaptation vector g_k
 (which depends on the measured state only, so nothing is circular) and the step's torque is
@@ -38,7 +41,12 @@ an estimate that grows adapts faster and faster. Matched to the gradient law's r
 mass at theta0 it tracked planar3-line to 0.033 rad in continuous time against 0.0007 rad for
 the gradient law (it slows the centre-of-mass directions a hundredfold), and diverged sampled.
 
-Cost: per link a 10 x 10 constant gain (twice), two 4 x 4 LDL^T and one inverse; O(n).
+Cost a link (templates/update.c.j2, `flops`): y = -dt R g (190 operations), the LDL^T
+pivots of J'(theta) and one log of their product (the log det), the pivots of J'(theta_{k+1})
+for the certificate; only inside the boundary layer (f > 0) also J'^{-1}, df and, when the
+rate points outwards, R df. O(n). A link whose g is structurally zero (theta1 of the links
+before the dependent joints: neither omega1 nor W1 reaches them) keeps theta exactly and is
+not visited.
 Shapes: theta (10 n,) link by link, Pinocchio's order (m, h_x, h_y, h_z, I_xx, I_xy, I_yy, I_xz,
 I_yz, I_zz); g like theta.
 """
@@ -46,99 +54,61 @@ from __future__ import annotations
 
 import math
 
-import casadi as ca
 import numpy as np
 
-SX = ca.SX
 C_IN = 4 * math.log(10.0)    # the projection acts once det J' shrank 10^4-fold from theta0
 C_OUT = 4 * math.log(100.0)  # and stops the shrinking at 10^8-fold (geometric mean: 1/100)
 
 
-def pseudo_inertia(th: SX) -> SX:
-    """(4, 4) J of one link's 10 parameters."""
-    m, hx, hy, hz, ixx, ixy, iyy, ixz, iyz, izz = (th[k] for k in range(10))
-    sxx, syy, szz = 0.5 * (-ixx + iyy + izz), 0.5 * (ixx - iyy + izz), 0.5 * (ixx + iyy - izz)
-    return ca.vertcat(ca.horzcat(sxx, -ixy, -ixz, hx), ca.horzcat(-ixy, syy, -iyz, hy),
-                      ca.horzcat(-ixz, -iyz, szz, hz), ca.horzcat(hx, hy, hz, m))
-
-
-def adjoint(S: SX) -> SX:
-    """(10,) T*(S) of a symmetric 4 x 4 S: x . T*(S) = <S, J(x)> for every x."""
-    return ca.vertcat(S[3, 3], 2 * S[0, 3], 2 * S[1, 3], 2 * S[2, 3],
-                      0.5 * (-S[0, 0] + S[1, 1] + S[2, 2]), -2 * S[0, 1],
-                      0.5 * (S[0, 0] - S[1, 1] + S[2, 2]), -2 * S[0, 2], -2 * S[1, 2],
-                      0.5 * (S[0, 0] + S[1, 1] - S[2, 2]))
-
-
-def ldl(A: SX) -> tuple[list, list]:
-    """A = L diag(d) L^T of a symmetric 4 x 4 matrix, unrolled, no pivoting: (L as rows, unit
-    lower triangular; d). A is positive definite iff every d is positive."""
-    n = A.shape[0]
-    L = [[SX(1.0) if i == j else SX(0.0) for j in range(n)] for i in range(n)]
-    d = []
-    for j in range(n):
-        d.append(A[j, j] - sum((L[j][k] ** 2 * d[k] for k in range(j)), SX(0.0)))
-        for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum((L[i][k] * L[j][k] * d[k] for k in range(j)), SX(0.0))) / d[j]
-    return L, d
-
-
-def ldl_inverse(L: list, d: list) -> SX:
-    """A^{-1} = L^{-T} diag(1/d) L^{-1} from A's LDL^T, only the upper triangle formed."""
-    n = len(d)
-    N = [[SX(1.0) if i == j else SX(0.0) for j in range(n)] for i in range(n)]   # L^{-1}
-    for i in range(n):
-        for j in range(i - 1, -1, -1):
-            N[i][j] = -sum((L[i][k] * N[k][j] for k in range(j, i)), SX(0.0))
-    dinv = [1 / dk for dk in d]
-    out = SX(n, n)
-    for i in range(n):
-        for j in range(i, n):
-            out[i, j] = sum((N[k][i] * N[k][j] * dinv[k] for k in range(j, n)), SX(0.0))
-            out[j, i] = out[i, j]
+def _ranges(blocks: list) -> list[tuple[int, int]]:
+    """[lo, hi) index ranges of the estimate vector covering the sorted blocks of 10."""
+    out = []
+    for j in blocks:
+        if out and out[-1][1] == 10 * j:
+            out[-1] = (out[-1][0], 10 * j + 10)
+        else:
+            out.append((10 * j, 10 * j + 10))
     return out
 
 
-def _shifted(th: SX, floor: float) -> SX:
-    J = pseudo_inertia(th)
-    J[3, 3] = J[3, 3] - floor
-    return J
+def tables(data: dict, updated: list, dt: float) -> dict:
+    """The constants of the C update (templates/update.c.j2) for the links `updated` (blocks of
+    10 of the estimate vector; `data` is laws.adaptation_data, one entry a link of the whole
+    vector): mode, links, width = C_OUT - C_IN, and
+    - gradient: step_rate_full (P,) = dt x rate on the updated links, 0 elsewhere; ranges and
+      kept, the [lo, hi) runs of updated and of untouched parameters;
+    - physical: gain_cols (links, 10, 12) = the columns of dt R_j padded with zeros to 12
+      (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN (one a link)."""
+    links = [int(j) for j in updated]
+    nblocks = len(data["rate"]) // 10
+    out = {"mode": data["mode"], "links": links, "width": C_OUT - C_IN}
+    if data["mode"] == "gradient":
+        rate = np.zeros(10 * nblocks)
+        for j in links:
+            rate[10 * j:10 * j + 10] = dt * np.asarray(data["rate"][10 * j:10 * j + 10], float)
+        out["step_rate_full"] = rate
+        out["ranges"] = _ranges(links)
+        out["kept"] = _ranges([j for j in range(nblocks) if j not in links])
+    else:
+        cols = np.zeros((len(links), 10, 12))
+        for k, j in enumerate(links):
+            cols[k, :, :10] = dt * np.asarray(data["metric"][j], float).T
+        out["gain_cols"] = cols
+        out["floor"] = np.array([data["floor"][j] for j in links], float)
+        out["logdet_in"] = np.array([data["logdet0"][j] - C_IN for j in links], float)
+    return out
 
 
-def projected_rate(th: SX, g: SX, R: np.ndarray, floor: float, logdet0: float) -> SX:
-    """(10,) Proj(theta, -R g) of one link (item 2 of the module docstring)."""
-    L, d = ldl(_shifted(th, floor))
-    ell = sum((ca.log(ca.fmax(dk, 1e-300)) for dk in d), SX(0.0)) - logdet0
-    width = C_OUT - C_IN
-    f = (-ell - C_IN) / width
-    df = -adjoint(ldl_inverse(L, d)) / width
-    Rm = ca.DM(R)
-    y, Rdf = -(Rm @ g), Rm @ df
-    dfy = ca.dot(df, y)
-    active = ca.logic_and(f > 0, dfy > 0)
-    return y - ca.if_else(active, f * dfy / ca.fmax(ca.dot(df, Rdf), 1e-300), 0) * Rdf
+# Floating-point operations of the C update a link, on the path every step takes (outside the
+# boundary layer: no projection), counted from templates/update.c.j2: y = -(dt R) g (100 mul,
+# 90 add, 10 neg), J' (3 mul, 7 add/sub, 1 sub of the floor), its LDL^T pivots (6 div, 16 mul,
+# 16 add/sub for a 4 x 4 with d and L), the log det (3 mul, 1 log, 1 sub), f (1 add, 1 div,
+# 1 neg), the candidate (10 add) and its J' and pivots again (11 + 38), and the 4 + 1 compares.
+PHYSICAL_FLOPS = 200 + 11 + 38 + 5 + 3 + 10 + 11 + 38 + 5
+GRADIENT_FLOPS = 20        # theta - step_rate g: 10 mul, 10 sub
 
 
-def certified_step(th: SX, step: SX, floor: float) -> tuple[SX, SX]:
-    """(theta_{k+1}, refused 0/1) of one link: th + step if J' stays positive definite."""
-    _, d = ldl(_shifted(th + step, floor))
-    ok = ca.logic_and(ca.logic_and(d[0] > 0, d[1] > 0), ca.logic_and(d[2] > 0, d[3] > 0))
-    return ca.if_else(ok, th + step, th), 1 - ok
-
-
-def update(theta: SX, g: SX, rate: np.ndarray, dt: float, mode: str,
-           metric: np.ndarray | None = None, floor: np.ndarray | None = None,
-           logdet0: np.ndarray | None = None) -> tuple[SX, SX]:
-    """(theta_{k+1} like theta, links refused (1,)) from theta_k and g_k: gradient (rate: one a
-    parameter) or physical (metric (n, 10, 10), floor and logdet0 (n,): one a link, from
-    codegen.estimates)."""
-    if mode == "gradient":
-        return theta - dt * ca.DM(rate) * g, SX(0.0)
-    out, refused = [], SX(0.0)
-    for j in range(theta.shape[0] // 10):
-        blk = slice(10 * j, 10 * j + 10)
-        y = projected_rate(theta[blk], g[blk], metric[j], float(floor[j]), float(logdet0[j]))
-        nxt, bad = certified_step(theta[blk], dt * y, float(floor[j]))
-        out.append(nxt)
-        refused = refused + bad
-    return ca.vertcat(*out), refused
+def flops(tab: dict) -> int:
+    """Operations of one update on the common path (module docstring)."""
+    per = PHYSICAL_FLOPS if tab["mode"] == "physical" else GRADIENT_FLOPS
+    return per * len(tab["links"])

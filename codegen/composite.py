@@ -26,7 +26,13 @@ init (or after a rejected step, when the torque held is unknown) starts the filt
 current sample as if the robot had been at rest: F^P = Y_P, F^R = Y_R, F^u = Y_R theta_k, so
 eps starts at 0 and the learning fades in over 1/a seconds.
 
-The state `comp`: [valid; tau1_prev (r); F^u (r); F^P (r p, column-major); F^R (r p)].
+Written without selects (the same values): with keep = valid (1 - alpha),
+F^P_next = Y_P + keep (F^P - Y_P) and F^R_next = Y_R + keep (F^R - Y_R) (= F^R_k when valid), so
+W1 = (alpha / dt)(Y_P - F^P) + F^R_next; eps is 0 and F^u_next = Y_R theta at the first sample.
+
+The state `comp`: [valid; tau1_prev (r); F^u (r); F^P; F^R], F^P and F^R only at the structural
+nonzeros of Y_P and Y_R (column-major; a link before the dependent joints has none: its filter
+entries would stay 0), so its length depends on the robot (`state_size`).
 """
 from __future__ import annotations
 
@@ -42,8 +48,17 @@ from .robot import Robot
 SX = ca.SX
 
 
-def state_size(r: int, p: int) -> int:
-    return 1 + 2 * r + 2 * r * p
+def state_size(robot: Robot, dep: list) -> int:
+    """Length of comp: 1 + 2 r + nnz(Y_P) + nnz(Y_R)."""
+    sp_P, sp_R = sparsity(robot, dep)
+    return 1 + 2 * len(dep) + sp_P.nnz() + sp_R.nnz()
+
+
+def sparsity(robot: Robot, dep: list) -> tuple[ca.Sparsity, ca.Sparsity]:
+    """The structural patterns of Y_P and Y_R (r, 10 n)."""
+    q, dq = SX.sym("q", robot.n), SX.sym("dq", robot.n)
+    Y_P, Y_R = energy_regressors(robot, list(dep), q, dq)
+    return Y_P.sparsity(), Y_R.sparsity()
 
 
 def energy_coefficients(robot: Robot, q: SX, dq: SX) -> tuple[SX, SX]:
@@ -73,28 +88,32 @@ def alpha(a: float, dt: float) -> float:
 
 
 def step(comp: SX, Y_P: SX, Y_R: SX, lam: SX, theta1: SX, a: float, dt: float,
-         r: int, p: int) -> tuple[SX, SX, SX]:
+         r: int) -> tuple[SX, SX, SX]:
     """(W1 (r, p), eps (r,), filters_next (comp without tau1_prev, to be completed by the
     caller)) at one sample; see the module docstring. lam: the measured multiplier (r,)."""
     al = alpha(a, dt)
+    nP, nR = Y_P.nnz(), Y_R.nnz()
     valid = comp[0]
     tau1_prev, Fu = comp[1:1 + r], comp[1 + r:1 + 2 * r]
-    Fp = ca.reshape(comp[1 + 2 * r:1 + 2 * r + r * p], r, p)
-    Fr = ca.reshape(comp[1 + 2 * r + r * p:], r, p)
-    Fr_new = Fr + al * (Y_R - Fr)
+    Fp = SX(Y_P.sparsity(), comp[1 + 2 * r:1 + 2 * r + nP])
+    Fr = SX(Y_R.sparsity(), comp[1 + 2 * r + nP:1 + 2 * r + nP + nR])
+    keep = valid * (1 - al)
+    Fr_next = Y_R + keep * (Fr - Y_R)
     Fu_new = Fu + al * (tau1_prev + lam - Fu)
-    W1 = (al / dt) * (Y_P - Fp) + Fr_new
-    eps = W1 @ theta1 - Fu_new
+    W1 = (al / dt) * (Y_P - Fp) + Fr_next
     # the first sample: filters from the sample itself (at rest), no learning yet
-    start = 1 - valid
-    Fp_next = ca.if_else(start, Y_P, Fp + al * (Y_P - Fp))
-    Fr_next = ca.if_else(start, Y_R, Fr_new)
-    Fu_next = ca.if_else(start, Y_R @ theta1, Fu_new)
-    eps = ca.if_else(start, SX.zeros(r), eps)
-    return W1, eps, (Fu_next, ca.vec(Fp_next), ca.vec(Fr_next))
+    eps = ca.if_else(valid, W1 @ theta1 - Fu_new, SX.zeros(r))
+    Fu_next = ca.if_else(valid, Fu_new, Y_R @ theta1)
+    Fp_next = Y_P + keep * (Fp - Y_P)
+    return W1, eps, (Fu_next, _nonzeros(Fp_next), _nonzeros(Fr_next))
+
+
+def _nonzeros(x: SX) -> SX:
+    """The structural nonzeros of x as a column (column-major order)."""
+    return ca.reshape(x.nz[:], x.nnz(), 1) if x.nnz() else SX(0, 1)
 
 
 def pack(tau1: SX, filters: tuple) -> SX:
-    """comp_next = [1; tau1 (r); F^u; F^P; F^R]."""
+    """comp_next = [1; tau1 (r); F^u; F^P; F^R] (the filters' nonzeros)."""
     Fu, Fp, Fr = filters
     return ca.vertcat(SX(1.0), tau1, Fu, Fp, Fr)

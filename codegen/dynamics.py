@@ -12,6 +12,10 @@ One body-frame Newton-Euler recursion serves them all (Pinocchio's conventions, 
   B(I, v) = 1/2 [v x* I - I (v x) + (I v) xbar*]   (Echeandia & Wensing 2021, Niemeyer &
   Slotine 1991). B + B^T = v x* I - I v x = dI/dt in base coordinates, which is what makes
   dM/dt - 2C skew; B(I, v) v = v x* I v gives back the ordinary RNEA at dqr = dq;
+- the per-link W form: f_i is linear in link i's 10 parameters, f_i = W_i theta_i, and W_i
+  (6 x 10, 39 structural nonzeros) is formed once from the forward pass (`link_regressor`);
+  the torque of every estimate (theta1, theta2) and the adjoint W_i^T w of the adaptation
+  then share it;
 - inward pass: f_p += pXi f_i; tau_i = S_i^T f_i.
 The cost is O(n). Everything is linear in theta, so Y is the exact Jacobian with respect to theta.
 
@@ -39,7 +43,6 @@ class Link:
     v: tuple        # actual spatial velocity
     vr: tuple       # reference velocity (v itself when dqr is dq)
     a: tuple        # reference acceleration J ddqr + dJ dqr (with a_0 = -gravity if asked)
-    a_mix: tuple    # a - 1/2 v x vr: what the inertia multiplies in the mixed force (a if vr is v)
 
 
 def _zero_motion() -> tuple:
@@ -60,22 +63,59 @@ def forward_pass(robot: Robot, q: SX, dq: SX, dqr: SX | None, ddqr: SX,
         dqr_i = dq[i] if dqr is None else dqr[i]
         a = sp.add(sp.motion_to_child(R, p, a_p), sp.scale(ddqr[i], S),
                    sp.motion_cross_motion(v, sp.scale(dqr_i, S)))
-        a_mix = a if vr is v else sp.add(a, sp.scale(-0.5, sp.motion_cross_motion(v, vr)))
-        links.append(Link(R, p, S, v, vr, a, a_mix))
+        links.append(Link(R, p, S, v, vr, a))
         v_p, vr_p, a_p = v, vr, a
     return links
 
 
-def link_force(theta_i: SX, link: Link) -> tuple:
-    """f = I a + B(I, v) vr, written as I (a - 1/2 v x vr) + 1/2 [v x* (I vr) + vr x* (I v)]
-    (three inertia products); at vr = v it is the usual I a + v x* I v."""
-    v, vr = link.v, link.vr
-    if vr is v:
-        return sp.add(sp.inertia_times(theta_i, link.a),
-                      sp.motion_cross_force(v, sp.inertia_times(theta_i, v)))
-    bias = sp.add(sp.motion_cross_force(v, sp.inertia_times(theta_i, vr)),
-                  sp.motion_cross_force(vr, sp.inertia_times(theta_i, v)))
-    return sp.add(sp.inertia_times(theta_i, link.a_mix), sp.scale(0.5, bias))
+def link_regressor(link: Link) -> SX:
+    """(6, 10) W with W theta_i = I a + B(I, v) vr, the link's force (lin; ang) for parameters
+    theta_i (module docstring). Written out, with w = omega, wr = omega_r, and
+    P = sym(w wr^T) (P_kl = (w_k wr_l + wr_k w_l) / 2):
+        b = a_lin + wr x v_lin                      (column m: (b; 0); at vr = v: a + w x v)
+        c = a_ang - 1/2 w x wr                      (the angular acceleration the inertia sees)
+        columns h:  lin [c]x + P - tr(P) 1,  ang -[b]x
+        columns I:  ang L(c) + (w x I(e_k) wr + wr x I(e_k) w) / 2,  L(x) iota = I3(iota) x.
+    39 structural nonzeros, about 70 operations; the linear velocity v_r,lin does not enter."""
+    (vl, w), (_, wr), (al, aw) = link.v, link.vr, link.a
+    same = link.vr is link.v
+    wr = w if same else wr
+    x = [[w[k] * wr[l] for l in range(3)] for k in range(3)]      # w_k wr_l
+    P = [[x[k][l] if (k == l or same) else 0.5 * (x[k][l] + x[l][k]) for l in range(3)]
+         for k in range(3)]
+    b = al + sp.cross(wr, vl)
+    c = aw if same else aw - 0.5 * ca.vertcat(x[1][2] - x[2][1], x[2][0] - x[0][2],
+                                               x[0][1] - x[1][0])
+    W = SX(6, 10)
+    W[0:3, 0] = b
+    W[0, 1], W[0, 2], W[0, 3] = -(P[1][1] + P[2][2]), P[0][1] - c[2], P[0][2] + c[1]
+    W[1, 1], W[1, 2], W[1, 3] = P[0][1] + c[2], -(P[0][0] + P[2][2]), P[1][2] - c[0]
+    W[2, 1], W[2, 2], W[2, 3] = P[0][2] - c[1], P[1][2] + c[0], -(P[0][0] + P[1][1])
+    W[3, 2], W[3, 3] = b[2], -b[1]
+    W[4, 1], W[4, 3] = -b[2], b[0]
+    W[5, 1], W[5, 2] = b[1], -b[0]
+    # columns Ixx, Ixy, Iyy, Ixz, Iyz, Izz (rows: the angular part)
+    cols = [(c[0], P[0][2], -P[0][1]),
+            (c[1] - P[0][2], c[0] + P[1][2], P[0][0] - P[1][1]),
+            (-P[1][2], c[1], P[0][1]),
+            (c[2] + P[0][1], P[2][2] - P[0][0], c[0] - P[1][2]),
+            (P[1][1] - P[2][2], c[2] - P[0][1], c[1] + P[0][2]),
+            (P[1][2], -P[0][2], c[2])]
+    for k, col in enumerate(cols):
+        for i, e in enumerate(col):
+            W[3 + i, 4 + k] = e
+    return W
+
+
+def link_force(theta_i: SX, link: Link, W: SX | None = None) -> tuple:
+    """(lin, ang) = W theta_i, W = link_regressor(link) unless given."""
+    f = (link_regressor(link) if W is None else W) @ theta_i
+    return (f[0:3], f[3:6])
+
+
+def link_regressors(links: list[Link]) -> list[SX]:
+    """W_i of every link (`link_regressor`)."""
+    return [link_regressor(lk) for lk in links]
 
 
 def inward_pass(links: list[Link], forces: list[tuple]) -> SX:
@@ -95,10 +135,12 @@ def link_parameters(theta: SX, i: int) -> SX:
     return theta[10 * i:10 * i + 10]
 
 
-def joint_torques(links: list[Link], theta: SX) -> SX:
-    """(n,) the inward pass over the link forces with parameters theta (10 n,)."""
-    return inward_pass(links, [link_force(link_parameters(theta, i), lk)
-                               for i, lk in enumerate(links)])
+def joint_torques(links: list[Link], theta: SX, Ws: list[SX] | None = None) -> SX:
+    """(n,) the inward pass over the link forces W_i theta_i with parameters theta (10 n,);
+    Ws: the links' W (link_regressors) when the caller has them already."""
+    Ws = link_regressors(links) if Ws is None else Ws
+    return inward_pass(links, [link_force(link_parameters(theta, i), lk, W)
+                               for i, (lk, W) in enumerate(zip(links, Ws))])
 
 
 def _recursion(robot: Robot, q, dq, dqr, ddqr, theta, gravity: bool = True) -> SX:

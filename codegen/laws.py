@@ -1,14 +1,30 @@
-"""The control step of each scheme as ONE CasADi Function (THEORY 4-7, 10), plus the model
-functions the generated C exports by role. The Python reference controllers
-(harness/oracle/controllers.py) compute the same discrete rule from Pinocchio, never from these
-graphs.
+"""The control step of each scheme (THEORY 4-7, 10) as two CasADi Functions with the parameter
+update between them, plus the model functions the generated C exports by role. The Python
+reference controllers (harness/oracle/controllers.py) compute the same discrete rule from
+Pinocchio, never from these graphs.
 
-The step: inputs q (n), dq (n), f (r, measured normal force, N), ref = [q2d; dq2d; ddq2d; f_d]
-(3m + r), theta-hat (P = 2p split, p shared), z (r, the integral of lambda - lambda_d), for
-le-desired the table row Yd (n, p; the regressor along the desired trajectory, dense or with
-its structural zeros dropped) and Ed (r, m), and with gains.gamma_f > 0 the composite state
-comp (codegen.composite). Outputs: tau (n), theta_next (P), phi(q) (r), sigma_min(Phi1) (1),
-z_next (r)[, comp_next]. The C wrapper checks phi and sigma_min before it commits the state.
+The step runs, in the C wrapper (templates/controller.c.j2):
+1. `NAME_law` (`Step.main`): inputs q (n), dq (n), f (r, measured normal force, N),
+   ref = [q2d; dq2d; ddq2d; f_d] (3m + r), theta-hat (P = 2p split, p shared), z (r, the
+   integral of lambda - lambda_d), for le-desired Ed (r, m) of the table row, and with
+   gains.gamma_f > 0 the composite state comp (codegen.composite). Outputs: g (P, the
+   adaptation vector), mid (what the torque needs besides the estimates: each link's W, its
+   transform, the terms of tau that do not depend on theta), phi(q) (r), sigma_min(Phi1) (1),
+   z_next (r)[, comp_next (its tau1 entries are the wrapper's to fill)][, e (n): le-desired's
+   table products g += Yd^T e];
+2. le-desired only: g += Yd^T e over the table row, in C (templates/update.c.j2);
+3. theta_next = update(theta, g), in C (codegen.adaptation: gradient or physical);
+4. `NAME_law_tau` (`Step.torque`): tau (n) from theta_next and mid (le-desired: from the table
+   product tau_y = Yd theta_next, row by row with the estimate half of that row, and mid).
+The C wrapper checks phi and sigma_min before it commits the state. Splitting the step there
+lets the update branch (the physical projection and certificate act on a few steps only) and
+lets the table products run over the table row in place.
+
+The laws are evaluated without forming a regressor (THEORY 3, 7): the NE law and le-online
+both run one forward pass, form every link's W_j (dynamics.link_regressor) once, and get
+Y theta from the inward pass over W_j theta_j and Y^T e from W_j^T (J_j e) (ne.adaptation);
+le-online is that with mu = 0 plus the PD terms. The regressor Y itself is still exported by
+role (`regressor`) for verify.
 
 Signals (THEORY 4): q2~ = q2 - q2d, dq2r = dq2d - k_r q2~, ddq2r = ddq2d - k_r (dq2 - dq2d),
 s = dq2 - dq2r; (C1) dqr = X dq2r, ddqr = X ddq2r + dX dq2r; lambda = Phi1^T f,
@@ -21,13 +37,13 @@ physical), and tau_k is built with theta_{k+1} ("update, then use"); z_{k+1} = z
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
 from . import adaptation, composite, constraint, dynamics, estimates, ne
-from .model import Model
+from .model import Model, flops
 
 SX = ca.SX
 REF_PARTS = ("q2d", "dq2d", "ddq2d", "f_d")     # the layout of `ref`, m, m, m, r numbers
@@ -37,14 +53,21 @@ REF_PARTS = ("q2d", "dq2d", "ddq2d", "f_d")     # the layout of `ref`, m, m, m, 
 class Law:
     """The Functions of one controller. `functions` maps role -> Function; every Function's name
     is its C symbol (prefixed with the spec name). `table_sparsity` is the sparsity of the
-    le-desired row Yd (None for the other schemes)."""
+    le-desired row Yd (None for the other schemes); `stages` what the C between the step's
+    stages needs (Step)."""
     model: Model
     functions: dict
     table_sparsity: ca.Sparsity | None = None
+    stages: "Step | None" = None
 
     @property
     def step(self) -> ca.Function:
         return self.functions["step"]
+
+    @property
+    def step_functions(self) -> list:
+        """The CasADi stages of the step (NAME_law, NAME_law_tau)."""
+        return [self.functions["step"], self.functions["step_tau"]]
 
 
 def _diag(model: Model, key: str) -> ca.DM:
@@ -75,59 +98,107 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
             "lam": lam}
 
 
-def _assemble(model: Model, sig: dict, top: SX, bottom: SX, E: SX) -> SX:
-    """tau in URDF order: rows dep = top + kappa, rows ind = bottom - E^T kappa."""
-    kappa = sig["kappa"]
-    return constraint.scatter_rows(model.part, top + kappa, bottom - E.T @ kappa)
-
-
 def _halves(model: Model, theta: SX) -> tuple[SX, SX]:
     """(theta1, theta2): the estimates behind rows dep and rows ind (the same when shared)."""
     p = model.p
     return (theta[:p], theta[p:]) if theta.shape[0] == 2 * p else (theta, theta)
 
 
-def _le(model: Model, sig: dict, Y: SX, E_adapt: SX, extra_damping: SX | None):
-    """LE laws (3.6)-(3.8) and (3.9)-(3.11) from a regressor Y (n, p): (g, torque(theta)).
-    Split: tau1 = Y1 theta1, tau2 = Y2 theta2, g = [Y1^T E s; Y2^T s]. Shared: Y theta and
-    g = Y1^T E s + Y2^T s = Y^T X s. tau2 also gets -K_v s - K_p q2~ (and the damping)."""
-    part, s = model.part, sig["s"]
-    Y1, Y2 = Y[part.dep, :], Y[part.ind, :]
-    g1, g2 = Y1.T @ (E_adapt @ s), Y2.T @ s
-    split = model.spec["controller.estimates"] == "split"
-
-    def torque(theta):
-        th1, th2 = _halves(model, theta)
-        bottom = (Y2 @ th2 - _diag(model, "gains.K_v") @ s
-                  - _diag(model, "gains.K_p") @ sig["q2t"])
-        if extra_damping is not None:
-            bottom = bottom - extra_damping
-        return _assemble(model, sig, Y1 @ th1, bottom, sig["E"])
-    return (ca.vertcat(g1, g2) if split else g1 + g2), torque
+def _rest(model: Model, sig: dict, pd: bool, damping: SX | None = None) -> SX:
+    """(n,) the part of tau that does not depend on the estimates: [kappa; -E^T kappa] in URDF
+    order (C3), (3.7), and on rows ind the PD terms -K_v s - K_p q2~ of the LE laws (pd) and
+    le-desired's -sigma |q2~|^2 s (damping)."""
+    kappa, s = sig["kappa"], sig["s"]
+    bottom = -sig["E"].T @ kappa
+    if pd:
+        bottom = bottom - _diag(model, "gains.K_v") @ s - _diag(model, "gains.K_p") @ sig["q2t"]
+    if damping is not None:
+        bottom = bottom - damping
+    return constraint.scatter_rows(model.part, kappa, bottom)
 
 
-def _ne(model: Model, q: SX, dq: SX, sig: dict):
-    """NE law (C1)-(C3): (g, torque(theta)). tau_r by the recursion at the estimates, per-link
-    adaptation vectors W_j^T v~_j (the rate 1/sigma_j is the update's). Split: rows dep of tau_r
-    from theta1 with e = (E s in rows dep), rows ind from theta2 with e = (s in rows ind);
-    shared: e = X s. One forward pass serves both halves, the torque and the adaptation."""
-    rob, part, m = model.robot, model.part, model.m
-    s = sig["s"]
-    links = ne.forward(rob, q, dq, sig["dqr"], sig["ddqr"], model.spec["gains.mu"])
+def _adapt_vectors(model: Model, sig: dict, E_adapt: SX) -> tuple[SX, SX]:
+    """(e1, e2), each (n,): split, g = [Y^T e1; Y^T e2] with e1 = E s on rows dep (Y1^T E s)
+    and e2 = s on rows ind (Y2^T s); shared, g = Y^T (e1 + e2) = Y^T X s."""
+    part, m, r = model.part, model.m, model.r
+    e1 = constraint.scatter_rows(part, E_adapt @ sig["s"], SX.zeros(m, 1))
+    e2 = constraint.scatter_rows(part, SX.zeros(r, 1), sig["s"])
+    return e1, e2
+
+
+@dataclass
+class _Recursion:
+    """The torque side of the NE and le-online laws, before the estimates are known: the
+    forward pass's links and W_j, and the terms of tau without theta."""
+    links: list
+    Ws: list
+    rest: SX
+
+
+def _recursive(model: Model, q: SX, dq: SX, sig: dict, mu, pd: bool) -> tuple[SX, _Recursion]:
+    """NE law (C1)-(C3) (mu = gains.mu, pd False) or le-online (3.6)-(3.8) without forming Y
+    (mu = 0, pd True): (g, torque parts). One forward pass at ddqr - mu (dq - dqr) and the links'
+    W_j serve both estimate halves, the torque and the adaptation: g = [W^T w(e1); W^T w(e2)]
+    (split) or W^T w(e1 + e2) (shared), w(e)_j = J_j e."""
+    links = ne.forward(model.robot, q, dq, sig["dqr"], sig["ddqr"], mu)
+    Ws = dynamics.link_regressors(links)
+    e1, e2 = _adapt_vectors(model, sig, sig["E"])
     if model.spec["controller.estimates"] == "split":
-        e1 = constraint.scatter_rows(part, sig["E"] @ s, SX.zeros(m, 1))
-        e2 = constraint.scatter_rows(part, SX.zeros(model.r, 1), s)
-        g = ca.vertcat(ne.adaptation(links, e1), ne.adaptation(links, e2))
+        g = ca.vertcat(ne.adaptation(links, e1, Ws), ne.adaptation(links, e2, Ws))
     else:
-        g = ne.adaptation(links, sig["X"] @ s)
+        g = ne.adaptation(links, e1 + e2, Ws)
+    return g, _Recursion(links, Ws, _rest(model, sig, pd))
 
-    def torque(theta):
-        th1, th2 = _halves(model, theta)
-        top = dynamics.joint_torques(links, th1)[part.dep]
-        bottom = dynamics.joint_torques(links, th2)[part.ind]
-        # (C3): tau = tau_r + [kappa; -E^T kappa]; the PD terms of (3.7) are not in the NE law
-        return _assemble(model, sig, top, bottom, sig["E"])
-    return g, torque
+
+def _cut(exprs: list[SX]) -> tuple[list[SX], list[SX], list[SX]]:
+    """Each expression rebuilt on fresh symbols for its non-constant nonzeros (one symbol a
+    distinct node; a negated node reuses the symbol of its operand): (the rebuilt expressions,
+    the symbols, their values). The values leave the first stage in `mid`; the second stage is
+    built on the symbols."""
+    syms, vals, seen, out = [], [], {}, []
+    for ex in exprs:
+        nz = []
+        for k in range(ex.nnz()):
+            e = ex.nz[k]
+            if e.is_constant():
+                nz.append(e)
+                continue
+            neg = e.is_op(ca.OP_NEG)
+            base = e.dep(0) if neg else e
+            key = base.element_hash()
+            if key not in seen:
+                seen[key] = SX.sym(f"mid_{len(syms)}")
+                syms.append(seen[key])
+                vals.append(base)
+            nz.append(-seen[key] if neg else seen[key])
+        out.append(SX(ex.sparsity(), ca.vertcat(*nz)) if nz else SX(ex.sparsity()))
+    return out, syms, vals
+
+
+def _used(expr: SX, syms: list[SX], vals: list[SX]) -> tuple[SX, SX]:
+    """(symbols, values) stacked, only those `expr` depends on, in their order."""
+    used = {s.element_hash() for s in ca.symvar(expr)}
+    keep = [k for k, s in enumerate(syms) if s.element_hash() in used]
+    return (ca.vertcat(*[syms[k] for k in keep]) if keep else SX(0, 1),
+            ca.vertcat(*[vals[k] for k in keep]) if keep else SX(0, 1))
+
+
+def _recursive_torque(model: Model, rec: _Recursion, theta: SX) -> tuple[SX, SX, SX]:
+    """(tau, mid symbols, mid values): tau (n) from estimates theta (a symbol) on the cut torque
+    parts: the inward pass over W_j theta1_j for rows dep and over W_j theta2_j for rows ind
+    (one pass when shared), plus the rest."""
+    links, Ws, rest = rec.links, rec.Ws, rec.rest
+    n = len(links)
+    cut, syms, vals = _cut(list(Ws) + [lk.R for lk in links] + [lk.p for lk in links] + [rest])
+    Wc, Rc, pc, restc = cut[:n], cut[n:2 * n], cut[2 * n:3 * n], cut[3 * n]
+    lc = [replace(lk, R=R, p=p) for lk, R, p in zip(links, Rc, pc)]
+    th1, th2 = _halves(model, theta)
+    part = model.part
+    top = dynamics.joint_torques(lc, th1, Wc)
+    bottom = top if theta.shape[0] == model.p else dynamics.joint_torques(lc, th2, Wc)
+    tau = constraint.scatter_rows(part, top[part.dep], bottom[part.ind]) + restc
+    msym, mval = _used(tau, syms, vals)
+    return tau, msym, mval
 
 
 def adaptation_data(model: Model) -> dict:
@@ -157,48 +228,107 @@ def table_regressor(model: Model) -> ca.Function:
                        ["q_d", "dq_d", "ddq_d"], ["Yd", "Ed"])
 
 
-def step_function(model: Model, name: str) -> tuple[ca.Function, ca.Sparsity | None]:
-    """The one step Function of the spec's scheme; see the module docstring for its I/O."""
+@dataclass
+class Step:
+    """The step's stages (module docstring): `main` (NAME_law), `torque` (NAME_law_tau), and
+    what the C between them needs: the links (blocks of 10 of the P estimates) whose g is not
+    structurally zero (the others keep theta: their update is the identity), the le-desired
+    table's sparsity (n, p) and which estimate half each row of tau uses (0: theta1, 1: theta2;
+    shared: 0)."""
+    main: ca.Function
+    torque: ca.Function
+    updated: list
+    table_sparsity: ca.Sparsity | None = None
+    row_half: list | None = None
+
+
+def update_tables(law: Law) -> dict:
+    """The constants of the C parameter update of a law (codegen.adaptation.tables)."""
+    mdl = law.model
+    return adaptation.tables(adaptation_data(mdl), law.stages.updated,
+                             1.0 / mdl.spec["controller.rate"])
+
+
+def step_flops(law: Law, table_entries: int = 0) -> dict:
+    """Floating-point operations of one step by part: the CasADi stages, the table products
+    (le-desired: a multiply and an add per stored Yd entry, for g and for tau) and the C update
+    on its common path (codegen.adaptation.flops)."""
+    out = {"casadi": sum(flops(f) for f in law.step_functions),
+           "table_products": 4 * table_entries,
+           "update": adaptation.flops(update_tables(law))}
+    out["total"] = sum(out.values())
+    return out
+
+
+def _nonzero_links(g: SX) -> list:
+    """Blocks of 10 of g with an entry that is not a structural zero."""
+    return [j for j in range(g.shape[0] // 10)
+            if any(not g[10 * j + k].is_zero() for k in range(10))]
+
+
+def step_function(model: Model, name: str) -> Step:
+    """The stages of the spec's scheme; see the module docstring for their I/O."""
     spec, rob, part = model.spec, model.robot, model.part
     n, r, m, p, P = model.n, model.r, model.m, model.p, model.n_estimates
     scheme = spec["controller.scheme"]
+    split = spec["controller.estimates"] == "split"
     dt = 1.0 / spec["controller.rate"]
     q, dq, f = SX.sym("q", n), SX.sym("dq", n), SX.sym("f", r)
     ref, theta, z = SX.sym("ref", 3 * m + r), SX.sym("theta", P), SX.sym("z", r)
     sig = _signals(model, q, dq, f, ref, z)
     ins, names = [q, dq, f, ref, theta, z], ["q", "dq", "f", "ref", "theta", "z"]
-    table_sp = None
-    if scheme == "le-online":
-        Y = dynamics.regressor(rob, q, dq, sig["dqr"], sig["ddqr"])
-        g, torque = _le(model, sig, Y, sig["E"], None)
-    elif scheme == "le-desired":
-        # sparse storage keeps only Y's structural nonzeros; dense and float32 keep all n p
-        table_sp = (table_regressor(model).sparsity_out(0) if spec["table.storage"] == "sparse"
-                    else ca.Sparsity.dense(n, p))
-        Yd, Ed = SX.sym("Yd", table_sp), SX.sym("Ed", r, m)
-        ins, names = ins + [Yd, Ed], names + ["Yd", "Ed"]
-        damping = spec["gains.sigma"] * ca.sumsqr(sig["q2t"]) * sig["s"]
-        g, torque = _le(model, sig, ca.densify(Yd), Ed, damping)
-    else:
-        g, torque = _ne(model, q, dq, sig)
     outs_extra, names_extra = [], []
+    table_sp = row_half = None
+    if scheme == "le-desired":
+        Yd_pattern = table_regressor(model).sparsity_out(0)
+        table_sp = Yd_pattern if spec["table.storage"] == "sparse" else ca.Sparsity.dense(n, p)
+        Ed = SX.sym("Ed", r, m)
+        ins, names = ins + [Ed], names + ["Ed"]
+        damping = spec["gains.sigma"] * ca.sumsqr(sig["q2t"]) * sig["s"]
+        e1, e2 = _adapt_vectors(model, sig, Ed)
+        e = e1 + e2                                   # rows dep: Ed s, rows ind: s
+        rest = _rest(model, sig, True, damping)
+        g = SX.zeros(P, 1)
+        row_half = [0 if (i in part.dep or not split) else 1 for i in range(n)]
+        # the links the table products reach: Yd's pattern on the rows of each half
+        pat = np.array(ca.DM(Yd_pattern, 1)) != 0
+        halves = [pat[part.dep].any(axis=0), pat[part.ind].any(axis=0)] if split else \
+            [pat.any(axis=0)]
+        reach = sorted({int(h * (p // 10) + c // 10) for h, hv in enumerate(halves)
+                        for c in np.flatnonzero(hv)})
+    else:
+        mu = spec["gains.mu"] if scheme == "ne" else 0.0
+        g, rec = _recursive(model, q, dq, sig, mu, pd=scheme == "le-online")
+        reach = []
     if spec["gains.gamma_f"] > 0:
-        comp = SX.sym("comp", composite.state_size(r, p))
+        comp = SX.sym("comp", composite.state_size(rob, part.dep))
         ins, names = ins + [comp], names + ["comp"]
         Y_P, Y_R = composite.energy_regressors(rob, part.dep, q, dq)
-        W1, eps, filters = composite.step(comp, Y_P, Y_R, sig["lam"], theta[:p], spec["gains.a_f"],
-                                          dt, r, p)
-        g = ca.vertcat(g[:p] + spec["gains.gamma_f"] * (W1.T @ eps), g[p:])
-    data = adaptation_data(model)
-    theta_next, _ = adaptation.update(theta, g, data["rate"], dt, data["mode"],
-                                      data.get("metric"), data.get("floor"), data.get("logdet0"))
-    tau = torque(theta_next)
-    if spec["gains.gamma_f"] > 0:
-        outs_extra, names_extra = [composite.pack(tau[part.dep], filters)], ["comp_next"]
-    outs = ca.cse([tau, theta_next, sig["phi"], sig["sv"], z + dt * sig["dz"]] + outs_extra)
-    fn = ca.Function(name, ins, outs, names,
-                     ["tau", "theta_next", "phi", "phi1_sv", "z_next"] + names_extra)
-    return fn, table_sp
+        W1, eps, filters = composite.step(comp, Y_P, Y_R, sig["lam"], theta[:p],
+                                          spec["gains.a_f"], dt, r)
+        g = ca.vertcat(g[:p] + W1.T @ (spec["gains.gamma_f"] * eps), g[p:])
+        # tau1 of this sample: the wrapper writes it into comp_next[1 .. r] after the torque
+        outs_extra, names_extra = [composite.pack(SX.zeros(r), filters)], ["comp_next"]
+    updated = sorted(set(_nonzero_links(g)) | set(reach))
+    if scheme == "le-desired":
+        tau_y = SX.sym("tau_y", n)
+        cut, syms, vals = _cut([rest])
+        tau = tau_y + cut[0]
+        msym, mval = _used(tau, syms, vals)
+        tau_in, tau_name = tau_y, "tau_y"
+        outs_extra, names_extra = outs_extra + [e], names_extra + ["e"]
+    else:
+        theta_next = SX.sym("theta_next", P)
+        tau, msym, mval = _recursive_torque(model, rec, theta_next)
+        tau_in, tau_name = theta_next, "theta_next"
+    # dense outputs: the C reads them as full arrays (a structural zero would not be written)
+    outs = ca.cse([ca.densify(x) for x in
+                   [g, mval, sig["phi"], sig["sv"], z + dt * sig["dz"]] + outs_extra])
+    main = ca.Function(name, ins, outs, names,
+                       ["g", "mid", "phi", "phi1_sv", "z_next"] + names_extra)
+    torque = ca.Function(name + "_tau", [tau_in, msym], [ca.cse(ca.densify(tau))], [tau_name, "mid"],
+                         ["tau"])
+    return Step(main, torque, updated, table_sp, row_half)
 
 
 def role_functions(model: Model, prefix: str) -> dict:
@@ -227,10 +357,9 @@ def role_functions(model: Model, prefix: str) -> dict:
 
 
 def build_law(model: Model) -> Law:
-    """All Functions of the spec's controller, named `NAME_<role>` (the step: `NAME_law`, since
-    `NAME_step` is the template's checked entry point)."""
+    """All Functions of the spec's controller, named `NAME_<role>` (the step's stages:
+    `NAME_law` and `NAME_law_tau`, since `NAME_step` is the template's checked entry point)."""
     prefix = model.spec.name + "_"
-    fns = role_functions(model, prefix)
-    step, table_sp = step_function(model, prefix + "law")
-    fns = {"step": step, **fns}
-    return Law(model=model, functions=fns, table_sparsity=table_sp)
+    st = step_function(model, prefix + "law")
+    fns = {"step": st.main, "step_tau": st.torque, **role_functions(model, prefix)}
+    return Law(model=model, functions=fns, table_sparsity=st.table_sparsity, stages=st)

@@ -7,8 +7,9 @@ argument ddqr - mu (dq - dqr), so
     tau_r = M^ (ddqr - mu (dq - dqr)) + C^(q, dq) dqr + G^,
 C^ the Christoffel factorisation built from the estimates.
 
-Adaptation: link j's force F_j = W_j theta_j is linear in its 10 parameters; the law needs
-W_j^T v~_j, the gradient of the power v~_j . F_j with respect to theta_j. Stacked over the links
+Adaptation: link j's force F_j = W_j theta_j is linear in its 10 parameters (W_j formed once,
+dynamics.link_regressor); the law needs W_j^T v~_j, the gradient of the power v~_j . F_j with
+respect to theta_j. Stacked over the links
 this is Y(q, dq, dqr, ddqr - mu (dq - dqr))^T e with v~_j = J_j e: the LE gradient with a
 block-diagonal gain. (C1), the reference on the dependent joints, is the caller's (constraint).
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 import casadi as ca
 
 from . import spatial as sp
-from .dynamics import Link, forward_pass, joint_torques, make_functions
+from .dynamics import Link, forward_pass, joint_torques, link_regressors, make_functions
 from .robot import Robot
 
 SX = ca.SX
@@ -38,22 +39,16 @@ def ne_torque(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, theta: SX, mu) -> 
     return joint_torques(forward(robot, q, dq, dqr, ddqr, mu), theta)
 
 
-def link_adaptation(link: Link, w: tuple) -> SX:
-    """(10,) W_j^T w for F_j = I (a - 1/2 v x vr) + 1/2 [v x* (I vr) + vr x* (I v)]
-    (dynamics.link_force), using w . (u x* F) = -(u x w) . F."""
-    v, vr = link.v, link.vr
-    return (sp.inertia_pairing(w, link.a_mix)
-            - 0.5 * sp.inertia_pairing(sp.motion_cross_motion(v, w), vr)
-            - 0.5 * sp.inertia_pairing(sp.motion_cross_motion(vr, w), v))
-
-
-def adaptation(links: list[Link], e: SX) -> SX:
-    """(10 n,) W_j^T (J_j e), j = 1..n, stacked, from the forward pass. With e = dq - dqr, J_j e is
-    link j's velocity error v~_j; the split law passes e zero outside the joints it adapts for."""
+def adaptation(links: list[Link], e: SX, Ws: list[SX] | None = None) -> SX:
+    """(10 n,) W_j^T (J_j e), j = 1..n, stacked, from the forward pass (Ws: the links' W, see
+    dynamics.link_regressors, when the caller has them). With e = dq - dqr, J_j e is link j's
+    velocity error v~_j; the split law passes e zero outside the joints it adapts for (the
+    links before them then get structural zeros)."""
+    Ws = link_regressors(links) if Ws is None else Ws
     out, w = [], (SX.zeros(3), SX.zeros(3))
-    for j, lk in enumerate(links):
+    for j, (lk, W) in enumerate(zip(links, Ws)):
         w = sp.add(sp.motion_to_child(lk.R, lk.p, w), sp.scale(e[j], lk.S))   # J_j e
-        out.append(link_adaptation(lk, w))
+        out.append(W.T @ sp.vec6(w))
     return ca.vertcat(*out)
 
 

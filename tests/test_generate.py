@@ -10,12 +10,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from codegen import spec
 from codegen.emit import EXAMPLES, generate_c, render_files
 from codegen.emit import generate as gen
+from codegen.emit import table
 from codegen.emit.cformat import comment, real
 from codegen.emit.generate import renamed
 from codegen.emit.manifest import STATUS
@@ -24,7 +26,7 @@ from codegen.model import build
 from harness.cli import main
 from harness.compiled.generate import GENERATED, sample_desired
 
-ROLES = {"step", "regressor", "constraint", "E", "ne_torque", "omega"}
+ROLES = {"step", "step_tau", "regressor", "constraint", "E", "ne_torque", "omega"}
 
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,7 +82,8 @@ def test_every_file_has_the_banner_and_the_manifest_is_complete(regenerated):
     assert man["partition"]["dependent"] == ["panda_joint4"]
     assert man["spec"]["name"] == "panda_plane_le_desired"
     assert man["table"]["samples"] == 251 and man["bytes"]["table"] < 2_000_000
-    assert man["bytes"]["table"] == 251 * (7 * 70 + 6) * 8
+    # a dense row: Yd (7 x 70) and Ed (1 x 6), padded to a multiple of 8 numbers
+    assert man["bytes"]["table"] == 251 * 496 * 8
     assert set(man["status"]) == {str(c) for c in STATUS}
 
 
@@ -122,20 +125,31 @@ def test_generation_is_deterministic_across_hash_seeds():
 
 
 def test_sparse_and_float32_tables():
-    """sparse drops exactly the structural zeros of Y (index = their column-major positions);
-    float32 halves the bytes; decimation stores every k-th sample."""
+    """Rows of Yd are stored row by row as runs of consecutive columns: dense one run a row,
+    sparse exactly the structural nonzeros of Y (the runs cover them and nothing else); then Ed
+    and zeros to a multiple of ROW_ALIGN. float32 halves the bytes; decimation stores every
+    k-th sample."""
     mdl = build(_planar("le-desired"))
     des = sample_desired(mdl, 0.05)
     dense = gen.build_table(gen.build_law(mdl), des)
+    n, p = 3, 30
+    assert dense.segments == [(i, 0, p, i * p) for i in range(n)]
+    Yd = dense.rows[:, :n * p].reshape(-1, n, p)          # (S, n, p): row-major
     sp_model = build(_planar("le-desired", **{"table.storage": '"sparse"'}))
     law = gen.build_law(sp_model)
     sparse = gen.build_table(law, des)
     nnz = law.table_sparsity.nnz()
-    assert nnz < 3 * 30 and sparse.rows.shape == (51, nnz + 2)
-    np.testing.assert_array_equal(sparse.rows[:, :nnz],
-                                  dense.rows[:, :90][:, sparse.index])
-    zero = np.setdiff1d(np.arange(90), sparse.index)
-    assert np.all(dense.rows[:, zero] == 0.0)
+    assert nnz < n * p and sparse.y_nnz == nnz
+    assert sparse.rows.shape == (51, -(-(nnz + 2) // table.ROW_ALIGN) * table.ROW_ALIGN)
+    pat = np.array(ca.DM(law.table_sparsity, 1)) != 0
+    covered = np.zeros_like(pat)
+    for i, lo, ln, off in sparse.segments:
+        covered[i, lo:lo + ln] = True
+        np.testing.assert_array_equal(sparse.rows[:, off:off + ln], Yd[:, i, lo:lo + ln])
+    assert np.array_equal(covered, pat)                    # exactly the structural nonzeros
+    assert np.all(Yd[:, ~pat] == 0.0)
+    np.testing.assert_array_equal(sparse.rows[:, nnz:nnz + 2], dense.rows[:, n * p:n * p + 2])
+    assert np.all(sparse.rows[:, nnz + 2:] == 0.0)
     f32 = gen.build_table(gen.build_law(build(_planar("le-desired", **{
         "table.storage": '"float32"'}))), des)
     assert f32.table_bytes * 2 == dense.table_bytes

@@ -16,12 +16,13 @@ import numpy as np
 
 from .. import __version__, estimates
 from ..errors import SpecError
-from ..laws import Law, build_law
+from ..adaptation import C_IN
+from ..laws import Law, build_law, update_tables
 from ..model import Model, build
 from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps re-exported)
 from . import casadi_c, manifest, render
 from .cformat import comment
-from .table import Desired, TableData, build_table, stored_count
+from .table import Desired, TableData, build_table, row_length, segments, stored_count
 
 # What generate-c may embed (the desired trajectory, and le-desired's regressor table), in MB of
 # array data (1 MB = 1e6 bytes), checked before the samples are computed. A 5 s Panda le-desired
@@ -30,7 +31,7 @@ from .table import Desired, TableData, build_table, stored_count
 MAX_TABLE_MB = 8.0
 # The longest C literal of one number with its ", ": repr of a double is at most 24 characters
 # (-1.2345678901234567e-308), a float32 with its f suffix at most 15 (-1.17549435e-38f).
-_DOUBLE_TEXT, _SINGLE_TEXT, _INDEX_TEXT = 26, 17, 8
+_DOUBLE_TEXT, _SINGLE_TEXT = 26, 17
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class SizeEstimate:
     steps: int              # control steps covered
     samples: int            # stored rows S
     ref_numbers: int        # S (3m + r)
-    table_numbers: int      # S x row (le-desired), plus the sparse index
+    table_numbers: int      # S x row (le-desired)
     array_bytes: int        # ref and table in memory (= manifest bytes.trajectory + table)
     c_bytes_max: int        # upper bound of NAME_traj.c's size
 
@@ -53,17 +54,15 @@ def estimate_sizes(law: Law, steps: int) -> SizeEstimate:
     S = stored_count(steps, sp["table.decimation"])
     nref = 3 * mdl.m + mdl.r
     ref = S * nref
-    table = index = 0
+    table = 0
     single = False
     if sp["controller.scheme"] == "le-desired":
-        nnz = law.table_sparsity.nnz()
-        table = S * (nnz + mdl.r * mdl.m)
-        index = nnz if sp["table.storage"] == "sparse" else 0
+        table = S * row_length(segments(law.table_sparsity), mdl.r, mdl.m)
         single = sp["table.storage"] == "float32"
-    array = 8 * ref + (4 if single else 8) * table + 4 * index
+    array = 8 * ref + (4 if single else 8) * table
     text = _DOUBLE_TEXT * ref + (_SINGLE_TEXT if single else _DOUBLE_TEXT) * table \
-        + _INDEX_TEXT * index + 16 * S + 4096      # row braces and newlines, banner, headers
-    return SizeEstimate(steps, S, ref, table + index, array, text)
+        + 16 * S + 4096      # row braces and newlines, banner, headers
+    return SizeEstimate(steps, S, ref, table, array, text)
 
 
 def check_budget(est: SizeEstimate, max_table_mb: float = MAX_TABLE_MB) -> None:
@@ -104,6 +103,15 @@ def _context(law: Law, table: TableData) -> dict:
         "table": table, "desired": sp["controller.scheme"] == "le-desired",
         "row_len": 0 if table.rows is None else int(table.rows.shape[1]),
         "storage": sp["table.storage"],
+        "upd": update_tables(law), "c_in": C_IN,
+        "dep_index": list(mdl.part.dep),
+        # le-desired: the kernels read the table row in place at decimation 1, else the
+        # interpolated (double) row; each row of Yd as [(lo, len, offset) of its runs] and its
+        # estimate half
+        "row_real": f"{name}_table_real" if sp["table.decimation"] == 1 else "double",
+        "table_rows": [(i, law.stages.row_half[i], [(lo, ln, off) for j, lo, ln, off in
+                                                     table.segments if j == i])
+                       for i in range(mdl.n)] if table.segments else [],
     }
 
 

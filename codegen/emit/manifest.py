@@ -10,7 +10,7 @@ import json
 import casadi as ca
 
 from .. import __version__, composite
-from ..laws import REF_PARTS, Law
+from ..laws import REF_PARTS, Law, step_flops
 from ..model import flops
 from ..robot import BUILTIN_MODELS
 from .table import TableData
@@ -44,24 +44,42 @@ def _io(f: ca.Function, out: bool) -> list:
 
 def composite_size(mdl) -> int:
     """Length of the composite law's state (0 without it: gains.gamma_f = 0)."""
-    return composite.state_size(mdl.r, mdl.p) if mdl.spec["gains.gamma_f"] > 0 else 0
+    return composite.state_size(mdl.robot, mdl.part.dep) if mdl.spec["gains.gamma_f"] > 0 \
+        else 0
+
+
+def _work(law: Law, kind: str) -> int:
+    """The largest work size of the step's stages (they share the state's work arrays)."""
+    return max(getattr(f, f"sz_{kind}")() for f in law.step_functions)
 
 
 def state_layout(law: Law, table: TableData) -> dict:
     """Members of NAME_state and their counts; the C struct is emitted from this, so the byte
     count below equals sizeof(NAME_state) on LP64 (checked against the library in the tests)."""
-    mdl, f = law.model, law.step
-    row = table.rows.shape[1] if table.rows is not None else 0
+    mdl = law.model
+    sp = mdl.spec
+    desired = sp["controller.scheme"] == "le-desired"
+    # the interpolated table row (decimation > 1); at decimation 1 the row is read in place
+    row = table.rows.shape[1] if table.rows is not None and table.decimation > 1 else 0
     comp = composite_size(mdl)
+    mid = law.functions["step"].sparsity_out(1).nnz()
+    extra = [("e", mdl.n), ("tau_y", mdl.n),
+             ("ed", mdl.r * mdl.m if sp["table.storage"] == "float32" else 1)] if desired else []
+    if sp["controller.adaptation"] == "physical":
+        # log det J' of each updated link at theta (and at theta_next): the physical update's
+        # projection reads it, its certificate keeps it up to date (templates/update.c.j2)
+        nl = len(law.stages.updated)
+        extra += [("logdet", max(nl, 1)), ("logdet_next", max(nl, 1))]
     return {
         "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
                    ("z", mdl.r), ("z_next", mdl.r), ("comp", max(comp, 1)),
                    ("comp_next", max(comp, 1)),
                    ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("ref", 3 * mdl.m + mdl.r),
-                   ("row", max(row, 1)), ("w", max(f.sz_w(), 1))],
-        "pointer": [("arg", max(f.sz_arg(), 1)), ("res", max(f.sz_res(), 1))],
+                   ("row", max(row, 1)), ("g", mdl.n_estimates), ("mid", max(mid, 1)),
+                   *extra, ("w", max(_work(law, "w"), 1))],
+        "pointer": [("arg", max(_work(law, "arg"), 1)), ("res", max(_work(law, "res"), 1))],
         "long": [("sample", 1)],
-        "int": [("iw", max(f.sz_iw(), 1)), ("initialised", 1)],
+        "int": [("iw", max(_work(law, "iw"), 1)), ("initialised", 1)],
     }
 
 
@@ -90,7 +108,6 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
     mdl = law.model
     sp = mdl.spec
     rob, part = mdl.robot, mdl.part
-    f = law.step
     layout = state_layout(law, table)
     return {
         "generated_by": f"ahc {__version__}; do not edit: regenerate instead",
@@ -118,13 +135,15 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
                        "outputs": _io(fn, True), "instructions": fn.n_instructions(),
                        "flops": flops(fn)}
                       for role, fn in law.functions.items()],
+        "step_flops": step_flops(law, table.y_nnz),
         "table": {"samples": table.samples, "steps": table.steps,
                   "decimation": table.decimation,
                   "storage": sp["table.storage"] if table.rows is not None else None,
                   "row_length": 0 if table.rows is None else int(table.rows.shape[1]),
                   "regressor_nnz": table.y_nnz},
         "bytes": {"state": state_bytes(layout),
-                  "work": f.sz_w() * 8 + f.sz_iw() * 4 + (f.sz_arg() + f.sz_res()) * 8,
+                  "work": _work(law, "w") * 8 + _work(law, "iw") * 4
+                  + (_work(law, "arg") + _work(law, "res")) * 8,
                   "trajectory": table.ref_bytes, "table": table.table_bytes,
                   "note": "state and work on LP64; work is inside the state"},
         "files": sorted(files),

@@ -10,10 +10,12 @@ row is placed on the line through the sample before it and the end sample N - 1,
 on (`_keep_end`); the end sample is then reproduced and the last interval interpolated between
 its true ends (harness.oracle.controllers.StoredSamples does the same).
 
-A table row is [Yd nonzeros; vec(Ed)], Yd = Y(q_d, dq_d, dq_d, ddq_d) (n, p) in CasADi's
-column-major nonzero order, Ed = E(q_d) (r, m) column-major. Storage (table.storage): dense (all
-n p entries), sparse (the structural zeros of Y dropped; `index` gives each kept entry's
-column-major position in Y) or float32 (dense, single precision).
+A table row is [Yd by rows; vec(Ed); padding], Yd = Y(q_d, dq_d, dq_d, ddq_d) (n, p) stored row
+by row as runs of consecutive columns (`segments`: row, first column, length, offset), so the C
+step forms Yd theta and Yd^T e over the row in place, one unit-stride loop a run; Ed = E(q_d)
+(r, m) column-major; zeros pad the row to a multiple of ROW_ALIGN numbers. Storage
+(table.storage): dense (a run a row: all p columns), sparse (the runs of Y's structural nonzeros:
+exactly the nonzeros; Panda: 255 in 15 runs) or float32 (dense, single precision).
 """
 from __future__ import annotations
 
@@ -42,6 +44,9 @@ class Desired:
         return int(np.asarray(self.q2d).shape[0])
 
 
+ROW_ALIGN = 8          # a table row's length is a multiple of this (64 bytes of doubles)
+
+
 @dataclass
 class TableData:
     samples: int            # S stored samples (0: no trajectory embedded)
@@ -49,8 +54,8 @@ class TableData:
     steps: int              # control steps the arrays cover
     ref: np.ndarray         # (S, 3m + r)
     rows: np.ndarray | None     # (S, row) le-desired
-    index: np.ndarray | None    # (nnz,) sparse storage
-    y_nnz: int
+    segments: list | None       # (row, lo, len, offset) of each run of Yd in a table row
+    y_nnz: int                  # numbers of Yd a table row stores (the sum of the lens)
     single: bool
 
     @property
@@ -61,8 +66,7 @@ class TableData:
     def table_bytes(self) -> int:
         if self.rows is None:
             return 0
-        idx = 0 if self.index is None else 4 * self.index.size
-        return int(self.rows.size * (4 if self.single else 8) + idx)
+        return int(self.rows.size * (4 if self.single else 8))
 
 
 def stored_count(steps: int, k: int) -> int:
@@ -87,6 +91,29 @@ def _keep_end(rows: np.ndarray, steps: int, k: int) -> np.ndarray:
     return out
 
 
+def segments(sparsity: ca.Sparsity) -> list[tuple[int, int, int, int]]:
+    """(row, lo, len, offset) of each run of consecutive structural nonzeros of Yd in `sparsity`
+    (n, p) (a dense one: a run a row), row by row, one after the other in the table row."""
+    pat = np.array(ca.DM(sparsity, 1)) != 0
+    out, off = [], 0
+    for i, row in enumerate(pat):
+        cols = np.flatnonzero(row)
+        if not cols.size:
+            continue
+        starts = np.r_[0, np.flatnonzero(np.diff(cols) > 1) + 1]
+        ends = np.r_[starts[1:], cols.size]
+        for a, b in zip(starts, ends):
+            out.append((i, int(cols[a]), int(b - a), off))
+            off += int(b - a)
+    return out
+
+
+def row_length(segs: list, r: int, m: int) -> int:
+    """Numbers a table row holds: the Yd spans, Ed, then zeros to a multiple of ROW_ALIGN."""
+    used = sum(ln for _, _, ln, _ in segs) + r * m
+    return -(-used // ROW_ALIGN) * ROW_ALIGN
+
+
 def build_table(law: Law, desired: Desired | None) -> TableData:
     mdl = law.model
     sp = mdl.spec
@@ -109,7 +136,7 @@ def build_table(law: Law, desired: Desired | None) -> TableData:
     if not np.all(np.isfinite(ref)):
         raise SpecError("trajectory: the desired samples are not finite")
     S = keep.size
-    rows = index = None
+    rows = segs = None
     y_nnz = 0
     if scheme == "le-desired":
         if desired.q_d is None or desired.dq_d is None or desired.ddq_d is None:
@@ -117,20 +144,18 @@ def build_table(law: Law, desired: Desired | None) -> TableData:
         f = table_regressor(mdl).map(S)
         Yd, Ed = f(*(np.asarray(x, float)[keep].T for x in (desired.q_d, desired.dq_d,
                                                             desired.ddq_d)))
-        spy = law.table_sparsity
-        y_nnz = spy.nnz()
-        p = mdl.p
+        segs = segments(law.table_sparsity)
+        y_nnz = sum(ln for _, _, ln, _ in segs)
+        p, r, m = mdl.p, mdl.r, mdl.m
         Yd, Ed = np.array(ca.densify(Yd)), np.array(Ed)          # (n, S p), (r, S m)
-        rows = np.empty((S, y_nnz + mdl.r * mdl.m))
-        lin = np.array(spy.find(), dtype=np.int64)               # column-major positions
+        rows = np.zeros((S, row_length(segs, r, m)))
         for j in range(S):
             Yj = Yd[:, j * p:(j + 1) * p]
-            rows[j, :y_nnz] = Yj.reshape(-1, order="F")[lin]
-            rows[j, y_nnz:] = Ed[:, j * mdl.m:(j + 1) * mdl.m].reshape(-1, order="F")
-        if sp["table.storage"] == "sparse":
-            index = lin
+            for i, lo, ln, off in segs:
+                rows[j, off:off + ln] = Yj[i, lo:lo + ln]
+            rows[j, y_nnz:y_nnz + r * m] = Ed[:, j * m:(j + 1) * m].reshape(-1, order="F")
         rows = _keep_end(rows, N, k)
         if not np.all(np.isfinite(rows)):
             raise SpecError("trajectory: the regressor table along it is not finite")
-    return TableData(S, k, N, _keep_end(ref[keep], N, k), rows, index, y_nnz,
+    return TableData(S, k, N, _keep_end(ref[keep], N, k), rows, segs, y_nnz,
                      sp["table.storage"] == "float32")
