@@ -54,22 +54,29 @@ typedef struct panda_plane_le_desired_state {
     double theta_next[140];
     double z[1];
     double z_next[1];
-    double comp[143];
-    double comp_next[143];
+    double comp[76];
+    double comp_next[76];
     double tau[7];
     double phi[1];
     double sv[1];
     double ref[19];
-    double row[496];
-    double w[1151];
-    const double *arg[9];
-    double *res[6];
+    double row[1];
+    double g[140];
+    double mid[7];
+    double e[7];
+    double tau_y[7];
+    double ed[1];
+    double logdet[11];
+    double logdet_next[11];
+    double w[270];
+    const double *arg[8];
+    double *res[7];
     long sample;
     int iw[1];
     int initialised;
 } panda_plane_le_desired_state;
 
-/* sizeof(panda_plane_le_desired_state): 18080 bytes on LP64. */
+/* sizeof(panda_plane_le_desired_state): 7472 bytes on LP64. */
 size_t panda_plane_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -33,10 +33,28 @@ const casadi_int* panda_plane_le_desired_law_sparsity_in(casadi_int i);
 const casadi_int* panda_plane_le_desired_law_sparsity_out(casadi_int i);
 int panda_plane_le_desired_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int panda_plane_le_desired_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define panda_plane_le_desired_law_SZ_ARG 9
-#define panda_plane_le_desired_law_SZ_RES 6
+#define panda_plane_le_desired_law_SZ_ARG 8
+#define panda_plane_le_desired_law_SZ_RES 7
 #define panda_plane_le_desired_law_SZ_IW 0
 #define panda_plane_le_desired_law_SZ_W 0
+int panda_plane_le_desired_law_tau(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int panda_plane_le_desired_law_tau_checkout(void);
+void panda_plane_le_desired_law_tau_release(int mem);
+void panda_plane_le_desired_law_tau_incref(void);
+void panda_plane_le_desired_law_tau_decref(void);
+casadi_int panda_plane_le_desired_law_tau_n_in(void);
+casadi_int panda_plane_le_desired_law_tau_n_out(void);
+casadi_real panda_plane_le_desired_law_tau_default_in(casadi_int i);
+const char* panda_plane_le_desired_law_tau_name_in(casadi_int i);
+const char* panda_plane_le_desired_law_tau_name_out(casadi_int i);
+const casadi_int* panda_plane_le_desired_law_tau_sparsity_in(casadi_int i);
+const casadi_int* panda_plane_le_desired_law_tau_sparsity_out(casadi_int i);
+int panda_plane_le_desired_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int panda_plane_le_desired_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define panda_plane_le_desired_law_tau_SZ_ARG 2
+#define panda_plane_le_desired_law_tau_SZ_RES 1
+#define panda_plane_le_desired_law_tau_SZ_IW 0
+#define panda_plane_le_desired_law_tau_SZ_W 0
 int panda_plane_le_desired_regressor(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int panda_plane_le_desired_regressor_checkout(void);
 void panda_plane_le_desired_regressor_release(int mem);

@@ -15,10 +15,11 @@
 
 extern const double panda_plane_le_desired_traj_ref[251][19];
 
-/* Regressor table, one row a stored sample: [Yd nonzeros; vec(Ed)], Yd = Y(q_d, dq_d, dq_d, ddq_d)
- * (7 x 70, column-major),
- * Ed = E(q_d) (1 x 6, column-major). Storage: dense. */
-#define panda_plane_le_desired_TABLE_Y_NNZ 490
+/* Regressor table, one row a stored sample: Yd = Y(q_d, dq_d, dq_d, ddq_d) (7 x 70) row by row,
+ * row i as its columns lo_i .. lo_i + len_i - 1 (all of them; panda_plane_le_desired.c has the spans),
+ * then Ed = E(q_d) (1 x 6, column-major), then zeros to panda_plane_le_desired_TABLE_ROW numbers.
+ * Storage: dense. */
+#define panda_plane_le_desired_TABLE_Y_LEN 490
 #define panda_plane_le_desired_TABLE_ROW 496
 #define panda_plane_le_desired_TABLE_BYTES 995968
 typedef double panda_plane_le_desired_table_real;

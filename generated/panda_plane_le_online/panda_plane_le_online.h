@@ -54,14 +54,18 @@ typedef struct panda_plane_le_online_state {
     double theta_next[140];
     double z[1];
     double z_next[1];
-    double comp[143];
-    double comp_next[143];
+    double comp[76];
+    double comp_next[76];
     double tau[7];
     double phi[1];
     double sv[1];
     double ref[19];
     double row[1];
-    double w[1073];
+    double g[140];
+    double mid[174];
+    double logdet[11];
+    double logdet_next[11];
+    double w[391];
     const double *arg[7];
     double *res[6];
     long sample;
@@ -69,7 +73,7 @@ typedef struct panda_plane_le_online_state {
     int initialised;
 } panda_plane_le_online_state;
 
-/* sizeof(panda_plane_le_online_state): 13480 bytes on LP64. */
+/* sizeof(panda_plane_le_online_state): 9640 bytes on LP64. */
 size_t panda_plane_le_online_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -54,14 +54,18 @@ typedef struct panda_plane_ne_state {
     double theta_next[140];
     double z[1];
     double z_next[1];
-    double comp[143];
-    double comp_next[143];
+    double comp[76];
+    double comp_next[76];
     double tau[7];
     double phi[1];
     double sv[1];
     double ref[19];
     double row[1];
-    double w[1001];
+    double g[140];
+    double mid[172];
+    double logdet[11];
+    double logdet_next[11];
+    double w[379];
     const double *arg[7];
     double *res[6];
     long sample;
@@ -69,7 +73,7 @@ typedef struct panda_plane_ne_state {
     int initialised;
 } panda_plane_ne_state;
 
-/* sizeof(panda_plane_ne_state): 12904 bytes on LP64. */
+/* sizeof(panda_plane_ne_state): 9528 bytes on LP64. */
 size_t panda_plane_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

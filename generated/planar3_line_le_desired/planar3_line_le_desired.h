@@ -54,22 +54,29 @@ typedef struct planar3_line_le_desired_state {
     double theta_next[60];
     double z[1];
     double z_next[1];
-    double comp[63];
-    double comp_next[63];
+    double comp[20];
+    double comp_next[20];
     double tau[3];
     double phi[1];
     double sv[1];
     double ref[7];
-    double row[92];
-    double w[279];
-    const double *arg[9];
-    double *res[6];
+    double row[1];
+    double g[60];
+    double mid[3];
+    double e[3];
+    double tau_y[3];
+    double ed[1];
+    double logdet[5];
+    double logdet_next[5];
+    double w[80];
+    const double *arg[8];
+    double *res[7];
     long sample;
     int iw[1];
     int initialised;
 } planar3_line_le_desired_state;
 
-/* sizeof(planar3_line_le_desired_state): 5184 bytes on LP64. */
+/* sizeof(planar3_line_le_desired_state): 2816 bytes on LP64. */
 size_t planar3_line_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -15,13 +15,14 @@
 
 extern const double planar3_line_le_desired_traj_ref[1001][7];
 
-/* Regressor table, one row a stored sample: [Yd nonzeros; vec(Ed)], Yd = Y(q_d, dq_d, dq_d, ddq_d)
- * (3 x 30, column-major),
- * Ed = E(q_d) (1 x 2, column-major). Storage: dense. */
-#define planar3_line_le_desired_TABLE_Y_NNZ 90
-#define planar3_line_le_desired_TABLE_ROW 92
-#define planar3_line_le_desired_TABLE_BYTES 736736
+/* Regressor table, one row a stored sample: Yd = Y(q_d, dq_d, dq_d, ddq_d) (3 x 30) row by row,
+ * row i as its columns lo_i .. lo_i + len_i - 1 (all of them; planar3_line_le_desired.c has the spans),
+ * then Ed = E(q_d) (1 x 2, column-major), then zeros to planar3_line_le_desired_TABLE_ROW numbers.
+ * Storage: dense. */
+#define planar3_line_le_desired_TABLE_Y_LEN 90
+#define planar3_line_le_desired_TABLE_ROW 96
+#define planar3_line_le_desired_TABLE_BYTES 768768
 typedef double planar3_line_le_desired_table_real;
-extern const planar3_line_le_desired_table_real planar3_line_le_desired_table[1001][92];
+extern const planar3_line_le_desired_table_real planar3_line_le_desired_table[1001][96];
 
 #endif /* PLANAR3_LINE_LE_DESIRED_TRAJ_H */

@@ -2,14 +2,16 @@
  * for spec planar3_line_le_online (sha256 14470fa4724dd0d6). Do not edit: regenerate instead. */
 /* planar3_line_le_online: the checked control step around the CasADi function planar3_line_le_online_law.
  * Functions exported by planar3_line_le_online_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_online_law (3557)
- *   regressor   planar3_line_le_online_regressor (298)
+ *   step        planar3_line_le_online_law (677)
+ *   step_tau    planar3_line_le_online_law_tau (123)
+ *   regressor   planar3_line_le_online_regressor (157)
  *   constraint  planar3_line_le_online_constraint (38)
  *   E           planar3_line_le_online_E (65)
- *   ne_torque   planar3_line_le_online_ne_torque (235)
+ *   ne_torque   planar3_line_le_online_ne_torque (159)
  *   omega       planar3_line_le_online_omega (377)
  */
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #include "planar3_line_le_online.h"
@@ -52,13 +54,21 @@ const char *planar3_line_le_online_status_str(int status)
     }
 }
 
+/* Whether all n numbers are finite, from their bits: an IEEE double is not finite exactly when
+ * its exponent field is all ones, and adding 1 to that field then carries into the sign bit.
+ * No early exit, so the loop vectorises; a bit test, so it stays a test under -ffast-math
+ * (where isfinite may be assumed true). */
 static int all_finite(const double *x, int n)
 {
+    const uint64_t exponent = UINT64_C(0x7ff0000000000000), one = UINT64_C(0x0010000000000000);
+    uint64_t carry = 0;
     int i;
     for (i = 0; i < n; ++i) {
-        if (!isfinite(x[i])) return 0;
+        uint64_t u;
+        memcpy(&u, x + i, sizeof u);
+        carry |= (u & exponent) + one;
     }
-    return 1;
+    return (carry >> 63) == 0;
 }
 
 static void zero(double *x, int n)
@@ -98,19 +108,178 @@ static int physical(const double *theta)
     return 1;
 }
 
+/* The parameter update theta_next = update(theta, g) (controller.adaptation = "physical"),
+ * over the 5 links whose adaptation vector is not structurally zero; the
+ * others keep theta (their update is the identity). */
+#define planar3_line_le_online_UPD_LINKS 5
+
+static const int planar3_line_le_online_upd_link[5] = {
+    0, 1, 2, 4, 5
+};
+/* Of each updated link: dt R_j by columns, each padded to 12 numbers (R_j is symmetric, so these
+ * are its rows too; the padding lets y = -dt R g run as whole vectors); the mass floor (kg);
+ * log det (J - floor e4 e4^T) at theta0, less C_IN: the projection acts below it. */
+static const double planar3_line_le_online_gain[5][10][12] = {
+    {{0.00849444666136603, 0.0020007778380751766, 0.0, 0.0, -2.3154528071317303e-09, -0.0, 0.0004630928768873904, -0.0, 0.0, 0.0004630928768873904, 0.0, 0.0}, {0.0020007778380751766, 0.0012237068761434767, 0.0, 0.0, -2.492615950815884e-09, 0.0, 0.0004985256827879944, 0.0, 0.0, 0.0004985256827879945, 0.0, 0.0}, {0.0, 0.0, 2.3938651145103304e-05, 0.0, 0.0, -6.2337474375760495e-06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 2.3938651145103304e-05, 0.0, 0.0, 0.0, -6.2337474375760495e-06, 0.0, 0.0, 0.0, 0.0}, {-2.3154528071317303e-09, -2.492615950815884e-09, 0.0, 0.0, 4.9999631454066175e-08, 0.0, 2.370955532812638e-08, 0.0, 0.0, 2.3709555328126385e-08, 0.0, 0.0}, {-0.0, 0.0, -6.2337474375760495e-06, 0.0, 0.0, 2.066509718044635e-06, 0.0, -0.0, 0.0, 0.0, 0.0, 0.0}, {0.0004630928768873904, 0.0004985256827879944, 0.0, 0.0, 2.370955532812638e-08, 0.0, 0.0002580777247927439, 0.0, 0.0, 0.00025805272485524374, 0.0, 0.0}, {-0.0, 0.0, 0.0, -6.2337474375760495e-06, 0.0, -0.0, 0.0, 2.066509718044635e-06, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2499984375019554e-08, 0.0, 0.0, 0.0}, {0.0004630928768873904, 0.0004985256827879945, 0.0, 0.0, 2.3709555328126385e-08, 0.0, 0.00025805272485524374, 0.0, 0.0, 0.0002580777247927439, 0.0, 0.0}},
+    {{0.008675423092821578, 0.0017013771206611846, 0.0, 0.0, -1.6577017871675718e-09, -0.0, 0.00033154201518452, -0.0, 0.0, 0.0003315420151837101, 0.0, 0.0}, {0.0017013771206611846, 0.0008335880535862565, 0.0, 0.0, -1.3640073828947792e-09, 0.0, 0.0002728028406000448, 0.0, 0.0, 0.000272802840599951, 0.0, 0.0}, {0.0, 0.0, 2.3940050193921466e-05, 0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 2.3940050193921466e-05, 0.0, 0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 0.0, 0.0}, {-1.6577017871675718e-09, -1.3640073828947792e-09, 0.0, 0.0, 4.999962778951344e-08, 0.0, 2.4442469544292594e-08, 0.0, 0.0, 2.444246954430043e-08, 0.0, 0.0}, {-0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 1.3181655400217805e-06, -0.0, -0.0, 0.0, 0.0, 0.0, 0.0}, {0.00033154201518452, 0.0002728028406000448, 0.0, 0.0, 2.4442469544292594e-08, -0.0, 0.00011149414864400329, -0.0, 0.0, 0.00011146914870650312, 0.0, 0.0}, {-0.0, 0.0, 0.0, -4.987371226286906e-06, 0.0, -0.0, -0.0, 1.3181655400217805e-06, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2499984375019554e-08, 0.0, 0.0, 0.0}, {0.0003315420151837101, 0.000272802840599951, 0.0, 0.0, 2.444246954430043e-08, 0.0, 0.00011146914870650312, 0.0, 0.0, 0.0001114941486440033, 0.0, 0.0}},
+    {{0.008823904825926347, 0.0013361788223915086, 0.0, 0.0, -1.0098926623680305e-09, -0.0, 0.0002019795423935857, -0.0, 0.0, 0.00020197954239340084, 0.0, 0.0}, {0.0013361788223915086, 0.0004835531185857995, 0.0, 0.0, -5.920043696909414e-10, -0.0, 0.00011840146594725526, -0.0, 0.0, 0.00011840146594723921, 0.0, 0.0}, {0.0, 0.0, 2.3941138487806858e-05, 0.0, 0.0, -3.740746193035332e-06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 2.3941138487806858e-05, 0.0, 0.0, 0.0, -3.740746193035332e-06, 0.0, 0.0, 0.0, 0.0}, {-1.0098926623680305e-09, -5.920043696909414e-10, 0.0, 0.0, 4.9999625895762475e-08, 0.0, 2.4821221627872865e-08, 0.0, 0.0, 2.4821221627876263e-08, 0.0, 0.0}, {-0.0, -0.0, -3.740746193035332e-06, 0.0, 0.0, 7.360429370110066e-07, -0.0, -0.0, 0.0, 0.0, 0.0, 0.0}, {0.0002019795423935857, 0.00011840146594725526, 0.0, 0.0, 2.4821221627872865e-08, -0.0, 3.574335317278384e-05, -0.0, 0.0, 3.5718353235283674e-05, 0.0, 0.0}, {-0.0, -0.0, 0.0, -3.740746193035332e-06, 0.0, -0.0, -0.0, 7.360429370110066e-07, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2499984375019554e-08, 0.0, 0.0, 0.0}, {0.00020197954239340084, 0.00011840146594723921, 0.0, 0.0, 2.4821221627876263e-08, 0.0, 3.5718353235283674e-05, 0.0, 0.0, 3.574335317278384e-05, 0.0, 0.0}},
+    {{0.008675423092821578, 0.0017013771206611846, 0.0, 0.0, -1.6577017871675718e-09, -0.0, 0.00033154201518452, -0.0, 0.0, 0.0003315420151837101, 0.0, 0.0}, {0.0017013771206611846, 0.0008335880535862565, 0.0, 0.0, -1.3640073828947792e-09, 0.0, 0.0002728028406000448, 0.0, 0.0, 0.000272802840599951, 0.0, 0.0}, {0.0, 0.0, 2.3940050193921466e-05, 0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 2.3940050193921466e-05, 0.0, 0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 0.0, 0.0}, {-1.6577017871675718e-09, -1.3640073828947792e-09, 0.0, 0.0, 4.999962778951344e-08, 0.0, 2.4442469544292594e-08, 0.0, 0.0, 2.444246954430043e-08, 0.0, 0.0}, {-0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 1.3181655400217805e-06, -0.0, -0.0, 0.0, 0.0, 0.0, 0.0}, {0.00033154201518452, 0.0002728028406000448, 0.0, 0.0, 2.4442469544292594e-08, -0.0, 0.00011149414864400329, -0.0, 0.0, 0.00011146914870650312, 0.0, 0.0}, {-0.0, 0.0, 0.0, -4.987371226286906e-06, 0.0, -0.0, -0.0, 1.3181655400217805e-06, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2499984375019554e-08, 0.0, 0.0, 0.0}, {0.0003315420151837101, 0.000272802840599951, 0.0, 0.0, 2.444246954430043e-08, 0.0, 0.00011146914870650312, 0.0, 0.0, 0.0001114941486440033, 0.0, 0.0}},
+    {{0.008823904825926347, 0.0013361788223915086, 0.0, 0.0, -1.0098926623680305e-09, -0.0, 0.0002019795423935857, -0.0, 0.0, 0.00020197954239340084, 0.0, 0.0}, {0.0013361788223915086, 0.0004835531185857995, 0.0, 0.0, -5.920043696909414e-10, -0.0, 0.00011840146594725526, -0.0, 0.0, 0.00011840146594723921, 0.0, 0.0}, {0.0, 0.0, 2.3941138487806858e-05, 0.0, 0.0, -3.740746193035332e-06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 2.3941138487806858e-05, 0.0, 0.0, 0.0, -3.740746193035332e-06, 0.0, 0.0, 0.0, 0.0}, {-1.0098926623680305e-09, -5.920043696909414e-10, 0.0, 0.0, 4.9999625895762475e-08, 0.0, 2.4821221627872865e-08, 0.0, 0.0, 2.4821221627876263e-08, 0.0, 0.0}, {-0.0, -0.0, -3.740746193035332e-06, 0.0, 0.0, 7.360429370110066e-07, -0.0, -0.0, 0.0, 0.0, 0.0, 0.0}, {0.0002019795423935857, 0.00011840146594725526, 0.0, 0.0, 2.4821221627872865e-08, -0.0, 3.574335317278384e-05, -0.0, 0.0, 3.5718353235283674e-05, 0.0, 0.0}, {-0.0, -0.0, 0.0, -3.740746193035332e-06, 0.0, -0.0, -0.0, 7.360429370110066e-07, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2499984375019554e-08, 0.0, 0.0, 0.0}, {0.00020197954239340084, 0.00011840146594723921, 0.0, 0.0, 2.4821221627876263e-08, 0.0, 3.5718353235283674e-05, 0.0, 0.0, 3.574335317278384e-05, 0.0, 0.0}}
+};
+static const double planar3_line_le_online_upd_floor[5] = {
+    0.04, 0.03, 0.02, 0.03, 0.02
+};
+static const double planar3_line_le_online_logdet_in[5] = {
+    -28.48551050682719, -30.098517704206948, -32.33118903053892, -30.098517704206948, -32.33118903053892
+};
+#define planar3_line_le_online_WIDTH 9.210340371976184   /* C_OUT - C_IN */
+
+/* J' = [[tr(I)/2 1 - I, h], [h^T, m - floor]] of one link's parameters t, as L diag(d) L^T,
+ * unrolled; l: the strictly lower L by rows (l10, l20, l30, l21, l31, l32). Returns whether
+ * every pivot is positive (the body is physical above its floor); stops at the first that is
+ * not. */
+static int planar3_line_le_online_pseudo_ldl(const double *t, double floor, double l[6], double d[4])
+{
+    const double tr = 0.5 * (t[4] + t[6] + t[9]);
+    const double a10 = -t[5], a20 = -t[7], a21 = -t[8], a30 = t[1], a31 = t[2], a32 = t[3];
+    double r, u, v, w;
+    d[0] = tr - t[4];
+    if (!(d[0] > 0.0)) return 0;
+    r = 1.0 / d[0];
+    l[0] = a10 * r; l[1] = a20 * r; l[2] = a30 * r;
+    d[1] = (tr - t[6]) - l[0] * a10;
+    if (!(d[1] > 0.0)) return 0;
+    u = a21 - l[1] * a10;                     /* l21 d1 */
+    v = a31 - l[2] * a10;                     /* l31 d1 */
+    r = 1.0 / d[1];
+    l[3] = u * r; l[4] = v * r;
+    d[2] = (tr - t[9]) - l[1] * a20 - l[3] * u;
+    if (!(d[2] > 0.0)) return 0;
+    w = a32 - l[2] * a20 - l[4] * u;          /* l32 d2 */
+    l[5] = w / d[2];
+    d[3] = (t[0] - floor) - l[2] * a30 - l[4] * v - l[5] * w;
+    return d[3] > 0.0;
+}
+
+/* The log det of J' of every updated link of theta (physical: the caller checked): the state's
+ * cache, which each step's certificate then keeps up to date. */
+static void planar3_line_le_online_logdets(const double *theta, double *logdet)
+{
+    int k;
+    for (k = 0; k < planar3_line_le_online_UPD_LINKS; ++k) {
+        double l[6], d[4];
+        (void)planar3_line_le_online_pseudo_ldl(theta + 10 * planar3_line_le_online_upd_link[k], planar3_line_le_online_upd_floor[k], l, d);
+        logdet[k] = log(d[0] * d[1] * d[2] * d[3]);
+    }
+}
+
+/* The projection's correction inside the boundary layer (0 < f): df = -T*(J'^{-1}) / WIDTH, and
+ * when the rate y points outwards (df . y > 0), y -= f (df . y) / (df . R df) R df (in the
+ * metric dt R, which scales y, df . y and df . R df alike). t: the link's parameters. */
+static void planar3_line_le_online_project(const double gain[10][12], const double *t, double floor, double f,
+                               double y[10])
+{
+    double l[6], d[4], n[4][4], s[4][4], df[10], rdf[10], dfy = 0.0, drd = 0.0, c;
+    int i, j, k;
+    (void)planar3_line_le_online_pseudo_ldl(t, floor, l, d);
+    for (i = 0; i < 4; ++i) {
+        for (j = 0; j < 4; ++j) n[i][j] = (i == j) ? 1.0 : 0.0;
+    }
+    n[1][0] = -l[0];                          /* n = L^{-1}, unit lower */
+    n[2][1] = -l[3]; n[2][0] = -l[1] - l[3] * n[1][0];
+    n[3][2] = -l[5]; n[3][1] = -l[4] - l[5] * n[2][1];
+    n[3][0] = -l[2] - l[4] * n[1][0] - l[5] * n[2][0];
+    for (i = 0; i < 4; ++i) {                 /* s = J'^{-1} = N^T diag(1/d) N */
+        for (j = i; j < 4; ++j) {
+            double v = 0.0;
+            for (k = j; k < 4; ++k) v += n[k][i] * n[k][j] / d[k];
+            s[i][j] = s[j][i] = v;
+        }
+    }
+    df[0] = s[3][3]; df[1] = 2.0 * s[0][3]; df[2] = 2.0 * s[1][3]; df[3] = 2.0 * s[2][3];
+    df[4] = 0.5 * (-s[0][0] + s[1][1] + s[2][2]); df[5] = -2.0 * s[0][1];
+    df[6] = 0.5 * (s[0][0] - s[1][1] + s[2][2]); df[7] = -2.0 * s[0][2]; df[8] = -2.0 * s[1][2];
+    df[9] = 0.5 * (s[0][0] + s[1][1] - s[2][2]);
+    for (i = 0; i < 10; ++i) {
+        df[i] = -df[i] / planar3_line_le_online_WIDTH;
+        dfy += df[i] * y[i];
+    }
+    if (!(dfy > 0.0)) return;
+    for (i = 0; i < 10; ++i) {
+        double v = 0.0;
+        for (j = 0; j < 10; ++j) v += gain[j][i] * df[j];
+        rdf[i] = v;
+        drd += df[i] * v;
+    }
+    c = f * dfy / (drd > 1e-300 ? drd : 1e-300);
+    for (i = 0; i < 10; ++i) y[i] -= c * rdf[i];
+}
+
+/* The physical update of every listed link: y = -dt R g, projected in the boundary layer of the
+ * log-det set (logdet: the cache of log det J'(theta)), then the certificate: the link takes
+ * theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and
+ * its log dets; returns the number of links refused (a diagnostic: 0 expected). */
+static int planar3_line_le_online_update(const double *theta, const double *g, const double *logdet,
+                             double *theta_next, double *logdet_next)
+{
+    int k, i, j, refused = 0;
+    memcpy(theta_next, theta, sizeof(double) * planar3_line_le_online_NP);
+    for (k = 0; k < planar3_line_le_online_UPD_LINKS; ++k) {
+        const double *t = theta + 10 * planar3_line_le_online_upd_link[k], *gk = g + 10 * planar3_line_le_online_upd_link[k];
+        double *out = theta_next + 10 * planar3_line_le_online_upd_link[k];
+        double y[10], cand[10], l[6], d[4];
+        /* y = -dt R g, the ten sums kept in registers (pairs and quads of them vectorise) */
+        double y0 = 0.0, y1 = 0.0, y2 = 0.0, y3 = 0.0, y4 = 0.0, y5 = 0.0, y6 = 0.0, y7 = 0.0, y8 = 0.0, y9 = 0.0;
+        for (j = 0; j < 10; ++j) {
+            const double *c = planar3_line_le_online_gain[k][j], gj = gk[j];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        y[0] = y0;
+        y[1] = y1;
+        y[2] = y2;
+        y[3] = y3;
+        y[4] = y4;
+        y[5] = y5;
+        y[6] = y6;
+        y[7] = y7;
+        y[8] = y8;
+        y[9] = y9;
+        if (logdet[k] < planar3_line_le_online_logdet_in[k]) {
+            /* f = (-(log det - log det0) - C_IN) / WIDTH > 0 */
+            planar3_line_le_online_project(planar3_line_le_online_gain[k], t, planar3_line_le_online_upd_floor[k],
+                               (planar3_line_le_online_logdet_in[k] - logdet[k]) / planar3_line_le_online_WIDTH, y);
+        }
+        for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
+        if (planar3_line_le_online_pseudo_ldl(cand, planar3_line_le_online_upd_floor[k], l, d)) {
+            memcpy(out, cand, sizeof(cand));
+            logdet_next[k] = log(d[0] * d[1] * d[2] * d[3]);
+        } else {
+            logdet_next[k] = logdet[k];
+            refused += 1;
+        }
+    }
+    return refused;
+}
+
 int planar3_line_le_online_init(planar3_line_le_online_state *s, const double *theta0)
 {
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return planar3_line_le_online_ERR_NULL;
     memset(s, 0, sizeof(*s));
     if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
-        || n_res > 6 || n_iw > 1 || n_w > 274) {
+        || n_res > 6 || n_iw > 1 || n_w > 109) {
+        return planar3_line_le_online_ERR_CASADI;
+    }
+    if (planar3_line_le_online_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
+        || n_res > 6 || n_iw > 1 || n_w > 109) {
         return planar3_line_le_online_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = planar3_line_le_online_theta0;
     if (!all_finite(theta0, 60)) return planar3_line_le_online_ERR_NONFINITE_INPUT;
     if (!physical(theta0)) return planar3_line_le_online_ERR_NONPHYSICAL;
     memcpy(s->theta, theta0, sizeof(s->theta));
+    planar3_line_le_online_logdets(s->theta, s->logdet);
     s->sample = 0;
     s->initialised = planar3_line_le_online_INIT_MAGIC;
     return planar3_line_le_online_OK;
@@ -129,6 +298,7 @@ int planar3_line_le_online_set_theta(planar3_line_le_online_state *s, const doub
     if (!all_finite(theta, planar3_line_le_online_NP)) return planar3_line_le_online_ERR_NONFINITE_INPUT;
     if (!physical(theta)) return planar3_line_le_online_ERR_NONPHYSICAL;
     memcpy(s->theta, theta, sizeof(s->theta));
+    planar3_line_le_online_logdets(s->theta, s->logdet);
     return planar3_line_le_online_OK;
 }
 
@@ -143,21 +313,21 @@ int planar3_line_le_online_seek(planar3_line_le_online_state *s, long k)
 
 int planar3_line_le_online_reset(planar3_line_le_online_state *s) { return planar3_line_le_online_seek(s, 0); }
 
-/* Sample k of the embedded arrays: stored sample k / D, linearly interpolated towards the next
- * one at fraction (k mod D) / D (D = table.decimation; exact copies when D = 1). */
-static void planar3_line_le_online_interpolate(long k, double *ref)
+/* The embedded reference at control step k: stored sample j = k / D, linearly interpolated
+ * towards sample j + 1 at fraction (k mod D) / D (D = table.decimation). A stored sample is used
+ * in place; an interpolated one is written to s->ref. */
+static const double *planar3_line_le_online_ref_at(planar3_line_le_online_state *s, long k)
 {
     long j = k / planar3_line_le_online_TRAJ_DECIMATION;
     long off = k % planar3_line_le_online_TRAJ_DECIMATION;
+    double a;
     int i;
-    if (off == 0) {
-        for (i = 0; i < planar3_line_le_online_NREF; ++i) ref[i] = planar3_line_le_online_traj_ref[j][i];
-    } else {
-        double a = (double)off / (double)planar3_line_le_online_TRAJ_DECIMATION;
-        for (i = 0; i < planar3_line_le_online_NREF; ++i) {
-            ref[i] = planar3_line_le_online_traj_ref[j][i] + a * (planar3_line_le_online_traj_ref[j + 1][i] - planar3_line_le_online_traj_ref[j][i]);
-        }
+    if (off == 0) return planar3_line_le_online_traj_ref[j];
+    a = (double)off / (double)planar3_line_le_online_TRAJ_DECIMATION;
+    for (i = 0; i < planar3_line_le_online_NREF; ++i) {
+        s->ref[i] = planar3_line_le_online_traj_ref[j][i] + a * (planar3_line_le_online_traj_ref[j + 1][i] - planar3_line_le_online_traj_ref[j][i]);
     }
+    return s->ref;
 }
 
 static int step_checked(planar3_line_le_online_state *s, const double q[planar3_line_le_online_NQ], const double dq[planar3_line_le_online_NQ],
@@ -171,14 +341,14 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     if (s->initialised != planar3_line_le_online_INIT_MAGIC) return planar3_line_le_online_ERR_NOT_INIT;
     if (r == NULL) {
         if (s->sample < 0 || s->sample >= planar3_line_le_online_TRAJ_STEPS) return planar3_line_le_online_ERR_END_OF_TABLE;
-        planar3_line_le_online_interpolate(s->sample, s->ref);
-        r = s->ref;
+        r = planar3_line_le_online_ref_at(s, s->sample);
     }
     s->sample += 1;
     if (!all_finite(q, planar3_line_le_online_NQ) || !all_finite(dq, planar3_line_le_online_NQ) || !all_finite(force, planar3_line_le_online_NC)
         || !all_finite(r, planar3_line_le_online_NREF)) {
         return planar3_line_le_online_ERR_NONFINITE_INPUT;
     }
+    /* stage 1: signals, constraint, adaptation vector g, what the torque needs (mid) */
     s->arg[0] = q;
     s->arg[1] = dq;
     s->arg[2] = force;
@@ -186,8 +356,8 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     s->arg[4] = s->theta;
     s->arg[5] = s->z;                          /* integral of lambda - lambda_d (K_fi) */
     s->arg[6] = s->comp;                       /* composite filters (gamma_f) */
-    s->res[0] = s->tau;
-    s->res[1] = s->theta_next;
+    s->res[0] = s->g;
+    s->res[1] = s->mid;
     s->res[2] = s->phi;
     s->res[3] = s->sv;
     s->res[4] = s->z_next;
@@ -197,13 +367,23 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
         if (!(fabs(s->phi[i]) <= planar3_line_le_online_PHI_TOL)) status = planar3_line_le_online_ERR_CONSTRAINT;
     }
     if (status == planar3_line_le_online_OK && !(s->sv[0] >= planar3_line_le_online_PHI1_MIN_SV)) status = planar3_line_le_online_ERR_PHI1_SINGULAR;
-    if (status == planar3_line_le_online_OK && (!all_finite(s->tau, planar3_line_le_online_NQ) || !all_finite(s->theta_next, planar3_line_le_online_NP)
-                                    || !all_finite(s->z_next, planar3_line_le_online_NC))) {
-        status = planar3_line_le_online_ERR_NONFINITE_OUTPUT;
-    }
     if (status != planar3_line_le_online_OK) return status;
+    /* update, then use: the torque is built with theta_next */
+    (void)planar3_line_le_online_update(s->theta, s->g, s->logdet, s->theta_next, s->logdet_next);
+    /* stage 2: the torque */
+    s->arg[0] = s->theta_next;
+    s->arg[1] = s->mid;
+    s->res[0] = s->tau;
+    if (planar3_line_le_online_law_tau(s->arg, s->res, s->iw, s->w, 0) != 0) return planar3_line_le_online_ERR_CASADI;
+    if (!all_finite(s->tau, planar3_line_le_online_NQ) || !all_finite(s->theta_next, planar3_line_le_online_NP)
+        || !all_finite(s->z_next, planar3_line_le_online_NC)) {
+        return planar3_line_le_online_ERR_NONFINITE_OUTPUT;
+    }
     memcpy(s->theta, s->theta_next, sizeof(s->theta));
+    memcpy(s->logdet, s->logdet_next, sizeof(s->logdet));
     memcpy(s->z, s->z_next, sizeof(s->z));
+    /* the torque of the dependent rows, held until the next sample */
+    s->comp_next[1] = s->tau[0];
     memcpy(s->comp, s->comp_next, sizeof(s->comp));
     memcpy(tau, s->tau, sizeof(s->tau));
     return planar3_line_le_online_OK;

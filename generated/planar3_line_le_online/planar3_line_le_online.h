@@ -54,14 +54,18 @@ typedef struct planar3_line_le_online_state {
     double theta_next[60];
     double z[1];
     double z_next[1];
-    double comp[63];
-    double comp_next[63];
+    double comp[20];
+    double comp_next[20];
     double tau[3];
     double phi[1];
     double sv[1];
     double ref[7];
     double row[1];
-    double w[274];
+    double g[60];
+    double mid[19];
+    double logdet[5];
+    double logdet_next[5];
+    double w[109];
     const double *arg[7];
     double *res[6];
     long sample;
@@ -69,7 +73,7 @@ typedef struct planar3_line_le_online_state {
     int initialised;
 } planar3_line_le_online_state;
 
-/* sizeof(planar3_line_le_online_state): 4400 bytes on LP64. */
+/* sizeof(planar3_line_le_online_state): 3104 bytes on LP64. */
 size_t planar3_line_le_online_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

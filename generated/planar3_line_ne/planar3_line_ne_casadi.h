@@ -37,6 +37,24 @@ int planar3_line_ne_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casad
 #define planar3_line_ne_law_SZ_RES 6
 #define planar3_line_ne_law_SZ_IW 0
 #define planar3_line_ne_law_SZ_W 0
+int planar3_line_ne_law_tau(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int planar3_line_ne_law_tau_checkout(void);
+void planar3_line_ne_law_tau_release(int mem);
+void planar3_line_ne_law_tau_incref(void);
+void planar3_line_ne_law_tau_decref(void);
+casadi_int planar3_line_ne_law_tau_n_in(void);
+casadi_int planar3_line_ne_law_tau_n_out(void);
+casadi_real planar3_line_ne_law_tau_default_in(casadi_int i);
+const char* planar3_line_ne_law_tau_name_in(casadi_int i);
+const char* planar3_line_ne_law_tau_name_out(casadi_int i);
+const casadi_int* planar3_line_ne_law_tau_sparsity_in(casadi_int i);
+const casadi_int* planar3_line_ne_law_tau_sparsity_out(casadi_int i);
+int planar3_line_ne_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int planar3_line_ne_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define planar3_line_ne_law_tau_SZ_ARG 2
+#define planar3_line_ne_law_tau_SZ_RES 1
+#define planar3_line_ne_law_tau_SZ_IW 0
+#define planar3_line_ne_law_tau_SZ_W 0
 int planar3_line_ne_regressor(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int planar3_line_ne_regressor_checkout(void);
 void planar3_line_ne_regressor_release(int mem);
