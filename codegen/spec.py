@@ -172,6 +172,11 @@ FIELDS: tuple[Field, ...] = (
           ("dense", "sparse", "float32")),
     Field("table.decimation", "int", 1,
           "le-desired table: store every k-th sample and interpolate linearly between them"),
+    Field("build.profile", "choice", "portable",
+          "compiler flags of `ahc build` and the generated Makefile and CMakeLists.txt: "
+          "portable (C99, -O2: any compiler, any target) | native (also -O3 -march=native "
+          "-ffp-contract=fast: this machine's vector units and fused multiply-adds; results "
+          "move by rounding, about 1e-16)", ("portable", "native")),
 )
 FIELD_BY_KEY = {f.key: f for f in FIELDS}
 

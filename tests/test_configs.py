@@ -79,6 +79,15 @@ CONFIGS = {
     "planar2-sparse-decimated": ("planar2", lambda p: [plane(p)], {"scheme": "le-desired"},
                                  {"storage": "sparse", "decimation": 3},
                                  {"storage": "sparse", "decimation": 3}),
+    # build.profile = "native" (-O3 -march=native -ffp-contract=fast), with the composite term
+    "planar3-native-ne": ("planar3", lambda p: [plane(p)], {"scheme": "ne"}, {}, {},
+                          {"build": {"profile": "native"}, "gains": {"gamma_f": 0.1}}),
+    "planar3-native-le-online": ("planar3", lambda p: [plane(p)], {"scheme": "le-online"}, {},
+                                 {}, {"build": {"profile": "native"},
+                                      "gains": {"gamma_f": 0.1}}),
+    "planar3-native-le-desired": ("planar3", lambda p: [plane(p)], {"scheme": "le-desired"},
+                                  {"storage": "sparse"}, {"storage": "sparse"},
+                                  {"build": {"profile": "native"}, "gains": {"gamma_f": 0.1}}),
 }
 
 
@@ -95,7 +104,8 @@ def _table(header: str, fields: dict) -> str:
 
 
 def spec_text(config: str) -> str:
-    robot, constraints, controller, table, _ = CONFIGS[config]
+    robot, constraints, controller, table, _, *more = CONFIGS[config]
+    extra = more[0] if more else {}
     rb = ROBOTS[robot]
     cons = constraints(rb["p0"])
     parts = [f'name = "{config.replace("-", "_")}"\n',
@@ -103,12 +113,15 @@ def spec_text(config: str) -> str:
     parts += [_table("[[constraint]]" if len(cons) > 1 else "[constraint]", c) for c in cons]
     parts += [_table("[controller]", {"theta0": 0.5, **controller}),
               # planar3-line's gains: the sampled loops are stable with them
-              _table("[gains]", {"K_p": 50.0, "K_v": 10.0, "Gamma": 0.1, "sigma_j": 0.1}),
+              _table("[gains]", {"K_p": 50.0, "K_v": 10.0, "Gamma": 0.1, "sigma_j": 0.1,
+                                 **extra.get("gains", {})}),
               _table("[trajectory]", {"amplitude": 0.1, "frequency": 0.5, "duration": 0.3,
                                       "ramp": 0.1}),
               _table("[plant]", {"payload_mass": 0.5, "mass_scale": 1.2})]
     if table:
         parts.append(_table("[table]", table))
+    if "build" in extra:
+        parts.append(_table("[build]", extra["build"]))
     return "\n".join(parts)
 
 
@@ -134,7 +147,7 @@ def make(tmp_path_factory):
 def test_generate_build_verify(make, config):
     model, b = make(config)
     man = verify.read_manifest(b.directory)
-    robot, constraints, controller, _, table = CONFIGS[config]
+    robot, constraints, controller, _, table, *more = CONFIGS[config]
     # the configuration under test is the one generated (not a default that slipped through)
     r = len(constraints(ROBOTS[robot]["p0"]))
     shared = controller.get("estimates") == "shared"
@@ -151,6 +164,11 @@ def test_generate_build_verify(make, config):
         assert model.robot.continuous == [True, False, False]
     if table.get("storage") == "float32":
         assert "typedef float" in (b.directory / f"{man['name']}_traj.h").read_text()
+    profile = (more[0] if more else {}).get("build", {}).get("profile", "portable")
+    assert man["build"]["profile"] == profile
+    if profile == "native":                 # the generated build files carry the flags too
+        assert "-march=native -ffp-contract=fast" in (b.directory / "Makefile").read_text()
+        assert "-march=native" in (b.directory / "CMakeLists.txt").read_text()
 
     checks = verify.verify(b.directory, samples=100, step_samples=60, loop_duration=0.1,
                            seed=3, build_dir=b.shared.parent)

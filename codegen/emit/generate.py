@@ -104,6 +104,8 @@ def _context(law: Law, table: TableData) -> dict:
         "row_len": 0 if table.rows is None else int(table.rows.shape[1]),
         "storage": sp["table.storage"],
         "upd": update_tables(law), "c_in": C_IN,
+        "profile": sp["build.profile"], "opt_flags": " ".join(manifest.BUILD_PROFILES[
+            sp["build.profile"]]),
         "dep_index": list(mdl.part.dep),
         # le-desired: the kernels read the table row in place at decimation 1, else the
         # interpolated (double) row; each row of Yd as [(lo, len, offset) of its runs] and its

@@ -15,6 +15,11 @@ from ..model import flops
 from ..robot import BUILTIN_MODELS
 from .table import TableData
 
+# build.profile -> the optimisation flags added to -std=c99 -pedantic -Wall -Wextra. -std=c99
+# turns floating-point contraction off (ISO C), so native asks for it: a * b + c as one fused
+# multiply-add, rounded once (results move by about 1e-16; never fast-math).
+BUILD_PROFILES = {"portable": ("-O2",), "native": ("-O3", "-march=native", "-ffp-contract=fast")}
+
 PARAMETER_ORDER = ("m", "mc_x", "mc_y", "mc_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz", "I_zz")
 STATUS = {  # code -> (macro suffix, message); the C status_str and the Python side use these
     0: ("OK", "ok"),
@@ -136,6 +141,8 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
                        "flops": flops(fn)}
                       for role, fn in law.functions.items()],
         "step_flops": step_flops(law, table.y_nnz),
+        "build": {"profile": sp["build.profile"],
+                  "flags": list(BUILD_PROFILES[sp["build.profile"]])},
         "table": {"samples": table.samples, "steps": table.steps,
                   "decimation": table.decimation,
                   "storage": sp["table.storage"] if table.rows is not None else None,

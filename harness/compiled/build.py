@@ -1,7 +1,9 @@
 """`ahc build DIR`: compile a generated directory with gcc (or clang): C99, -pedantic -Wall
--Wextra -Werror -O2, never fast-math. Produces lib<NAME>.so (for ctypes), lib<NAME>.a and the
-loop executable in DIR/build (or another build directory). The generated Makefile and
-CMakeLists.txt do the same for users; this module needs neither make nor cmake.
+-Wextra -Werror and the optimisation flags of the spec's build.profile (portable: -O2; native:
+-O3 -march=native -ffp-contract=fast; `--profile` overrides), never fast-math. Produces
+lib<NAME>.so (for ctypes), lib<NAME>.a and the loop executable in DIR/build (or another build
+directory). The generated Makefile and CMakeLists.txt do the same for users; this module needs
+neither make nor cmake.
 
 `ahc build DIR --target cortex-m7`: the library sources only (not the host loop) cross-compiled
 for a Cortex-M7 with its double-precision FPU, warning-free under the same flags; reports the
@@ -19,9 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from codegen.emit.generate import BUILD_SUBDIR
+from codegen.emit.manifest import BUILD_PROFILES
 from codegen.errors import SpecError
 
-CFLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2")
+WARNINGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror")
+CFLAGS = (*WARNINGS, *BUILD_PROFILES["portable"])     # the portable profile (and cross builds)
 SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=all")
 
 
@@ -57,16 +61,31 @@ def _run(cmd: list[str]) -> None:
         raise RuntimeError(f"{' '.join(cmd)}\n{res.stderr}{res.stdout}")
 
 
+def profile_of(manifest: dict) -> str:
+    """The build.profile a generated directory was made with (portable before the field)."""
+    return manifest.get("build", {}).get("profile", "portable")
+
+
+def flags_of(profile: str) -> list[str]:
+    """The compiler flags of a build profile (the warnings, then its optimisation flags)."""
+    if profile not in BUILD_PROFILES:
+        raise SpecError(f"--profile: {profile!r} is not one of {', '.join(BUILD_PROFILES)}")
+    return [*WARNINGS, *BUILD_PROFILES[profile]]
+
+
 def build(directory: str | Path, build_dir: str | Path | None = None, cc: str = "gcc",
-          sanitize: bool = False, extra: tuple = ()) -> Built:
-    """Compile the sources of a generated directory; a warning is an error (also on stderr)."""
+          sanitize: bool = False, extra: tuple = (), profile: str | None = None) -> Built:
+    """Compile the sources of a generated directory with the flags of its build.profile (or of
+    `profile`); a warning is an error (also on stderr)."""
     src = Path(directory).resolve()
-    name = read_manifest(src)["name"]
+    man = read_manifest(src)
+    name = man["name"]
     out = Path(build_dir) if build_dir is not None else src / "build"
     out.mkdir(parents=True, exist_ok=True)
     if shutil.which(cc) is None:
         raise SpecError(f"compiler {cc!r} not found")
-    flags = list(CFLAGS) + (list(SANITIZE) if sanitize else []) + list(extra)
+    flags = flags_of(profile or profile_of(man)) + (list(SANITIZE) if sanitize else []) \
+        + list(extra)
     objs = []
     for stem in (name, f"{name}_casadi", f"{name}_traj"):
         obj = out / f"{stem}.o"
@@ -201,6 +220,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--build-dir", default=None,
                    help="where to put the objects (default DIR/build, DIR/build/TARGET)")
     p.add_argument("--cc", default="gcc", help="the C compiler of a host build (gcc or clang)")
+    p.add_argument("--profile", default=None, choices=tuple(BUILD_PROFILES),
+                   help="host build flags: portable (-O2) or native (-O3 -march=native "
+                        "-ffp-contract=fast); default: the spec's build.profile")
     p.add_argument("--target", default="host", choices=("host", *TARGETS),
                    help="host (default): shared and static library and the loop program; "
                         "cortex-m7: cross-compile the library sources, report size and stack")
@@ -213,7 +235,7 @@ def command(args) -> int:
         print(json.dumps(report, indent=1))
         print(f"wrote {path}")
         return 0
-    b = build(args.directory, args.build_dir, args.cc)
+    b = build(args.directory, args.build_dir, args.cc, profile=args.profile)
     print(f"built {b.shared}\n      {b.static}\n      {b.loop}")
     return 0
 
@@ -229,18 +251,20 @@ def source_hash(directory: str | Path) -> str:
 
 
 def cached_build(directory: str | Path, cache_root: str | Path, cc: str = "gcc",
-                 sanitize: bool = False) -> Built:
+                 sanitize: bool = False, profile: str | None = None) -> Built:
     """build() into cache_root/<name>-<hash>-<flavour>, reusing a finished earlier build of the
     same sources (parallel test workers share it; the finished build is renamed into place)."""
     import os
     import tempfile
-    name = read_manifest(directory)["name"]
-    key = f"{name}-{source_hash(directory)}-{cc}{'-san' if sanitize else ''}"
+    man = read_manifest(directory)
+    name = man["name"]
+    prof = profile or profile_of(man)
+    key = f"{name}-{source_hash(directory)}-{cc}-{prof}{'-san' if sanitize else ''}"
     final = Path(cache_root) / key
     if not (final / f"lib{name}.so").is_file():
         Path(cache_root).mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache_root))
-        build(directory, tmp, cc, sanitize)
+        build(directory, tmp, cc, sanitize, profile=prof)
         try:
             os.rename(tmp, final)
         except OSError:         # another worker finished first
