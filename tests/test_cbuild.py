@@ -59,10 +59,20 @@ def test_every_exported_symbol_is_prefixed(built, dirname):
     assert syms and all(s.startswith(dirname + "_") for s in syms), \
         [s for s in syms if not s.startswith(dirname + "_")]
     for api in ("state_size", "init", "step", "theta", "status_str", "reset", "version",
-                "law", "regressor", "constraint", "E", "ne_torque"):
+                "law", "law_tau"):
         assert f"{dirname}_{api}" in syms
     lib = CLibrary(b.directory, b.shared)       # checks sizes, versions, sizeof(state)
     assert lib.controller().theta.shape == (lib.np,)
+    # the role functions are verify's, in lib<NAME>_roles.so only (built on first use)
+    for role in ("regressor", "constraint", "E", "ne_torque", "omega"):
+        assert f"{dirname}_{role}" not in syms
+    lib.call("constraint", np.zeros(lib.nq))
+    roles = b.shared.parent / f"lib{dirname}_roles.so"
+    out = _run(["nm", "-D", "--defined-only", str(roles)]).stdout
+    rsyms = [line.split()[-1] for line in out.splitlines() if len(line.split()) == 3]
+    assert rsyms and all(s.startswith(dirname + "_") for s in rsyms), rsyms
+    assert {f"{dirname}_{r}" for r in ("regressor", "constraint", "E", "ne_torque",
+                                       "omega")} <= set(rsyms)
 
 
 def _desired_lines(directory: Path, ticks: int) -> str:

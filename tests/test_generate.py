@@ -238,3 +238,25 @@ def test_output_directory_of_ours_is_replaced(tmp_path):
     with pytest.raises(SpecError, match="did not write"):
         generate_c(mdl, out)
     assert (out / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("example, sets", [
+    ("panda-plane", ()),
+    ("ur5-plane", ('trajectory.kind="surface-path"', "trajectory.amplitude=0.08",
+                   "trajectory.frequency=0.4", "trajectory.path=[0.0, 1.0, 0.0]")),
+    ("planar3-line", ('force.desired={kind = "ramp", start = 2.0, end = 12.0, time = 0.3}',)),
+])
+def test_vectorised_sampling_is_the_per_sample_trajectory(example, sets):
+    """sample_desired (one CasADi pass, Newton warm-started with the reference's stopping rule)
+    gives the numbers of the reference's Trajectory.desired called sample by sample."""
+    from harness.compiled.generate import reference_of
+    from harness.oracle.trajectory import Trajectory
+    mdl = build(spec.load(example).with_overrides(list(sets)))
+    des = sample_desired(mdl, 0.4)
+    traj = Trajectory(mdl.spec, reference_of(mdl))
+    rows = [traj.desired(k / mdl.spec["controller.rate"]) for k in range(len(des))]
+    for key, attr in (("q", "q_d"), ("dq", "dq_d"), ("ddq", "ddq_d"), ("q2", "q2d"),
+                      ("dq2", "dq2d"), ("ddq2", "ddq2d"), ("force", "f_d")):
+        want = np.array([r[key] for r in rows]).reshape(len(des), -1)
+        np.testing.assert_allclose(getattr(des, attr), want, rtol=0, atol=1e-13, err_msg=key)
+    assert sample_desired(mdl, 0.4) is des          # cached by spec hash and duration

@@ -9,7 +9,12 @@ CasADi 3.8 leaves three things that clash with our conventions (STYLE 4, 8), fix
   in this file (GCC and clang both read it);
 - it exports NAME_casadi_version, which is NAME_version of a controller named NAME_casadi: two
   such controllers would not link into one program. It becomes NAME_casadi_version_numbers
-  (no tail of it is a suffix of our API)."""
+  (no tail of it is a suffix of our API).
+
+The role functions (regressor, constraint, E, ne_torque, omega: what `ahc verify` checks) go
+into a file of their own, NAME_roles.c (`export(..., roles=True)`), which only verify compiles:
+there the configuration functions (version, sizes) are dropped, the main file has them, and
+the internal helpers are prefixed NAME_roles (static)."""
 from __future__ import annotations
 
 import re
@@ -32,16 +37,30 @@ def options(name: str) -> dict:
     return {"prefix": name, "casadi_int": "int", "casadi_real": "double", "with_header": True}
 
 
-def export(name: str, functions: list[ca.Function]) -> tuple[str, str]:
-    """(NAME_casadi.c text, NAME_casadi.h text) of the Functions, post-processed."""
-    cg = ca.CodeGenerator(f"{name}_casadi", options(name))
+_CONFIG_C = re.compile(r"^/\* Configuration this file was compiled with \*/\n"
+                       r"CASADI_SYMBOL_EXPORT void \w+_casadi_version\(.*?\n}\n"
+                       r"CASADI_SYMBOL_EXPORT int \w+_casadi_int_size.*?\n"
+                       r"CASADI_SYMBOL_EXPORT int \w+_casadi_real_size.*?\n", re.M | re.S)
+_CONFIG_H = re.compile(r"^(void \w+_casadi_version\(|int \w+_casadi_(int|real)_size\().*\n",
+                       re.M)
+
+
+def export(name: str, functions: list[ca.Function], roles: bool = False) -> tuple[str, str]:
+    """(C text, header text) of the Functions, post-processed: NAME_casadi.c/.h, or with roles
+    NAME_roles.c/.h (module docstring)."""
+    stem = f"{name}_roles" if roles else f"{name}_casadi"
+    cg = ca.CodeGenerator(stem, options(stem if roles else name))
     for f in functions:
         cg.add(f)
     with tempfile.TemporaryDirectory() as tmp:
         cg.generate(tmp + "/")
-        c = Path(tmp, f"{name}_casadi.c").read_text()
-        h = Path(tmp, f"{name}_casadi.h").read_text()
+        c = Path(tmp, f"{stem}.c").read_text()
+        h = Path(tmp, f"{stem}.h").read_text()
     c = _NON_STATIC_HELPER.sub(r"static \1 \2(", c)
+    if roles:
+        c, h = _CONFIG_C.sub("", c, count=1), _CONFIG_H.sub("", h)
+        if f"{stem}_casadi_version" in c or f"{stem}_casadi_version" in h:
+            raise AssertionError("CasADi's configuration functions were not removed")
     old_fn = re.compile(rf"\b{name}_{_VERSION_FN}\(")
     c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
     c = c.replace("#include <math.h>\n", "#include <math.h>\n\n" + _PRAGMA, 1)

@@ -134,9 +134,12 @@ def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
             desired = desired()
     table = build_table(law, desired)
     name = mdl.spec.name
-    c, h = casadi_c.export(name, list(law.functions.values()))
     ban = render.banner("casadi CodeGenerator", name, mdl.spec.hash, "c")
-    files = {f"{name}_casadi.c": ban + c, f"{name}_casadi.h": ban + h}
+    files = {}
+    for roles, stem in ((False, f"{name}_casadi"), (True, f"{name}_roles")):
+        fns = [f for role, f in law.functions.items() if manifest.is_role(role) == roles]
+        c, h = casadi_c.export(name, fns, roles)
+        files[f"{stem}.c"], files[f"{stem}.h"] = ban + c, ban + h
     files.update(render.render_all(_context(law, table)))
     files["manifest.json"] = manifest.dumps(
         manifest.manifest(law, table, list(files) + ["manifest.json"]))

@@ -39,6 +39,20 @@ STATUS = {  # code -> (macro suffix, message); the C status_str and the Python s
 }
 
 
+STEP_ROLES = ("step", "step_tau")      # in NAME_casadi.c; every other role in NAME_roles.c
+
+
+def is_role(role: str) -> bool:
+    """Whether a function is one of the model functions exported by role (NAME_roles.c, built
+    for `ahc verify` only), not a stage of the step (NAME_casadi.c)."""
+    return role not in STEP_ROLES
+
+
+def library(name: str, role: str) -> str:
+    """The shared library (lib<this>.so) a function of the controller `name` is in."""
+    return f"{name}_roles" if is_role(role) else name
+
+
 def _io(f: ca.Function, out: bool) -> list:
     n = f.n_out() if out else f.n_in()
     names = f.name_out() if out else f.name_in()
@@ -136,7 +150,8 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
         "ref_layout": list(REF_PARTS),
         "status": {str(k): {"macro": f"{sp.name}_{v[0]}", "message": v[1]}
                    for k, v in STATUS.items()},
-        "functions": [{"symbol": fn.name(), "role": role, "inputs": _io(fn, False),
+        "functions": [{"symbol": fn.name(), "role": role, "library": library(sp.name, role),
+                       "inputs": _io(fn, False),
                        "outputs": _io(fn, True), "instructions": fn.n_instructions(),
                        "flops": flops(fn)}
                       for role, fn in law.functions.items()],

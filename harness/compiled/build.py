@@ -55,6 +55,26 @@ def shared_library(directory: str | Path, build_dir: str | Path | None = None) -
     return shared
 
 
+def roles_library(directory: str | Path, build_dir: str | Path | None = None,
+                  cc: str = "gcc") -> Path:
+    """lib<NAME>_roles.so: the model functions exported by role (NAME_roles.c), which only
+    `ahc verify` needs, so `build` does not compile them; compiled here on first use into the
+    build directory (written under a temporary name and renamed: parallel verifies share it)."""
+    import os
+    src = Path(directory).resolve()
+    man = read_manifest(src)
+    name = man["name"]
+    out = Path(build_dir) if build_dir is not None else src / BUILD_SUBDIR
+    lib = out / f"lib{name}_roles.so"
+    if not lib.is_file():
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = out / f".{lib.name}.{os.getpid()}"
+        _run([cc, *flags_of(profile_of(man)), "-fPIC", "-shared", "-I", str(src), "-o",
+              str(tmp), str(src / f"{name}_roles.c"), "-lm"])
+        tmp.replace(lib)
+    return lib
+
+
 def _run(cmd: list[str]) -> None:
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0 or res.stderr.strip():

@@ -2,8 +2,9 @@
 once, in the two tables below; the loader checks that the library's casadi_int and casadi_real
 are int and double and that its versions match the manifest.
 
-- `CLibrary(dir)`: the shared library of a generated directory; `call(symbol, *inputs)` runs any
-  exported CasADi function (standard C interface: arg, res, iw, w, mem) on numpy inputs;
+- `CLibrary(dir)`: the shared library of a generated directory; `call(role, *inputs)` runs any
+  exported CasADi function (standard C interface: arg, res, iw, w, mem) on numpy inputs (the
+  role functions from lib<NAME>_roles.so, compiled on the first call: harness.compiled.build);
 - `CController`: one NAME_state with the C API (init, step, theta, seek, status_str);
   `step(t, q, dq, f)` has the Python reference controller's API (harness.controllers);
 - `c_controller(spec_or_dir, ref, traj)`: generate + build (for a spec) and load.
@@ -20,7 +21,7 @@ import numpy as np
 from codegen import __version__
 from codegen.errors import SpecError
 
-from .build import build, read_manifest, shared_library
+from .build import build, read_manifest, roles_library, shared_library
 
 _D = C.POINTER(C.c_double)
 _I = C.POINTER(C.c_int)
@@ -128,14 +129,17 @@ class CLibrary:
         path = Path(shared) if shared else self.directory / "build" / f"lib{self.name}.so"
         if not path.is_file():
             raise SpecError(f"{path}: not built; run `ahc build {directory}` first")
+        self.shared = path
         self.lib = C.CDLL(str(path))
         self.api = {k: _bind(self.lib, f"{self.name}_{k}", sig) for k, sig in API.items()}
         self._check()
         dims = self.manifest["dimensions"]
         self.nq, self.nc, self.nm, self.np, self.nref = (dims[k] for k in
                                                          ("nq", "nc", "nm", "np", "nref"))
+        self._roles = None
         self.functions = {f["role"]: CasadiFunction(self.lib, f["symbol"])
-                          for f in self.manifest["functions"]}
+                          for f in self.manifest["functions"]
+                          if f.get("library", self.name) == self.name}
 
     def _check(self) -> None:
         a = self.api
@@ -160,7 +164,17 @@ class CLibrary:
         return self.api["status_str"](status).decode()
 
     def call(self, role: str, *inputs) -> list[np.ndarray]:
+        if role not in self.functions:
+            self._bind_roles()
         return self.functions[role](*inputs)
+
+    def _bind_roles(self) -> None:
+        """The role functions' library (built beside the main one on first use)."""
+        if self._roles is None:
+            self._roles = C.CDLL(str(roles_library(self.directory, self.shared.parent)))
+            self.functions.update({f["role"]: CasadiFunction(self._roles, f["symbol"])
+                                   for f in self.manifest["functions"]
+                                   if f.get("library", self.name) != self.name})
 
     def controller(self, theta0=None, ref=None, traj=None) -> "CController":
         return CController(self, theta0, ref, traj)

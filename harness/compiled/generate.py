@@ -13,7 +13,7 @@ from codegen.errors import SpecError
 from codegen.emit import Desired, generate_all, generate_c
 from codegen.emit.generate import MAX_TABLE_MB, desired_steps, renamed, resolve_output
 from codegen.model import Model, build
-from harness.oracle.reference import Reference
+from harness.oracle.reference import OMEGA_TOL, Reference
 from harness.oracle.trajectory import Trajectory
 
 
@@ -32,18 +32,82 @@ def reference_of(model: Model) -> Reference:
 
 
 def sample_desired(model: Model, duration: float | None = None) -> Desired:
-    """Desired samples at t_k = k / rate over [0, duration] (default trajectory.duration)."""
+    """Desired samples at t_k = k / rate over [0, duration] (default trajectory.duration).
+
+    q2d and its derivatives and f_d come from the reference trajectory
+    (harness.oracle.trajectory); the rest of the desired state in one vectorised pass
+    (`_completion`): q1d = Omega(q2d) by Newton warm-started from the sample before, with the
+    reference's stopping rule, as Trajectory.desired does; dq_d = X dq2d,
+    ddq_d = X ddq2d + [F dq2d; 0]. The same numbers as the per-sample reference to rounding
+    (tests/test_generate.py compares), at a third of the time. Cached by spec hash and
+    duration."""
+    sp = model.spec
+    T = sp["trajectory.duration"] if duration is None else duration
+    key = (sp.hash, _robot_hash(model), float(T))
+    if key not in _SAMPLES:
+        if len(_SAMPLES) >= _SAMPLES_KEPT:
+            _SAMPLES.pop(next(iter(_SAMPLES)))
+        _SAMPLES[key] = _sample(model, T)
+    return _SAMPLES[key]
+
+
+_SAMPLES: dict = {}     # (spec hash, robot, duration) -> Desired; a few, for regen, the bench
+_SAMPLES_KEPT = 8
+
+
+def _robot_hash(model: Model) -> str:
+    """The robot's numbers (a URDF file may change under the same spec text)."""
+    import hashlib
+    rob = model.robot
+    parts = [np.asarray(x, float).ravel() for x in (rob.R, rob.p, rob.axes, rob.theta_vector())]
+    return hashlib.sha256(np.concatenate(parts).tobytes()).hexdigest()[:16]
+NEWTON_STEPS = 6        # at most, per sample from the previous one's q1 (2 or 3 are taken)
+
+
+def _sample(model: Model, T: float) -> Desired:
     sp = model.spec
     traj = Trajectory(sp, reference_of(model))
-    T = sp["trajectory.duration"] if duration is None else duration
     N = desired_steps(T, sp["controller.rate"])
-    rows = [traj.desired(k / sp["controller.rate"]) for k in range(N)]
+    t = np.arange(N) / sp["controller.rate"]
+    d = np.array([traj.derivatives(tk)[:3] for tk in t])          # (N, 3, m)
+    force = np.array([traj.force_d(tk) for tk in t], dtype=float).reshape(N, -1)
+    q2, dq2, ddq2 = d[:, 0], d[:, 1], d[:, 2]
+    guess = np.asarray(sp["robot.nominal_q"], float)[model.part.dep]
+    q1, q, dq, ddq, phi = (np.array(x) for x in _completion(model, N)(guess, q2.T, dq2.T,
+                                                                      ddq2.T))
+    worst = float(np.max(np.abs(phi))) if N else 0.0
+    if not worst <= 1e-10:
+        # the same failure the per-sample reference reports (no point on the surface)
+        for tk in t:
+            traj.desired(float(tk))
+        raise SpecError(f"trajectory: Omega(q2d) did not converge (|phi| = {worst:.2e} m)")
+    return Desired(q2d=q2, dq2d=dq2, ddq2d=ddq2, f_d=force, q_d=q.T, dq_d=dq.T, ddq_d=ddq.T)
 
-    def stack(key):
-        return np.array([r[key] for r in rows], dtype=float).reshape(N, -1)
 
-    return Desired(q2d=stack("q2"), dq2d=stack("dq2"), ddq2d=stack("ddq2"), f_d=stack("force"),
-                   q_d=stack("q"), dq_d=stack("dq"), ddq_d=stack("ddq"))
+def _completion(model: Model, N: int):
+    """CasADi mapaccum over N samples: (q1 guess (r,), q2d, dq2d, ddq2d (m, N)) -> (q1 (r, N),
+    q_d, dq_d, ddq_d (n, N), phi (r, N)), Newton warm-started along the samples."""
+    import casadi as ca
+    from codegen import constraint
+    rob, part, m, r = model.robot, model.part, model.m, model.r
+    q1, q2, dq2, ddq2 = (ca.SX.sym(k, x) for k, x in (("q1", r), ("q2", m), ("dq2", m),
+                                                       ("ddq2", m)))
+    qs = ca.SX.sym("q", model.n)
+    cq = constraint.constraint_quantities(rob, model.surfaces, part, qs, dq2)
+    ddq = cq["X"] @ ddq2 + constraint.scatter_rows(part, cq["F"] @ dq2, ca.SX.zeros(m, 1))
+    at_q = ca.Function("at_q", [qs, dq2, ddq2], [cq["dq"], ddq, cq["phi"]])
+    # Newton on phi(q1, q2) = 0 with the reference's stopping rule (harness.oracle.reference:
+    # stop once max |phi| <= OMEGA_TOL): a step is taken only while the residual is above it
+    q1s = ca.SX.sym("q1s", r)
+    ph = constraint.phi(rob, model.surfaces, constraint.scatter_rows(part, q1s, q2))
+    res = ca.Function("newton", [q1s, q2], [ph, constraint.inv_small(ca.jacobian(ph, q1s)) @ ph])
+    q1n = q1
+    for _ in range(NEWTON_STEPS):
+        phi_k, step = res(q1n, q2)
+        q1n = q1n - ca.if_else(ca.mmax(ca.fabs(phi_k)) > OMEGA_TOL, step, ca.SX.zeros(r))
+    q = constraint.scatter_rows(part, q1n, q2)
+    one = ca.Function("complete", [q1, q2, dq2, ddq2], [q1n, q, *at_q(q, dq2, ddq2)])
+    return one.mapaccum("complete_all", N, 1)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
