@@ -2,10 +2,12 @@
 # for spec panda_plane_le_online (sha256 1f5ac1a375fcaaa0). Do not edit: regenerate instead.
 # panda_plane_le_online: `make` builds the static library build/libpanda_plane_le_online.a, which any C99 toolchain can (bare-metal
 # cross compilers too: make CC=arm-none-eabi-gcc CFLAGS="... -mcpu=..."); `make shared` adds
-# build/libpanda_plane_le_online.so and `make loop` the host loop program build/panda_plane_le_online_loop (POSIX). Warnings are on
+# build/libpanda_plane_le_online.so and `make loop` the host loop program build/panda_plane_le_online_loop (POSIX); `make roles` builds
+# build/libpanda_plane_le_online_roles.so, the model functions by role that `ahc verify` checks. Warnings are on
 # but not errors: add -Werror to CFLAGS in your CI (`ahc build` and the tests of ahc use it).
-# Never fast-math: it would break the bit-level comparison with the reference. Everything is
-# written under BUILD_DIR, which `ahc generate-c` replaces with the directory.
+# build.profile = "portable": -O2.
+# Never fast-math: it would break the comparison with the reference. Everything is written
+# under BUILD_DIR, which `ahc generate-c` replaces with the directory.
 CC        ?= cc
 AR        ?= ar
 CFLAGS    ?= -std=c99 -pedantic -Wall -Wextra -O2
@@ -18,11 +20,12 @@ LOOP_SRC := panda_plane_le_online_loop.c panda_plane_le_online_hal_host.c
 LIB_OBJ  := $(LIB_SRC:%.c=$(BUILD_DIR)/%.o)
 PIC_OBJ  := $(LIB_SRC:%.c=$(BUILD_DIR)/%.pic.o)
 
-.PHONY: all static shared loop clean
+.PHONY: all static shared loop roles clean
 all: static
 static: $(BUILD_DIR)/libpanda_plane_le_online.a
 shared: $(BUILD_DIR)/libpanda_plane_le_online.so
 loop: $(BUILD_DIR)/panda_plane_le_online_loop
+roles: $(BUILD_DIR)/libpanda_plane_le_online_roles.so
 
 $(BUILD_DIR):
 	mkdir -p $@
@@ -39,9 +42,12 @@ $(BUILD_DIR)/libpanda_plane_le_online.a: $(LIB_OBJ)
 $(BUILD_DIR)/libpanda_plane_le_online.so: $(PIC_OBJ)
 	$(CC) $(LDFLAGS) -shared -o $@ $^ $(LDLIBS)
 
+$(BUILD_DIR)/libpanda_plane_le_online_roles.so: panda_plane_le_online_roles.c panda_plane_le_online_roles.h | $(BUILD_DIR)
+	$(CC) $(CFLAGS) -fPIC $(LDFLAGS) -shared -o $@ panda_plane_le_online_roles.c $(LDLIBS)
+
 $(BUILD_DIR)/panda_plane_le_online_loop: $(LOOP_SRC) panda_plane_le_online_hal.h $(LIB_HDR) $(BUILD_DIR)/libpanda_plane_le_online.a
 	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(LOOP_SRC) $(BUILD_DIR)/libpanda_plane_le_online.a $(LDLIBS)
 
 clean:
 	rm -f $(LIB_OBJ) $(PIC_OBJ) $(BUILD_DIR)/libpanda_plane_le_online.a $(BUILD_DIR)/libpanda_plane_le_online.so \
-	    $(BUILD_DIR)/panda_plane_le_online_loop
+	    $(BUILD_DIR)/panda_plane_le_online_loop $(BUILD_DIR)/libpanda_plane_le_online_roles.so

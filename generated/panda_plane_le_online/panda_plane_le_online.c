@@ -191,7 +191,7 @@ static void panda_plane_le_online_logdets(const double *theta, double *logdet)
 {
     int k;
     for (k = 0; k < panda_plane_le_online_UPD_LINKS; ++k) {
-        double l[6], d[4];
+        double l[6], d[4] = {1.0, 1.0, 1.0, 1.0};
         (void)panda_plane_le_online_pseudo_ldl(theta + 10 * panda_plane_le_online_upd_link[k], panda_plane_le_online_upd_floor[k], l, d);
         logdet[k] = log(d[0] * d[1] * d[2] * d[3]);
     }
@@ -203,7 +203,8 @@ static void panda_plane_le_online_logdets(const double *theta, double *logdet)
 static void panda_plane_le_online_project(const double gain[10][12], const double *t, double floor, double f,
                                double y[10])
 {
-    double l[6], d[4], n[4][4], s[4][4], df[10], rdf[10], dfy = 0.0, drd = 0.0, c;
+    double l[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, d[4] = {1.0, 1.0, 1.0, 1.0};
+    double n[4][4], s[4][4], df[10], rdf[10], dfy = 0.0, drd = 0.0, c;
     int i, j, k;
     (void)panda_plane_le_online_pseudo_ldl(t, floor, l, d);
     for (i = 0; i < 4; ++i) {

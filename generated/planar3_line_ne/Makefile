@@ -2,10 +2,12 @@
 # for spec planar3_line_ne (sha256 c0b0870f1c82ecc7). Do not edit: regenerate instead.
 # planar3_line_ne: `make` builds the static library build/libplanar3_line_ne.a, which any C99 toolchain can (bare-metal
 # cross compilers too: make CC=arm-none-eabi-gcc CFLAGS="... -mcpu=..."); `make shared` adds
-# build/libplanar3_line_ne.so and `make loop` the host loop program build/planar3_line_ne_loop (POSIX). Warnings are on
+# build/libplanar3_line_ne.so and `make loop` the host loop program build/planar3_line_ne_loop (POSIX); `make roles` builds
+# build/libplanar3_line_ne_roles.so, the model functions by role that `ahc verify` checks. Warnings are on
 # but not errors: add -Werror to CFLAGS in your CI (`ahc build` and the tests of ahc use it).
-# Never fast-math: it would break the bit-level comparison with the reference. Everything is
-# written under BUILD_DIR, which `ahc generate-c` replaces with the directory.
+# build.profile = "portable": -O2.
+# Never fast-math: it would break the comparison with the reference. Everything is written
+# under BUILD_DIR, which `ahc generate-c` replaces with the directory.
 CC        ?= cc
 AR        ?= ar
 CFLAGS    ?= -std=c99 -pedantic -Wall -Wextra -O2
@@ -18,11 +20,12 @@ LOOP_SRC := planar3_line_ne_loop.c planar3_line_ne_hal_host.c
 LIB_OBJ  := $(LIB_SRC:%.c=$(BUILD_DIR)/%.o)
 PIC_OBJ  := $(LIB_SRC:%.c=$(BUILD_DIR)/%.pic.o)
 
-.PHONY: all static shared loop clean
+.PHONY: all static shared loop roles clean
 all: static
 static: $(BUILD_DIR)/libplanar3_line_ne.a
 shared: $(BUILD_DIR)/libplanar3_line_ne.so
 loop: $(BUILD_DIR)/planar3_line_ne_loop
+roles: $(BUILD_DIR)/libplanar3_line_ne_roles.so
 
 $(BUILD_DIR):
 	mkdir -p $@
@@ -39,9 +42,12 @@ $(BUILD_DIR)/libplanar3_line_ne.a: $(LIB_OBJ)
 $(BUILD_DIR)/libplanar3_line_ne.so: $(PIC_OBJ)
 	$(CC) $(LDFLAGS) -shared -o $@ $^ $(LDLIBS)
 
+$(BUILD_DIR)/libplanar3_line_ne_roles.so: planar3_line_ne_roles.c planar3_line_ne_roles.h | $(BUILD_DIR)
+	$(CC) $(CFLAGS) -fPIC $(LDFLAGS) -shared -o $@ planar3_line_ne_roles.c $(LDLIBS)
+
 $(BUILD_DIR)/planar3_line_ne_loop: $(LOOP_SRC) planar3_line_ne_hal.h $(LIB_HDR) $(BUILD_DIR)/libplanar3_line_ne.a
 	$(CC) $(CFLAGS) $(LDFLAGS) -o $@ $(LOOP_SRC) $(BUILD_DIR)/libplanar3_line_ne.a $(LDLIBS)
 
 clean:
 	rm -f $(LIB_OBJ) $(PIC_OBJ) $(BUILD_DIR)/libplanar3_line_ne.a $(BUILD_DIR)/libplanar3_line_ne.so \
-	    $(BUILD_DIR)/planar3_line_ne_loop
+	    $(BUILD_DIR)/planar3_line_ne_loop $(BUILD_DIR)/libplanar3_line_ne_roles.so
