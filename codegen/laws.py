@@ -87,9 +87,14 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     s = dq2 - dq2r
     # F = dE/dt along the actual motion X dq2 (the measured dq2; dq1 is implied by it).
     cq = constraint.constraint_quantities(model.robot, model.surfaces, part, q, dq2)
-    E, F = cq["E"], cq["F"]
+    E = cq["E"]
     dqr = cq["X"] @ dq2r
-    ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, F @ dq2r, SX.zeros(m, 1))
+    # F dq2r = -Phi1^{-1} (dPhi/dt) X dq2r: one directional derivative of Phi v (v = dqr held
+    # fixed), not the m of E that F itself would take
+    v = SX.sym("v", model.n)
+    dPhi_v = ca.substitute(ca.jtimes(cq["Phi"] @ v, q, cq["dq"]), v, dqr)
+    ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, -cq["Phi1_inv"] @ dPhi_v,
+                                                     SX.zeros(m, 1))
     lam, lam_d = cq["Phi1"].T @ f, cq["Phi1"].T @ f_d
     # (3.7), plus the integral term K_fi z (0 by default: the paper's kappa)
     kappa = _diag(model, "gains.K_f") @ (lam - lam_d) - lam + _diag(model, "gains.K_fi") @ z
@@ -129,24 +134,28 @@ def _adapt_vectors(model: Model, sig: dict, E_adapt: SX) -> tuple[SX, SX]:
 @dataclass
 class _Recursion:
     """The torque side of the NE and le-online laws, before the estimates are known: the
-    forward pass's links and W_j, and the terms of tau without theta."""
+    forward pass's links and W_j, the terms of tau without theta, and (split) the regressor
+    rows Y1 of the dependent joints (ne.joint_rows)."""
     links: list
     Ws: list
     rest: SX
+    Y1: SX | None = None
 
 
 def _recursive(model: Model, q: SX, dq: SX, sig: dict, mu, pd: bool) -> tuple[SX, _Recursion]:
     """NE law (C1)-(C3) (mu = gains.mu, pd False) or le-online (3.6)-(3.8) without forming Y
     (mu = 0, pd True): (g, torque parts). One forward pass at ddqr - mu (dq - dqr) and the links'
-    W_j serve both estimate halves, the torque and the adaptation: g = [W^T w(e1); W^T w(e2)]
-    (split) or W^T w(e1 + e2) (shared), w(e)_j = J_j e."""
+    W_j serve both estimate halves, the torque and the adaptation: split, g = [Y1^T E s;
+    W^T w(e2)] with the dependent joints' regressor rows Y1 (which also give tau1 = Y1 theta1)
+    and w(e)_j = J_j e; shared, g = W^T w(X s)."""
     links = ne.forward(model.robot, q, dq, sig["dqr"], sig["ddqr"], mu)
     Ws = dynamics.link_regressors(links)
     e1, e2 = _adapt_vectors(model, sig, sig["E"])
     if model.spec["controller.estimates"] == "split":
-        g = ca.vertcat(ne.adaptation(links, e1, Ws), ne.adaptation(links, e2, Ws))
-    else:
-        g = ne.adaptation(links, e1 + e2, Ws)
+        Y1 = ne.joint_rows(links, model.part.dep, Ws)
+        g = ca.vertcat(Y1.T @ (sig["E"] @ sig["s"]), ne.adaptation(links, e2, Ws))
+        return g, _Recursion(links, Ws, _rest(model, sig, pd), Y1)
+    g = ne.adaptation(links, e1 + e2, Ws)
     return g, _Recursion(links, Ws, _rest(model, sig, pd))
 
 
@@ -185,18 +194,23 @@ def _used(expr: SX, syms: list[SX], vals: list[SX]) -> tuple[SX, SX]:
 
 def _recursive_torque(model: Model, rec: _Recursion, theta: SX) -> tuple[SX, SX, SX]:
     """(tau, mid symbols, mid values): tau (n) from estimates theta (a symbol) on the cut torque
-    parts: the inward pass over W_j theta1_j for rows dep and over W_j theta2_j for rows ind
-    (one pass when shared), plus the rest."""
+    parts: split, Y1 theta1 for rows dep and the inward pass over W_j theta2_j for rows ind;
+    shared, one inward pass; plus the rest."""
     links, Ws, rest = rec.links, rec.Ws, rec.rest
     n = len(links)
-    cut, syms, vals = _cut(list(Ws) + [lk.R for lk in links] + [lk.p for lk in links] + [rest])
-    Wc, Rc, pc, restc = cut[:n], cut[n:2 * n], cut[2 * n:3 * n], cut[3 * n]
+    Y1 = rec.Y1 if rec.Y1 is not None else SX(0, 0)
+    cut, syms, vals = _cut(list(Ws) + [lk.R for lk in links] + [lk.p for lk in links]
+                           + [rest, Y1])
+    Wc, Rc, pc, restc, Y1c = cut[:n], cut[n:2 * n], cut[2 * n:3 * n], cut[3 * n], cut[3 * n + 1]
     lc = [replace(lk, R=R, p=p) for lk, R, p in zip(links, Rc, pc)]
     th1, th2 = _halves(model, theta)
     part = model.part
-    top = dynamics.joint_torques(lc, th1, Wc)
-    bottom = top if theta.shape[0] == model.p else dynamics.joint_torques(lc, th2, Wc)
-    tau = constraint.scatter_rows(part, top[part.dep], bottom[part.ind]) + restc
+    if rec.Y1 is not None:
+        top, bottom = Y1c @ th1, dynamics.joint_torques(lc, th2, Wc)[part.ind]
+    else:
+        both = dynamics.joint_torques(lc, th1, Wc)
+        top, bottom = both[part.dep], both[part.ind]
+    tau = constraint.scatter_rows(part, top, bottom) + restc
     msym, mval = _used(tau, syms, vals)
     return tau, msym, mval
 
@@ -266,6 +280,47 @@ def _nonzero_links(g: SX) -> list:
             if any(not g[10 * j + k].is_zero() for k in range(10))]
 
 
+_UNARY = {ca.OP_NEG, ca.OP_SQ, ca.OP_TWICE, ca.OP_SQRT, ca.OP_SIN, ca.OP_COS, ca.OP_TAN,
+          ca.OP_ASIN, ca.OP_ACOS, ca.OP_ATAN, ca.OP_EXP, ca.OP_LOG, ca.OP_FABS, ca.OP_SIGN,
+          ca.OP_NOT, ca.OP_INV, ca.OP_FLOOR, ca.OP_CEIL}
+
+
+def trig_as_input(fn: ca.Function, q_input: int = 0) -> ca.Function:
+    """`fn` with every sin(q_i) and cos(q_i) of its input `q_input` read from one more input,
+    sc = [sin q; cos q] (2n, appended last): the C wrapper computes them for all joints at once
+    (templates/trig.c.j2) instead of a libm call each. The instructions are replayed as they
+    are (CasADi's AD made the cosines of the Jacobians the same nodes), so the Function
+    computes the same, less its trigonometric calls."""
+    n = fn.sparsity_in(q_input).nnz()
+    ins = [SX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
+    sc = SX.sym("sc", 2 * n)
+    outs = [SX(fn.sparsity_out(i)) for i in range(fn.n_out())]
+    out_nz = [[SX(0)] * fn.sparsity_out(i).nnz() for i in range(fn.n_out())]
+    w, joint = {}, {}                   # work slot -> value, and -> i where it holds q_i
+    for k in range(fn.n_instructions()):
+        op, o, a = fn.instruction_id(k), fn.instruction_output(k), fn.instruction_input(k)
+        if op == ca.OP_OUTPUT:
+            out_nz[o[0]][o[1]] = w[a[0]]
+            continue
+        if op == ca.OP_CONST:
+            val = SX(fn.instruction_constant(k))
+        elif op == ca.OP_INPUT:
+            val = ins[a[0]].nz[a[1]]
+        elif op in (ca.OP_SIN, ca.OP_COS) and a[0] in joint:
+            val = sc[joint[a[0]] + (0 if op == ca.OP_SIN else n)]
+        elif op in _UNARY:
+            val = SX.unary(op, w[a[0]])
+        else:
+            val = SX.binary(op, w[a[0]], w[a[1]])
+        w[o[0]] = val
+        joint.pop(o[0], None)
+        if op == ca.OP_INPUT and a[0] == q_input:
+            joint[o[0]] = a[1]
+    for i, nz in enumerate(out_nz):
+        outs[i] = SX(fn.sparsity_out(i), ca.vertcat(*nz)) if nz else outs[i]
+    return ca.Function(fn.name(), ins + [sc], outs, fn.name_in() + ["sc"], fn.name_out())
+
+
 def step_function(model: Model, name: str) -> Step:
     """The stages of the spec's scheme; see the module docstring for their I/O."""
     spec, rob, part = model.spec, model.robot, model.part
@@ -324,8 +379,8 @@ def step_function(model: Model, name: str) -> Step:
     # dense outputs: the C reads them as full arrays (a structural zero would not be written)
     outs = ca.cse([ca.densify(x) for x in
                    [g, mval, sig["phi"], sig["sv"], z + dt * sig["dz"]] + outs_extra])
-    main = ca.Function(name, ins, outs, names,
-                       ["g", "mid", "phi", "phi1_sv", "z_next"] + names_extra)
+    main = trig_as_input(ca.Function(name, ins, outs, names,
+                                     ["g", "mid", "phi", "phi1_sv", "z_next"] + names_extra))
     torque = ca.Function(name + "_tau", [tau_in, msym], [ca.cse(ca.densify(tau))], [tau_name, "mid"],
                          ["tau"])
     return Step(main, torque, updated, table_sp, row_half)

@@ -52,6 +52,25 @@ def adaptation(links: list[Link], e: SX, Ws: list[SX] | None = None) -> SX:
     return ca.vertcat(*out)
 
 
+def joint_rows(links: list[Link], rows: list, Ws: list[SX] | None = None) -> SX:
+    """(len(rows), 10 n) the rows `rows` of the recursion's regressor: tau_i = sum_j
+    (W_j^T S_i^(j)) . theta_j over the links j >= i, S_i^(j) joint i's axis seen from link j
+    (the inward pass's dual). The split laws' dependent rows use them twice: tau1 = Y1 theta1
+    and the adaptation Y1^T (E s), each link's row formed once."""
+    Ws = link_regressors(links) if Ws is None else Ws
+    n = len(links)
+    out = []
+    for i in rows:
+        w = (ca.DM(links[i].S[0]), ca.DM(links[i].S[1]))
+        blocks = [SX(1, 10) for _ in range(i)]
+        for j in range(i, n):
+            if j > i:
+                w = sp.motion_to_child(links[j].R, links[j].p, w)
+            blocks.append((Ws[j].T @ sp.vec6(w)).T)
+        out.append(ca.horzcat(*blocks))
+    return ca.vertcat(*out)
+
+
 def ne_adaptation(robot: Robot, q: SX, dq: SX, dqr: SX, ddqr: SX, mu, e: SX) -> SX:
     """(10 n,) `adaptation` at the arguments of ne_torque."""
     return adaptation(forward(robot, q, dq, dqr, ddqr, mu), e)

@@ -20,7 +20,7 @@ from ..adaptation import C_IN
 from ..laws import Law, build_law, update_tables
 from ..model import Model, build
 from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps re-exported)
-from . import casadi_c, manifest, render
+from . import casadi_c, manifest, render, trig
 from .cformat import comment
 from .table import Desired, TableData, build_table, row_length, segments, stored_count
 
@@ -103,7 +103,7 @@ def _context(law: Law, table: TableData) -> dict:
         "table": table, "desired": sp["controller.scheme"] == "le-desired",
         "row_len": 0 if table.rows is None else int(table.rows.shape[1]),
         "storage": sp["table.storage"],
-        "upd": update_tables(law), "c_in": C_IN,
+        "upd": update_tables(law), "c_in": C_IN, "trig": trig.context(),
         "profile": sp["build.profile"], "opt_flags": " ".join(manifest.BUILD_PROFILES[
             sp["build.profile"]]),
         "dep_index": list(mdl.part.dep),
@@ -111,6 +111,8 @@ def _context(law: Law, table: TableData) -> dict:
         # interpolated (double) row; each row of Yd as [(lo, len, offset) of its runs] and its
         # estimate half
         "row_real": f"{name}_table_real" if sp["table.decimation"] == 1 else "double",
+        "row_lines": 0 if table.rows is None else -(-int(table.rows.shape[1]) * (
+            4 if table.single else 8) // 64),
         "table_rows": [(i, law.stages.row_half[i], [(lo, ln, off) for j, lo, ln, off in
                                                      table.segments if j == i])
                        for i in range(mdl.n)] if table.segments else [],

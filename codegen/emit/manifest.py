@@ -95,6 +95,7 @@ def state_layout(law: Law, table: TableData) -> dict:
                    ("comp_next", max(comp, 1)),
                    ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("ref", 3 * mdl.m + mdl.r),
                    ("row", max(row, 1)), ("g", mdl.n_estimates), ("mid", max(mid, 1)),
+                   ("sc", 2 * mdl.n),
                    *extra, ("w", max(_work(law, "w"), 1))],
         "pointer": [("arg", max(_work(law, "arg"), 1)), ("res", max(_work(law, "res"), 1))],
         "long": [("sample", 1)],
