@@ -2,7 +2,7 @@
  * for spec panda_plane_le_desired (sha256 1c2b85080c60f9db). Do not edit: regenerate instead. */
 /* panda_plane_le_desired: the checked control step around the CasADi function panda_plane_le_desired_law.
  * Functions exported by panda_plane_le_desired_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_desired_law (1672)
+ *   step        panda_plane_le_desired_law (1671)
  *   step_tau    panda_plane_le_desired_law_tau (28)
  *   regressor   panda_plane_le_desired_regressor (2182)
  *   constraint  panda_plane_le_desired_constraint (67)
@@ -122,6 +122,52 @@ static int physical(const double *theta)
         }
     }
     return 1;
+}
+
+/* sin and cos of the 7 joint angles at once, for the first stage (which takes them as an
+ * input instead of calling libm a joint): x = k pi/2 + r, |r| <= pi/4 (k the nearest integer,
+ * r by a three-part Cody-Waite reduction), the Taylor series of sin and cos to x^17 and x^18 on
+ * r (truncation below 1e-19), then the quadrant. No branches and no calls, so the loop
+ * vectorises; about 1 ulp from libm. Angles beyond 1000000.0 rad get libm's. */
+static void panda_plane_le_desired_sincos(const double *x, double *s, double *c)
+{
+    const double round_magic = 6755399441055744.0;     /* 1.5 x 2^52: x + it - it rounds x */
+    int i;
+    for (i = 0; i < 7; ++i) {
+        const double k = (x[i] * 0.6366197723675814 + round_magic) - round_magic;
+        const double r = ((x[i] - k * 1.5707963267341256) - k * 6.077100506303966e-11) - k * 2.0222662487959506e-21;
+        const double z = r * r, h = 0.5 * z, w = 1.0 - h;
+        /* k mod 4 as -2 .. 2 */
+        const double q = k - 4.0 * ((k * 0.25 + round_magic) - round_magic);
+        double ps = 2.8114572543455206e-15, pc = -1.5619206968586225e-16, sr, cr;
+        ps = ps * z + -7.647163731819816e-13;
+        ps = ps * z + 1.6059043836821613e-10;
+        ps = ps * z + -2.505210838544172e-08;
+        ps = ps * z + 2.7557319223985893e-06;
+        ps = ps * z + -0.0001984126984126984;
+        ps = ps * z + 0.008333333333333333;
+        ps = ps * z + -0.16666666666666666;
+        pc = pc * z + 4.779477332387385e-14;
+        pc = pc * z + -1.1470745597729725e-11;
+        pc = pc * z + 2.08767569878681e-09;
+        pc = pc * z + -2.755731922398589e-07;
+        pc = pc * z + 2.48015873015873e-05;
+        pc = pc * z + -0.001388888888888889;
+        pc = pc * z + 0.041666666666666664;
+        sr = r + r * (z * ps);
+        cr = w + (((1.0 - w) - h) + z * (z * pc));     /* 1 - z/2 + ..., 1 - w's rounding kept */
+        /* quadrant: 1, -1 (= 3) swap sin and cos; sin < 0 in 2, 3; cos < 0 in 1, 2 */
+        s[i] = (q == 1.0 || q == -1.0) ? cr : sr;
+        c[i] = (q == 1.0 || q == -1.0) ? sr : cr;
+        if (q == 2.0 || q == -2.0 || q == -1.0) s[i] = -s[i];
+        if (q == 1.0 || q == 2.0 || q == -2.0) c[i] = -c[i];
+    }
+    for (i = 0; i < 7; ++i) {
+        if (!(fabs(x[i]) <= 1000000.0)) {
+            s[i] = sin(x[i]);
+            c[i] = cos(x[i]);
+        }
+    }
 }
 
 /* The parameter update theta_next = update(theta, g) (controller.adaptation = "physical"),
@@ -244,8 +290,9 @@ static void panda_plane_le_desired_project(const double gain[10][12], const doub
  * log-det set (logdet: the cache of log det J'(theta)), then the certificate: the link takes
  * theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and
  * its log dets; returns the number of links refused (a diagnostic: 0 expected). */
-static int panda_plane_le_desired_update(const double *theta, const double *g, const double *logdet,
-                             double *theta_next, double *logdet_next)
+static int panda_plane_le_desired_update(const double *restrict theta, const double *restrict g,
+                             const double *restrict logdet, double *restrict theta_next,
+                             double *restrict logdet_next)
 {
     int k, i, j, refused = 0;
     memcpy(theta_next, theta, sizeof(double) * panda_plane_le_desired_NP);
@@ -293,7 +340,8 @@ static int panda_plane_le_desired_update(const double *theta, const double *g, c
  * when shared. One unit-stride loop with constant bounds a run, four accumulators: the compiler
  * vectorises them. panda_plane_le_desired_table_real is the row's type (the table's at decimation 1, else the
  * interpolated row's). */
-static void panda_plane_le_desired_table_g(const panda_plane_le_desired_table_real *y, const double *e, double *g)
+static void panda_plane_le_desired_table_g(const panda_plane_le_desired_table_real *restrict y, const double *restrict e,
+                              double *restrict g)
 {
     int k;
     {   /* row 0 into g[70 ..] */
@@ -326,7 +374,8 @@ static void panda_plane_le_desired_table_g(const panda_plane_le_desired_table_re
     }
 }
 
-static void panda_plane_le_desired_table_tau(const panda_plane_le_desired_table_real *y, const double *theta, double *tau)
+static void panda_plane_le_desired_table_tau(const panda_plane_le_desired_table_real *restrict y, const double *restrict theta,
+                                double *restrict tau)
 {
     double a0, a1, a2, a3;
     int k4;
@@ -414,12 +463,12 @@ int panda_plane_le_desired_init(panda_plane_le_desired_state *s, const double *t
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return panda_plane_le_desired_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (panda_plane_le_desired_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
-        || n_res > 7 || n_iw > 1 || n_w > 270) {
+    if (panda_plane_le_desired_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 9
+        || n_res > 7 || n_iw > 1 || n_w > 265) {
         return panda_plane_le_desired_ERR_CASADI;
     }
-    if (panda_plane_le_desired_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
-        || n_res > 7 || n_iw > 1 || n_w > 270) {
+    if (panda_plane_le_desired_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 9
+        || n_res > 7 || n_iw > 1 || n_w > 265) {
         return panda_plane_le_desired_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_le_desired_theta0;
@@ -482,10 +531,24 @@ static const double *panda_plane_le_desired_ref_at(panda_plane_le_desired_state 
 static const panda_plane_le_desired_table_real *panda_plane_le_desired_row_at(panda_plane_le_desired_state *s, long k)
 {
 #if defined(__GNUC__)
-    if (k + 1 < panda_plane_le_desired_TRAJ_SAMPLES) {
+    if (k + 1 < panda_plane_le_desired_TRAJ_SAMPLES) {      /* the 62 cache lines of the next row */
         const char *next = (const char *)panda_plane_le_desired_table[k + 1];
-        size_t b;
-        for (b = 0; b < sizeof(panda_plane_le_desired_table[0]); b += 64) __builtin_prefetch(next + b);
+        __builtin_prefetch(next + 0); __builtin_prefetch(next + 64); __builtin_prefetch(next + 128); __builtin_prefetch(next + 192);
+        __builtin_prefetch(next + 256); __builtin_prefetch(next + 320); __builtin_prefetch(next + 384); __builtin_prefetch(next + 448);
+        __builtin_prefetch(next + 512); __builtin_prefetch(next + 576); __builtin_prefetch(next + 640); __builtin_prefetch(next + 704);
+        __builtin_prefetch(next + 768); __builtin_prefetch(next + 832); __builtin_prefetch(next + 896); __builtin_prefetch(next + 960);
+        __builtin_prefetch(next + 1024); __builtin_prefetch(next + 1088); __builtin_prefetch(next + 1152); __builtin_prefetch(next + 1216);
+        __builtin_prefetch(next + 1280); __builtin_prefetch(next + 1344); __builtin_prefetch(next + 1408); __builtin_prefetch(next + 1472);
+        __builtin_prefetch(next + 1536); __builtin_prefetch(next + 1600); __builtin_prefetch(next + 1664); __builtin_prefetch(next + 1728);
+        __builtin_prefetch(next + 1792); __builtin_prefetch(next + 1856); __builtin_prefetch(next + 1920); __builtin_prefetch(next + 1984);
+        __builtin_prefetch(next + 2048); __builtin_prefetch(next + 2112); __builtin_prefetch(next + 2176); __builtin_prefetch(next + 2240);
+        __builtin_prefetch(next + 2304); __builtin_prefetch(next + 2368); __builtin_prefetch(next + 2432); __builtin_prefetch(next + 2496);
+        __builtin_prefetch(next + 2560); __builtin_prefetch(next + 2624); __builtin_prefetch(next + 2688); __builtin_prefetch(next + 2752);
+        __builtin_prefetch(next + 2816); __builtin_prefetch(next + 2880); __builtin_prefetch(next + 2944); __builtin_prefetch(next + 3008);
+        __builtin_prefetch(next + 3072); __builtin_prefetch(next + 3136); __builtin_prefetch(next + 3200); __builtin_prefetch(next + 3264);
+        __builtin_prefetch(next + 3328); __builtin_prefetch(next + 3392); __builtin_prefetch(next + 3456); __builtin_prefetch(next + 3520);
+        __builtin_prefetch(next + 3584); __builtin_prefetch(next + 3648); __builtin_prefetch(next + 3712); __builtin_prefetch(next + 3776);
+        __builtin_prefetch(next + 3840); __builtin_prefetch(next + 3904);
     }
 #endif
     (void)s;
@@ -511,6 +574,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
         return panda_plane_le_desired_ERR_NONFINITE_INPUT;
     }
     /* stage 1: signals, constraint, adaptation vector g, what the torque needs (mid) */
+    panda_plane_le_desired_sincos(q, s->sc, s->sc + panda_plane_le_desired_NQ);
     s->arg[0] = q;
     s->arg[1] = dq;
     s->arg[2] = force;
@@ -519,6 +583,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
     s->arg[5] = s->z;                          /* integral of lambda - lambda_d (K_fi) */
     s->arg[6] = row + panda_plane_le_desired_TABLE_Y_LEN;   /* Ed */
     s->arg[7] = s->comp;                       /* composite filters (gamma_f) */
+    s->arg[8] = s->sc;                         /* sin q, cos q */
     s->res[0] = s->g;
     s->res[1] = s->mid;
     s->res[2] = s->phi;

@@ -63,20 +63,21 @@ typedef struct panda_plane_le_desired_state {
     double row[1];
     double g[140];
     double mid[7];
+    double sc[14];
     double e[7];
     double tau_y[7];
     double ed[1];
     double logdet[11];
     double logdet_next[11];
-    double w[270];
-    const double *arg[8];
+    double w[265];
+    const double *arg[9];
     double *res[7];
     long sample;
     int iw[1];
     int initialised;
 } panda_plane_le_desired_state;
 
-/* sizeof(panda_plane_le_desired_state): 7472 bytes on LP64. */
+/* sizeof(panda_plane_le_desired_state): 7552 bytes on LP64. */
 size_t panda_plane_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -62,18 +62,19 @@ typedef struct panda_plane_le_online_state {
     double ref[19];
     double row[1];
     double g[140];
-    double mid[174];
+    double mid[204];
+    double sc[14];
     double logdet[11];
     double logdet_next[11];
-    double w[391];
-    const double *arg[7];
+    double w[421];
+    const double *arg[8];
     double *res[6];
     long sample;
     int iw[1];
     int initialised;
 } panda_plane_le_online_state;
 
-/* sizeof(panda_plane_le_online_state): 9640 bytes on LP64. */
+/* sizeof(panda_plane_le_online_state): 10240 bytes on LP64. */
 size_t panda_plane_le_online_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -2,8 +2,8 @@
  * for spec panda_plane_ne (sha256 b946afc274f82f06). Do not edit: regenerate instead. */
 /* panda_plane_ne: the checked control step around the CasADi function panda_plane_ne_law.
  * Functions exported by panda_plane_ne_casadi.c (role, symbol, instructions):
- *   step        panda_plane_ne_law (3100)
- *   step_tau    panda_plane_ne_law_tau (1007)
+ *   step        panda_plane_ne_law (3132)
+ *   step_tau    panda_plane_ne_law_tau (867)
  *   regressor   panda_plane_ne_regressor (2182)
  *   constraint  panda_plane_ne_constraint (67)
  *   E           panda_plane_ne_E (119)
@@ -122,6 +122,52 @@ static int physical(const double *theta)
         }
     }
     return 1;
+}
+
+/* sin and cos of the 7 joint angles at once, for the first stage (which takes them as an
+ * input instead of calling libm a joint): x = k pi/2 + r, |r| <= pi/4 (k the nearest integer,
+ * r by a three-part Cody-Waite reduction), the Taylor series of sin and cos to x^17 and x^18 on
+ * r (truncation below 1e-19), then the quadrant. No branches and no calls, so the loop
+ * vectorises; about 1 ulp from libm. Angles beyond 1000000.0 rad get libm's. */
+static void panda_plane_ne_sincos(const double *x, double *s, double *c)
+{
+    const double round_magic = 6755399441055744.0;     /* 1.5 x 2^52: x + it - it rounds x */
+    int i;
+    for (i = 0; i < 7; ++i) {
+        const double k = (x[i] * 0.6366197723675814 + round_magic) - round_magic;
+        const double r = ((x[i] - k * 1.5707963267341256) - k * 6.077100506303966e-11) - k * 2.0222662487959506e-21;
+        const double z = r * r, h = 0.5 * z, w = 1.0 - h;
+        /* k mod 4 as -2 .. 2 */
+        const double q = k - 4.0 * ((k * 0.25 + round_magic) - round_magic);
+        double ps = 2.8114572543455206e-15, pc = -1.5619206968586225e-16, sr, cr;
+        ps = ps * z + -7.647163731819816e-13;
+        ps = ps * z + 1.6059043836821613e-10;
+        ps = ps * z + -2.505210838544172e-08;
+        ps = ps * z + 2.7557319223985893e-06;
+        ps = ps * z + -0.0001984126984126984;
+        ps = ps * z + 0.008333333333333333;
+        ps = ps * z + -0.16666666666666666;
+        pc = pc * z + 4.779477332387385e-14;
+        pc = pc * z + -1.1470745597729725e-11;
+        pc = pc * z + 2.08767569878681e-09;
+        pc = pc * z + -2.755731922398589e-07;
+        pc = pc * z + 2.48015873015873e-05;
+        pc = pc * z + -0.001388888888888889;
+        pc = pc * z + 0.041666666666666664;
+        sr = r + r * (z * ps);
+        cr = w + (((1.0 - w) - h) + z * (z * pc));     /* 1 - z/2 + ..., 1 - w's rounding kept */
+        /* quadrant: 1, -1 (= 3) swap sin and cos; sin < 0 in 2, 3; cos < 0 in 1, 2 */
+        s[i] = (q == 1.0 || q == -1.0) ? cr : sr;
+        c[i] = (q == 1.0 || q == -1.0) ? sr : cr;
+        if (q == 2.0 || q == -2.0 || q == -1.0) s[i] = -s[i];
+        if (q == 1.0 || q == 2.0 || q == -2.0) c[i] = -c[i];
+    }
+    for (i = 0; i < 7; ++i) {
+        if (!(fabs(x[i]) <= 1000000.0)) {
+            s[i] = sin(x[i]);
+            c[i] = cos(x[i]);
+        }
+    }
 }
 
 /* The parameter update theta_next = update(theta, g) (controller.adaptation = "physical"),
@@ -244,8 +290,9 @@ static void panda_plane_ne_project(const double gain[10][12], const double *t, d
  * log-det set (logdet: the cache of log det J'(theta)), then the certificate: the link takes
  * theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and
  * its log dets; returns the number of links refused (a diagnostic: 0 expected). */
-static int panda_plane_ne_update(const double *theta, const double *g, const double *logdet,
-                             double *theta_next, double *logdet_next)
+static int panda_plane_ne_update(const double *restrict theta, const double *restrict g,
+                             const double *restrict logdet, double *restrict theta_next,
+                             double *restrict logdet_next)
 {
     int k, i, j, refused = 0;
     memcpy(theta_next, theta, sizeof(double) * panda_plane_ne_NP);
@@ -292,12 +339,12 @@ int panda_plane_ne_init(panda_plane_ne_state *s, const double *theta0)
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return panda_plane_ne_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (panda_plane_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
-        || n_res > 6 || n_iw > 1 || n_w > 379) {
+    if (panda_plane_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
+        || n_res > 6 || n_iw > 1 || n_w > 409) {
         return panda_plane_ne_ERR_CASADI;
     }
-    if (panda_plane_ne_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
-        || n_res > 6 || n_iw > 1 || n_w > 379) {
+    if (panda_plane_ne_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
+        || n_res > 6 || n_iw > 1 || n_w > 409) {
         return panda_plane_ne_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_ne_theta0;
@@ -374,6 +421,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
         return panda_plane_ne_ERR_NONFINITE_INPUT;
     }
     /* stage 1: signals, constraint, adaptation vector g, what the torque needs (mid) */
+    panda_plane_ne_sincos(q, s->sc, s->sc + panda_plane_ne_NQ);
     s->arg[0] = q;
     s->arg[1] = dq;
     s->arg[2] = force;
@@ -381,6 +429,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     s->arg[4] = s->theta;
     s->arg[5] = s->z;                          /* integral of lambda - lambda_d (K_fi) */
     s->arg[6] = s->comp;                       /* composite filters (gamma_f) */
+    s->arg[7] = s->sc;                         /* sin q, cos q */
     s->res[0] = s->g;
     s->res[1] = s->mid;
     s->res[2] = s->phi;

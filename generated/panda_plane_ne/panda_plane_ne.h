@@ -62,18 +62,19 @@ typedef struct panda_plane_ne_state {
     double ref[19];
     double row[1];
     double g[140];
-    double mid[172];
+    double mid[202];
+    double sc[14];
     double logdet[11];
     double logdet_next[11];
-    double w[379];
-    const double *arg[7];
+    double w[409];
+    const double *arg[8];
     double *res[6];
     long sample;
     int iw[1];
     int initialised;
 } panda_plane_ne_state;
 
-/* sizeof(panda_plane_ne_state): 9528 bytes on LP64. */
+/* sizeof(panda_plane_ne_state): 10128 bytes on LP64. */
 size_t panda_plane_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -63,20 +63,21 @@ typedef struct planar3_line_le_desired_state {
     double row[1];
     double g[60];
     double mid[3];
+    double sc[6];
     double e[3];
     double tau_y[3];
     double ed[1];
     double logdet[5];
     double logdet_next[5];
-    double w[80];
-    const double *arg[8];
+    double w[78];
+    const double *arg[9];
     double *res[7];
     long sample;
     int iw[1];
     int initialised;
 } planar3_line_le_desired_state;
 
-/* sizeof(planar3_line_le_desired_state): 2816 bytes on LP64. */
+/* sizeof(planar3_line_le_desired_state): 2856 bytes on LP64. */
 size_t planar3_line_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

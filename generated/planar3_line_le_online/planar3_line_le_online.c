@@ -2,8 +2,8 @@
  * for spec planar3_line_le_online (sha256 14470fa4724dd0d6). Do not edit: regenerate instead. */
 /* planar3_line_le_online: the checked control step around the CasADi function planar3_line_le_online_law.
  * Functions exported by planar3_line_le_online_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_online_law (677)
- *   step_tau    planar3_line_le_online_law_tau (123)
+ *   step        planar3_line_le_online_law (673)
+ *   step_tau    planar3_line_le_online_law_tau (93)
  *   regressor   planar3_line_le_online_regressor (157)
  *   constraint  planar3_line_le_online_constraint (38)
  *   E           planar3_line_le_online_E (65)
@@ -106,6 +106,52 @@ static int physical(const double *theta)
         }
     }
     return 1;
+}
+
+/* sin and cos of the 3 joint angles at once, for the first stage (which takes them as an
+ * input instead of calling libm a joint): x = k pi/2 + r, |r| <= pi/4 (k the nearest integer,
+ * r by a three-part Cody-Waite reduction), the Taylor series of sin and cos to x^17 and x^18 on
+ * r (truncation below 1e-19), then the quadrant. No branches and no calls, so the loop
+ * vectorises; about 1 ulp from libm. Angles beyond 1000000.0 rad get libm's. */
+static void planar3_line_le_online_sincos(const double *x, double *s, double *c)
+{
+    const double round_magic = 6755399441055744.0;     /* 1.5 x 2^52: x + it - it rounds x */
+    int i;
+    for (i = 0; i < 3; ++i) {
+        const double k = (x[i] * 0.6366197723675814 + round_magic) - round_magic;
+        const double r = ((x[i] - k * 1.5707963267341256) - k * 6.077100506303966e-11) - k * 2.0222662487959506e-21;
+        const double z = r * r, h = 0.5 * z, w = 1.0 - h;
+        /* k mod 4 as -2 .. 2 */
+        const double q = k - 4.0 * ((k * 0.25 + round_magic) - round_magic);
+        double ps = 2.8114572543455206e-15, pc = -1.5619206968586225e-16, sr, cr;
+        ps = ps * z + -7.647163731819816e-13;
+        ps = ps * z + 1.6059043836821613e-10;
+        ps = ps * z + -2.505210838544172e-08;
+        ps = ps * z + 2.7557319223985893e-06;
+        ps = ps * z + -0.0001984126984126984;
+        ps = ps * z + 0.008333333333333333;
+        ps = ps * z + -0.16666666666666666;
+        pc = pc * z + 4.779477332387385e-14;
+        pc = pc * z + -1.1470745597729725e-11;
+        pc = pc * z + 2.08767569878681e-09;
+        pc = pc * z + -2.755731922398589e-07;
+        pc = pc * z + 2.48015873015873e-05;
+        pc = pc * z + -0.001388888888888889;
+        pc = pc * z + 0.041666666666666664;
+        sr = r + r * (z * ps);
+        cr = w + (((1.0 - w) - h) + z * (z * pc));     /* 1 - z/2 + ..., 1 - w's rounding kept */
+        /* quadrant: 1, -1 (= 3) swap sin and cos; sin < 0 in 2, 3; cos < 0 in 1, 2 */
+        s[i] = (q == 1.0 || q == -1.0) ? cr : sr;
+        c[i] = (q == 1.0 || q == -1.0) ? sr : cr;
+        if (q == 2.0 || q == -2.0 || q == -1.0) s[i] = -s[i];
+        if (q == 1.0 || q == 2.0 || q == -2.0) c[i] = -c[i];
+    }
+    for (i = 0; i < 3; ++i) {
+        if (!(fabs(x[i]) <= 1000000.0)) {
+            s[i] = sin(x[i]);
+            c[i] = cos(x[i]);
+        }
+    }
 }
 
 /* The parameter update theta_next = update(theta, g) (controller.adaptation = "physical"),
@@ -220,8 +266,9 @@ static void planar3_line_le_online_project(const double gain[10][12], const doub
  * log-det set (logdet: the cache of log det J'(theta)), then the certificate: the link takes
  * theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and
  * its log dets; returns the number of links refused (a diagnostic: 0 expected). */
-static int planar3_line_le_online_update(const double *theta, const double *g, const double *logdet,
-                             double *theta_next, double *logdet_next)
+static int planar3_line_le_online_update(const double *restrict theta, const double *restrict g,
+                             const double *restrict logdet, double *restrict theta_next,
+                             double *restrict logdet_next)
 {
     int k, i, j, refused = 0;
     memcpy(theta_next, theta, sizeof(double) * planar3_line_le_online_NP);
@@ -268,12 +315,12 @@ int planar3_line_le_online_init(planar3_line_le_online_state *s, const double *t
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return planar3_line_le_online_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
-        || n_res > 6 || n_iw > 1 || n_w > 109) {
+    if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
+        || n_res > 6 || n_iw > 1 || n_w > 110) {
         return planar3_line_le_online_ERR_CASADI;
     }
-    if (planar3_line_le_online_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 7
-        || n_res > 6 || n_iw > 1 || n_w > 109) {
+    if (planar3_line_le_online_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
+        || n_res > 6 || n_iw > 1 || n_w > 110) {
         return planar3_line_le_online_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = planar3_line_le_online_theta0;
@@ -350,6 +397,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
         return planar3_line_le_online_ERR_NONFINITE_INPUT;
     }
     /* stage 1: signals, constraint, adaptation vector g, what the torque needs (mid) */
+    planar3_line_le_online_sincos(q, s->sc, s->sc + planar3_line_le_online_NQ);
     s->arg[0] = q;
     s->arg[1] = dq;
     s->arg[2] = force;
@@ -357,6 +405,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     s->arg[4] = s->theta;
     s->arg[5] = s->z;                          /* integral of lambda - lambda_d (K_fi) */
     s->arg[6] = s->comp;                       /* composite filters (gamma_f) */
+    s->arg[7] = s->sc;                         /* sin q, cos q */
     s->res[0] = s->g;
     s->res[1] = s->mid;
     s->res[2] = s->phi;

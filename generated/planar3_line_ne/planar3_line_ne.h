@@ -62,18 +62,19 @@ typedef struct planar3_line_ne_state {
     double ref[7];
     double row[1];
     double g[60];
-    double mid[19];
+    double mid[21];
+    double sc[6];
     double logdet[5];
     double logdet_next[5];
-    double w[107];
-    const double *arg[7];
+    double w[108];
+    const double *arg[8];
     double *res[6];
     long sample;
     int iw[1];
     int initialised;
 } planar3_line_ne_state;
 
-/* sizeof(planar3_line_ne_state): 3088 bytes on LP64. */
+/* sizeof(planar3_line_ne_state): 3168 bytes on LP64. */
 size_t planar3_line_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

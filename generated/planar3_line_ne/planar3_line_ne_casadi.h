@@ -33,7 +33,7 @@ const casadi_int* planar3_line_ne_law_sparsity_in(casadi_int i);
 const casadi_int* planar3_line_ne_law_sparsity_out(casadi_int i);
 int planar3_line_ne_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int planar3_line_ne_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define planar3_line_ne_law_SZ_ARG 7
+#define planar3_line_ne_law_SZ_ARG 8
 #define planar3_line_ne_law_SZ_RES 6
 #define planar3_line_ne_law_SZ_IW 0
 #define planar3_line_ne_law_SZ_W 0
