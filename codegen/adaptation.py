@@ -41,10 +41,10 @@ an estimate that grows adapts faster and faster. Matched to the gradient law's r
 mass at theta0 it tracked planar3-line to 0.033 rad in continuous time against 0.0007 rad for
 the gradient law (it slows the centre-of-mass directions a hundredfold), and diverged sampled.
 
-Cost a link (templates/update.c.j2, `flops`): y = -dt R g (190 operations), the LDL^T
-pivots of J'(theta) and one log of their product (the log det), the pivots of J'(theta_{k+1})
-for the certificate; only inside the boundary layer (f > 0) also J'^{-1}, df and, when the
-rate points outwards, R df. O(n). A link whose g is structurally zero (theta1 of the links
+Cost a link (templates/update.c.j2, `flops`): y = -dt R g (190 operations) and the LDL^T
+pivots of J'(theta_{k+1}) for the certificate, whose product (det J') the state keeps for the
+next step's projection test (det < exp(log det0 - C_IN): no log); only inside the boundary
+layer (f > 0) also a log, J'^{-1}, df and, when the rate points outwards, R df. O(n). A link whose g is structurally zero (theta1 of the links
 before the dependent joints: neither omega1 nor W1 reaches them) keeps theta exactly and is
 not visited.
 Shapes: theta (10 n,) link by link, Pinocchio's order (m, h_x, h_y, h_z, I_xx, I_xy, I_yy, I_xz,
@@ -78,7 +78,8 @@ def tables(data: dict, updated: list, dt: float) -> dict:
     - gradient: step_rate_full (P,) = dt x rate on the updated links, 0 elsewhere; ranges and
       kept, the [lo, hi) runs of updated and of untouched parameters;
     - physical: gain_cols (links, 10, 12) = the columns of dt R_j padded with zeros to 12
-      (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN (one a link)."""
+      (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN and det_in, its exp
+      (one a link)."""
     links = [int(j) for j in updated]
     nblocks = len(data["rate"]) // 10
     out = {"mode": data["mode"], "links": links, "width": C_OUT - C_IN}
@@ -96,15 +97,15 @@ def tables(data: dict, updated: list, dt: float) -> dict:
         out["gain_cols"] = cols
         out["floor"] = np.array([data["floor"][j] for j in links], float)
         out["logdet_in"] = np.array([data["logdet0"][j] - C_IN for j in links], float)
+        out["det_in"] = np.exp(out["logdet_in"])
     return out
 
 
 # Floating-point operations of the C update a link, on the path every step takes (outside the
 # boundary layer: no projection), counted from templates/update.c.j2: y = -(dt R) g (100 mul,
-# 90 add, 10 neg), J' (3 mul, 7 add/sub, 1 sub of the floor), its LDL^T pivots (6 div, 16 mul,
-# 16 add/sub for a 4 x 4 with d and L), the log det (3 mul, 1 log, 1 sub), f (1 add, 1 div,
-# 1 neg), the candidate (10 add) and its J' and pivots again (11 + 38), and the 4 + 1 compares.
-PHYSICAL_FLOPS = 200 + 11 + 38 + 5 + 3 + 10 + 11 + 38 + 5
+# 100 sub), the projection test (1 compare), the candidate (10 add), its J' (5 add/sub, 1 mul,
+# 4 neg) and unrolled LDL^T pivots (3 div, 12 mul, 12 sub, 4 compares), det (3 mul).
+PHYSICAL_FLOPS = 200 + 1 + 10 + 10 + 31 + 3
 GRADIENT_FLOPS = 20        # theta - step_rate g: 10 mul, 10 sub
 
 

@@ -1,9 +1,11 @@
-"""`ahc bench` smoke test: one small robot (planar2, all three schemes), no C++ peer, about 20 s.
+"""`ahc bench` smoke test: one small robot (planar2, all three schemes, the spec as shipped and
+the paper's law), no C++ peer, about 30 s.
 
 Checks the JSON schema of the records, that the timing driver ran every state through NAME_step
 with status 0 (and that it does count a bad status: the same states moved off the constraint
-must all fail), and that the Markdown writer keeps the prose around its generated block.
-No timed assertions: the machines are noisy.
+must all fail), the callgrind counts, that the report says the peer is absent, and that the
+Markdown writer keeps the prose around its generated block. No timed assertions: the machines
+are noisy.
 """
 from __future__ import annotations
 
@@ -14,12 +16,13 @@ import subprocess
 import numpy as np
 import pytest
 
+from harness.bench import cases
 from harness.bench import report as bench_report
 from harness.bench import run as bench
 
 TIMING_KEYS = {"robot": str, "n": int, "impl": str, "ns_per_call_median": float,
                "ns_per_call_min": float, "ns_per_call_max": float, "repeats": int}
-C_IMPLS = {"c-ne", "c-le-online", "c-le-desired"}
+C_IMPLS = {f"c-{s}{c}" for s in ("ne", "le-online", "le-desired") for c in ("", "-paper")}
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +42,9 @@ def test_json_schema(run):
     machine = [r for r in recs if r["kind"] == "machine"]
     assert len(machine) == 1
     assert machine[0]["cpu"] and "gcc" in machine[0]["compiler"].lower()
-    assert "-O2" in machine[0]["c_flags"]
+    assert "-O2" in machine[0]["c_flags"]["portable"]
+    assert "-march=native" in machine[0]["c_flags"]["native"]
+    assert machine[0]["peer_missing"] == "--peer none"
     timing = [r for r in recs if r["kind"] == "timing"]
     impls = {r["impl"] for r in timing}
     assert impls == C_IMPLS | {"c-ne-ctypes", "python-ne", "python-le-online",
@@ -53,13 +58,19 @@ def test_json_schema(run):
         assert r["repeats"] == bench.QUICK.rounds
     gens = [r for r in recs if r["kind"] == "generation"]
     assert {g["scheme"] for g in gens} == set(bench.SCHEMES) and all(g["ok"] for g in gens)
+    assert {g["config"] for g in gens} == {"builtin", "paper"}
+    for r in timing:
+        if r["impl"].startswith("c-") and r["impl"] != "c-ne-ctypes":
+            # callgrind: a step is thousands of instructions, not zero, not millions
+            assert 100 < r["instructions"] < 1e6, r["impl"]
     for g in gens:
         assert g["generate_cpu_s"] > 0 and g["build_cpu_s"] > 0 and g["source_bytes"] > 0
         assert g["step_flops"] > 0 and g["ram_bytes"] > 0
     led = next(g for g in gens if g["scheme"] == "le-desired")
-    assert led["table"]["storage"] == bench.DESIRED_STORAGE and led["table_bytes_per_sample"] > 0
+    assert led["table"]["storage"] == bench_report.DESIRED_STORAGE and led["table_bytes_per_sample"] > 0
     assert {t["target"] for t in recs if t["kind"] == "target"} >= {
-        "ne-vs-rnea", "le-online-vs-regressor", "le-desired-ns", "python-vs-c"}
+        f"{t}-{c}-native" for t in ("ne-vs-rnea", "le-online-vs-regressor", "le-desired-ns")
+        for c in ("builtin", "paper")} | {"python-vs-c", "generate-build-panda"}
     bw = next(r for r in recs if r["kind"] == "bandwidth")
     assert bw["copy_gb_per_s_median"] > 0
 
@@ -79,11 +90,11 @@ def test_driver_counts_bad_statuses(run):
     """The check is not vacuous: states 0.05 rad off the constraint (|phi| above phi_tol for
     planar2) make every step fail with the constraint status."""
     tmp, _ = run
-    case = bench.load_case("planar2", tmp / "work")
-    states = bench.make_states(case, 32, seed=3)
+    case = cases.load_case("planar2", tmp / "work")
+    states = cases.make_states(case, 32, seed=3)
     states["q"] = states["q"] + 0.05
     path = tmp / "off.bin"
-    bench.write_states(path, states, walk=False)
+    cases.write_states(path, states, walk=False)
     driver = tmp / "work" / "gen" / f"{case.spec.name}_ne" / "build" / "bench_driver"
     out = json.loads(subprocess.run([str(driver), "check", str(path)], capture_output=True,
                                     text=True, check=True).stdout)
@@ -95,9 +106,9 @@ def test_driver_counts_bad_statuses(run):
 
 def test_states_on_constraint(run):
     tmp, _ = run
-    case = bench.load_case("planar2", tmp / "work")
-    states = bench.make_states(case, 16, seed=1)
-    ref = bench.reference_of(case.model)
+    case = cases.load_case("planar2", tmp / "work")
+    states = cases.make_states(case, 16, seed=1)
+    ref = cases.reference_of(case.model)
     assert max(abs(ref.phi(q)).max() for q in states["q"]) < 1e-10
     # dq tangent: Phi(q) dq = 0
     assert max(abs(ref.Phi(q) @ dq).max() for q, dq in zip(states["q"], states["dq"])) < 1e-10
@@ -112,3 +123,4 @@ def test_markdown_keeps_prose(run, tmp_path):
     text = md.read_text()
     assert "prose before" in text and "prose after" in text and "old" not in text
     assert "| planar2 | 2 |" in text and "### Targets" in text
+    assert "The Pinocchio peer is absent from this run (--peer none)" in text

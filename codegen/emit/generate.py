@@ -16,7 +16,6 @@ import numpy as np
 
 from .. import __version__, estimates
 from ..errors import SpecError
-from ..adaptation import C_IN
 from ..laws import Law, build_law, update_tables
 from ..model import Model, build
 from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps re-exported)
@@ -103,7 +102,7 @@ def _context(law: Law, table: TableData) -> dict:
         "table": table, "desired": sp["controller.scheme"] == "le-desired",
         "row_len": 0 if table.rows is None else int(table.rows.shape[1]),
         "storage": sp["table.storage"],
-        "upd": update_tables(law), "c_in": C_IN, "trig": trig.context(),
+        "upd": update_tables(law), "trig": trig.context(),
         "profile": sp["build.profile"], "opt_flags": " ".join(manifest.BUILD_PROFILES[
             sp["build.profile"]]),
         "dep_index": list(mdl.part.dep),

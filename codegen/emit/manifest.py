@@ -85,10 +85,10 @@ def state_layout(law: Law, table: TableData) -> dict:
     extra = [("e", mdl.n), ("tau_y", mdl.n),
              ("ed", mdl.r * mdl.m if sp["table.storage"] == "float32" else 1)] if desired else []
     if sp["controller.adaptation"] == "physical":
-        # log det J' of each updated link at theta (and at theta_next): the physical update's
+        # det J' of each updated link at theta (and at theta_next): the physical update's
         # projection reads it, its certificate keeps it up to date (templates/update.c.j2)
         nl = len(law.stages.updated)
-        extra += [("logdet", max(nl, 1)), ("logdet_next", max(nl, 1))]
+        extra += [("det", max(nl, 1)), ("det_next", max(nl, 1))]
     return {
         "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
                    ("z", mdl.r), ("z_next", mdl.r), ("comp", max(comp, 1)),

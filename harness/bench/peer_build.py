@@ -12,6 +12,8 @@ The peer is compiled against the headers and libraries that the `pin` wheel inst
   flags (the fastest Pinocchio on these machines; about 4 minutes to build). It cannot parse URDF
   (the parser lives only in the shared library), so a linked helper, built beside it, saves the
   reduced model as text and the header-only binary loads that.
+- "header-only-count": the same with -mno-avx512f, for instruction counts under callgrind
+  (`count_peer`; Valgrind 3.19 cannot decode AVX-512's EVEX instructions).
 
 Binaries are cached in <out_dir>/peer-build/ under a hash of the source, the compiler and the
 flags, so a second `build_peer` with nothing changed costs nothing.
@@ -21,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sysconfig
@@ -32,6 +35,8 @@ import numpy as np
 SOURCE = Path(__file__).parent / "peer" / "pinocchio_peer.cpp"
 STATES_MAGIC = 0x50434841  # "AHCP", as in the C++ source
 STATE_KEYS = ("q", "dq", "dqr", "ddqr", "theta")  # order in the states file
+IMPLS = ("pinocchio-rnea", "pinocchio-regressor", "pinocchio-le-online",
+         "pinocchio-le-online-regressor")
 CXX = os.environ.get("CXX", "g++")
 
 # NDEBUG: Eigen's and Pinocchio's assertions off, as in the wheel's release build.
@@ -48,6 +53,10 @@ MODES = {
                ["-lpinocchio_parsers", "-lpinocchio_default", "-lboost_serialization",
                 "-lboost_filesystem", "-lurdfdom_model"]),
     "header-only": (["-O3", "-march=native"], [], ["-lboost_serialization"]),
+    # the instruction counts' build: the same without AVX-512 (Valgrind 3.19 cannot decode its
+    # EVEX instructions); AVX2 and FMA stay
+    "header-only-count": (["-O3", "-march=native", "-mno-avx512f"], [],
+                          ["-lboost_serialization"]),
 }
 
 
@@ -102,9 +111,9 @@ def build_peer(out_dir: str | Path, mode: str = "linked") -> Path:
     """Compile (or reuse) the peer in <out_dir>/peer-build; return the binary's path.
 
     mode "header-only" also builds the linked helper that converts URDF to a saved model; its
-    path is written beside the binary in `<binary>.helper`."""
+    path is written beside the binary in `<binary>.helper` (also for "header-only-count")."""
     build_dir = Path(out_dir) / "peer-build"
-    if mode == "header-only":
+    if mode.startswith("header-only"):
         helper = _build_one(build_dir, "linked")
         binary = _build_one(build_dir, mode)
         Path(f"{binary}.helper").write_text(str(helper))
@@ -181,6 +190,29 @@ def run_peer(binary: str | Path, urdf: str | Path, locked: dict,
     return _invoke(binary, urdf, locked, states, "time", [str(int(repeats)), repr(target_ms)])
 
 
+def count_peer(binary: str | Path, urdf: str | Path, locked: dict,
+               states: dict[str, np.ndarray], impls: tuple[str, ...] = IMPLS) -> dict:
+    """impl -> instructions a call (callgrind, every state once, the second of two passes:
+    see cmd_count in the C++ source). `binary`: a "header-only-count" build."""
+    binary = Path(binary)
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="ahc-peer-") as tmp:
+        work = Path(tmp)
+        model, locks = _model_args(binary, urdf, locked, work)
+        write_states(work / "states.bin", states)
+        for impl in impls:
+            res = subprocess.run(["valgrind", "--tool=callgrind",
+                                  f"--callgrind-out-file={work / 'cg.out'}",
+                                  "--toggle-collect=ahc_count_pass", str(binary), "count",
+                                  *model, str(work / "states.bin"), impl, *locks],
+                                 capture_output=True, text=True)
+            m = re.search(r"Collected : (\d+)", res.stderr)
+            if res.returncode != 0 or m is None:
+                raise RuntimeError(f"callgrind of the peer ({impl}) failed: {res.stderr[-800:]}")
+            out[impl] = int(m.group(1)) / len(states["q"])
+    return out
+
+
 def check_peer(binary: str | Path, urdf: str | Path, locked: dict,
                states: dict[str, np.ndarray], k: int = 3) -> list[dict]:
     """The peer's outputs for the first k states: rnea (nv,), regressor (nv, 10 nv), le_tau,
@@ -195,3 +227,32 @@ def have_toolchain() -> bool:
     except RuntimeError:
         return False
     return shutil.which(CXX) is not None
+
+
+# --- the bench's peer jobs ----------------------------------------------------------------------
+
+def peer_states(case, states: dict) -> dict:
+    """The peer's inputs from the bench states: q, dq, dqr, ddqr, theta (the spec's theta0)."""
+    return {"q": states["q"], "dq": states["dq"], "dqr": states["dqr"],
+            "ddqr": states["ddqr"], "theta": states["theta"][:, :case.model.p]}
+
+
+def peer_job(case, binary: Path, states: dict, settings, timers: dict, make_timer):
+    """One round of the peer's implementations (it alternates them itself): the median of each
+    round is a block, the extremes of all its blocks are kept. make_timer(impl) makes the
+    implementation's records.Timer the first time."""
+    rob = case.model.robot
+    pst = peer_states(case, states)
+
+    def run():
+        for rec in run_peer(binary, rob.urdf, case.spec["robot.locked_joints"], pst,
+                            repeats=settings.repeats, target_ms=settings.target_ms):
+            if rec["impl"] not in timers:
+                timers[rec["impl"]] = make_timer(rec["impl"])
+            t = timers[rec["impl"]]
+            t.blocks.append(rec["ns_per_call_median"])
+            t.extra.update(build=rec["build"], flags=rec["flags"],
+                           calls_per_repeat=rec["calls_per_repeat"], states=rec["states"])
+            t.extra["peer_min"] = min(t.extra.get("peer_min", np.inf), rec["ns_per_call_min"])
+            t.extra["peer_max"] = max(t.extra.get("peer_max", 0.0), rec["ns_per_call_max"])
+    return run

@@ -1,7 +1,8 @@
-"""The derived half of `ahc bench`: from the measured records (harness/bench.py) to the targets
-of issue 5 as ratios, growth exponents and the ne/le-online crossover on the chains, the plots,
-and the generated tables of docs/benchmarks.md. Pure functions of the records, so a saved run
-can be re-derived without timing anything (`ahc bench --from-json`)."""
+"""The derived half of `ahc bench`: from the measured records (records.py) to the targets of
+issue 11 as ratios (for the spec as shipped and for the paper's law, at both build profiles),
+growth exponents and the ne/le-online crossover on the chains, the plots, and the generated
+tables of docs/benchmarks.md. Pure functions of the records, so a saved run can be re-derived
+without timing anything (`ahc bench --from-json`)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -48,57 +49,75 @@ def growth(records: list[dict]) -> list[dict]:
     return out
 
 
-def _target(name: str, value: float | None, limit: float, sense: str, what: str) -> dict:
+def _target(name: str, value: float | None, limit: float, sense: str, what: str,
+            detail: str = "") -> dict:
     """ratio = value / limit for "<=" targets, limit / value for ">=" ones: <= 1 passes."""
     if value is None:
         return {"kind": "target", "target": name, "what": what, "value": None, "limit": limit,
-                "sense": sense, "ratio": None, "pass": None}
+                "sense": sense, "ratio": None, "pass": None, "detail": detail}
     ratio = value / limit if sense == "<=" else limit / value
     return {"kind": "target", "target": name, "what": what, "value": value, "limit": limit,
-            "sense": sense, "ratio": ratio, "pass": bool(ratio <= 1.0)}
+            "sense": sense, "ratio": ratio, "pass": bool(ratio <= 1.0), "detail": detail}
 
 
 def _div(a, b):
     return None if a is None or b is None else a / b
 
 
+# (config suffix, profile suffix) of the C implementations the targets are read from, and a label
+VARIANTS = (("", "-native", "as shipped, native"), ("-paper", "-native", "paper's law, native"),
+            ("", "", "as shipped, portable"), ("-paper", "", "paper's law, portable"))
+
+
+def _chains(records: list[dict]) -> list[int]:
+    return sorted({r["n"] for r in records if r.get("kind") == "timing"
+                   and r["robot"].startswith("chain")})
+
+
 def targets(records: list[dict], stat: str = "median") -> list[dict]:
     """The issue's targets from the medians (stat "min": from the fastest blocks, which
-    contention on a loaded machine can only slow down; reported beside the medians)."""
+    contention on a loaded machine can only slow down; reported beside the medians), for each
+    configuration and build profile measured."""
     P = "panda"
-    ne, rnea = _t(records, P, "c-ne", stat), _t(records, P, "pinocchio-rnea", stat)
-    leo, reg = _t(records, P, "c-le-online", stat), _t(records, P, "pinocchio-regressor", stat)
-    pleo, led = _t(records, P, "pinocchio-le-online", stat), _t(records, P, "c-le-desired", stat)
-    out = [
-        _target("ne-vs-rnea", _div(ne, rnea), 0.5, "<=", "c-ne / pinocchio-rnea (Panda)"),
-        _target("le-online-vs-regressor", _div(leo, reg), 0.25, "<=",
-                "c-le-online / pinocchio-regressor (Panda)"),
-        _target("le-online-vs-route", _div(pleo, leo), 10.0, ">=",
-                "pinocchio-le-online / c-le-online (Panda)"),
-        _target("le-desired-ns", led, 150.0, "<=",
-                f"c-le-desired step, ns (Panda, {DESIRED_STORAGE} table)"),
-        _target("ne-linear", _div(_t(records, "chain32", "c-ne", stat),
-                                  _t(records, "chain16", "c-ne", stat)),
-                2.2, "<=", "c-ne t(32) / t(16) (chains)"),
-    ]
-    if stat == "median":
-        fl = {n: next((r.get("flops") for r in records if r.get("kind") == "timing"
-                       and r["robot"] == f"chain{n}" and r["impl"] == "c-ne"), None)
-              for n in (16, 32)}
-        out.append(_target("ne-linear-flops", _div(fl[32], fl[16]), 2.2, "<=",
-                           "c-ne operation count (32) / (16) (chains)"))
-        # each chain's c-ne time over Pinocchio's O(n) rnea on the same chain in the same
-        # rounds, times rnea's ideal 2: the ratio with the machine's drift between robots removed
-        rel = {n: _div(_t(records, f"chain{n}", "c-ne"), _t(records, f"chain{n}",
-                                                              "pinocchio-rnea"))
-               for n in (16, 32)}
-        out.append(_target("ne-linear-vs-rnea", None if None in rel.values() else
-                           2.0 * rel[32] / rel[16], 2.2, "<=",
-                           "c-ne t(32) / t(16), each over pinocchio-rnea, x 2 (chains)"))
+    rnea, reg = _t(records, P, "pinocchio-rnea", stat), _t(records, P, "pinocchio-regressor", stat)
+    route = _t(records, P, "pinocchio-le-online", stat)
+    out = []
+    for cfg, prof, label in VARIANTS:
+        ne, leo = _t(records, P, f"c-ne{cfg}{prof}", stat), _t(records, P,
+                                                                f"c-le-online{cfg}{prof}", stat)
+        led = _t(records, P, f"c-le-desired{cfg}{prof}", stat)
+        if ne is None and leo is None and led is None and not prof:
+            continue                # the portable rows only where they were timed
+        key = f"{cfg or '-builtin'}{prof or '-portable'}"
+        out += [
+            _target("ne-vs-rnea" + key, _div(ne, rnea), 0.5, "<=",
+                    f"c-ne / pinocchio-rnea (Panda; {label})"),
+            _target("le-online-vs-regressor" + key, _div(leo, reg), 0.25, "<=",
+                    f"c-le-online / pinocchio-regressor (Panda; {label})"),
+            _target("le-online-vs-route" + key, _div(route, leo), 10.0, ">=",
+                    f"pinocchio-le-online / c-le-online (Panda; {label})"),
+            _target("le-desired-ns" + key, led, 150.0, "<=",
+                    f"c-le-desired step, ns (Panda, {DESIRED_STORAGE} table in cache; {label})"),
+        ]
+        ns = _chains(records)
+        rel = {n: _div(_t(records, f"chain{n}", f"c-ne{cfg}{prof}", stat),
+                       _t(records, f"chain{n}", "pinocchio-rnea", stat)) for n in ns}
+        rel = {n: v for n, v in rel.items() if v is not None}
+        if rel:
+            worst = max(rel, key=rel.get)
+            out.append(_target("chains-ne-vs-rnea" + key, rel[worst], 0.5, "<=",
+                               f"c-ne / pinocchio-rnea, the worst chain (n = {worst}; {label})",
+                               detail="; ".join(f"n = {n}: {v:.2f}" for n, v in rel.items())))
     if stat != "median":
         for t in out:
             t.update(target=t["target"] + "@" + stat, what=t["what"] + f" [{stat} blocks]")
         return out
+    gen = next((r for r in records if r.get("kind") == "generation" and r["robot"] == P
+                and r.get("impl") == "c-ne" and r.get("ok")), None)
+    out.append(_target("generate-build-panda", None if gen is None else
+                       gen["generate_cpu_s"] + gen["build_cpu_s"], 5.0, "<=",
+                       "generate-c + build of panda-plane (ne, as shipped, portable), CPU s "
+                       "on one core"))
     worst = None
     for r in records:
         if r.get("kind") == "timing" and r["impl"].startswith("python-"):
@@ -108,47 +127,49 @@ def targets(records: list[dict], stat: str = "median") -> list[dict]:
                 if worst is None or x < worst[0]:
                     worst = (x, r["robot"], r["impl"][7:])
     out.append(_target("python-vs-c", worst[0] if worst else None, 100.0, ">=",
-                       "python / C step, the smallest over robots and schemes"
-                       + (f" ({worst[1]} {worst[2]})" if worst else "")))
-    gen = next((r for r in records if r.get("kind") == "generation" and r["robot"] == P
-                and r["scheme"] == "ne" and r.get("ok")), None)
-    out.append(_target("generate-build-panda", None if gen is None else
-                       gen["generate_cpu_s"] + gen["build_cpu_s"], 5.0, "<=",
-                       "generate-c + build of panda-plane (ne), CPU s on one core"))
+                       "python / C step (as shipped, portable), the smallest over robots and "
+                       "schemes" + (f" ({worst[1]} {worst[2]})" if worst else "")))
     return out
 
 
-def crossover(records: list[dict]) -> dict:
-    """The chain n from which c-ne is faster than c-le-online (measured), and the n where their
+def crossover(records: list[dict], ne: str = "c-ne-native",
+              leo: str = "c-le-online-native") -> dict:
+    """The chain n from which `ne` is faster than `leo` (measured), and the n where their
     fitted power laws cross."""
-    ns = sorted({r["n"] for r in records if r.get("kind") == "timing"
-                 and r["robot"].startswith("chain")})
+    ns = _chains(records)
     measured = None
     for n in ns:
-        a, b = _t(records, f"chain{n}", "c-ne"), _t(records, f"chain{n}", "c-le-online")
+        a, b = _t(records, f"chain{n}", ne), _t(records, f"chain{n}", leo)
         if a is not None and b is not None and a < b:
             measured = n
             break
     g = {r["impl"]: r for r in growth(records)}
     fitted = None
-    if "c-ne" in g and "c-le-online" in g and g["c-ne"]["exponent"] != g["c-le-online"]["exponent"]:
-        a1, b1 = g["c-ne"]["coefficient_ns"], g["c-ne"]["exponent"]
-        a2, b2 = g["c-le-online"]["coefficient_ns"], g["c-le-online"]["exponent"]
+    if ne in g and leo in g and g[ne]["exponent"] != g[leo]["exponent"]:
+        a1, b1 = g[ne]["coefficient_ns"], g[ne]["exponent"]
+        a2, b2 = g[leo]["coefficient_ns"], g[leo]["exponent"]
         fitted = float((a1 / a2) ** (1.0 / (b2 - b1)))
     fewer = None
     for n in ns:
         fa = next((r.get("flops") for r in records if r.get("kind") == "timing"
-                   and r["robot"] == f"chain{n}" and r["impl"] == "c-ne"), None)
+                   and r["robot"] == f"chain{n}" and r["impl"] == ne), None)
         fb = next((r.get("flops") for r in records if r.get("kind") == "timing"
-                   and r["robot"] == f"chain{n}" and r["impl"] == "c-le-online"), None)
+                   and r["robot"] == f"chain{n}" and r["impl"] == leo), None)
         if fa and fb and fa < fb:
             fewer = n
             break
-    return {"kind": "crossover", "ne_faster_from_n": measured, "fitted_crossing_n": fitted,
-            "ne_fewer_flops_from_n": fewer}
+    return {"kind": "crossover", "ne": ne, "le_online": leo, "ne_faster_from_n": measured,
+            "fitted_crossing_n": fitted, "ne_fewer_flops_from_n": fewer}
 
 
 # --- output ---------------------------------------------------------------------------------------
+
+def _shown(impl: str) -> bool:
+    """The implementations of the bar chart and the wide table: the native C builds (the
+    peer's flags), the peer, the Python reference; the portable ones are in the long table."""
+    return impl.endswith("-native") or impl.startswith(("pinocchio-", "python-")) \
+        or impl == "c-ne-ctypes"
+
 
 def plot(records: list[dict], path: str | Path) -> list[Path]:
     """<path>: ns a call by robot and implementation; <stem>_chains<suffix>: t vs n (log-log)."""
@@ -157,7 +178,7 @@ def plot(records: list[dict], path: str | Path) -> list[Path]:
     import matplotlib.pyplot as plt
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tim = [r for r in records if r.get("kind") == "timing"]
+    tim = [r for r in records if r.get("kind") == "timing" and _shown(r["impl"])]
     robots = [r for r in dict.fromkeys(x["robot"] for x in tim) if not r.startswith("chain")]
     impls = list(dict.fromkeys(x["impl"] for x in tim))
     fig, ax = plt.subplots(figsize=(13, 5))
@@ -170,7 +191,7 @@ def plot(records: list[dict], path: str | Path) -> list[Path]:
     ax.set_xticks([i + 0.4 - w / 2 for i in range(len(robots))], robots)
     ax.set_yscale("log")
     ax.set_ylabel("ns per call (median)")
-    ax.set_title("one control step (C, Python) and the Pinocchio peers")
+    ax.set_title("one control step (C native build, ctypes, Python) and the Pinocchio peers")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -180,6 +201,8 @@ def plot(records: list[dict], path: str | Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 5))
     style = {"c": "o-", "pinocchio": "s:", "python": "^--"}
     for g in growth(records):
+        if g["impl"].startswith("python-"):
+            continue
         ax.loglog(g["n"], g["ns"], style[g["impl"].split("-")[0]],
                   label=f"{g['impl']} (n^{g['exponent']:.2f})")
     ax.set_xlabel("joints n (synthetic chains)")
@@ -205,35 +228,63 @@ def _fmt(x, digits: int = 3) -> str:
     return f"{x:.{digits}g}"
 
 
+def _reference(impl: str) -> str | None:
+    """The Pinocchio implementation a C or Python scheme is compared with."""
+    scheme = impl.split("-")[1] if not impl.startswith(("c-le", "python-le")) else \
+        "-".join(impl.split("-")[1:3])
+    return {"ne": "pinocchio-rnea", "le-online": "pinocchio-regressor"}.get(scheme)
+
+
 def markdown_tables(records: list[dict]) -> str:
     """The generated part of docs/benchmarks.md: every table, from the records."""
     m = next(r for r in records if r.get("kind") == "machine")
+    flags = m["c_flags"] if isinstance(m["c_flags"], dict) else {"portable": m["c_flags"]}
+    peer = m.get("peer")
     lines = [f"Machine: {m['cpu']}, {m['cores']} cores; caches {m.get('caches')}; "
-             f"{m['compiler']}; controllers and driver `{m['c_flags']}`; Pinocchio peer: "
-             f"{m.get('peer', {}).get('build', 'not built')} "
-             f"`{m.get('peer', {}).get('flags', '')}`; load average {m['loadavg_start']:.2f} "
-             f"at the start, {m.get('loadavg_end', float('nan')):.2f} at the end.", ""]
+             f"{m['compiler']}; controllers and driver: "
+             + ", ".join(f"{k} `{v}`" for k, v in flags.items())
+             + "; Pinocchio peer: "
+             + (f"{peer['build']} `{peer['flags']}`" if peer else "absent")
+             + f"; {m.get('valgrind') or 'no valgrind'}; load average "
+             f"{m['loadavg_start']:.2f} at the start, {m.get('loadavg_end', float('nan')):.2f} "
+             f"at the end.", ""]
+    if m.get("peer_missing"):
+        lines += [f"**The Pinocchio peer is absent from this run ({m['peer_missing']}): the "
+                  f"pinocchio-* columns, the ratios to them and the targets that need them "
+                  f"are empty (\"-\", \"n/a\").**", ""]
     tim = [r for r in records if r.get("kind") == "timing"]
-    impls = list(dict.fromkeys(r["impl"] for r in tim))
+    wide = list(dict.fromkeys(r["impl"] for r in tim if _shown(r["impl"])))
     robots = list(dict.fromkeys(r["robot"] for r in tim))
-    lines += ["### Median ns per call", "",
-              "| robot | n | " + " | ".join(impls) + " |",
-              "|---|---|" + "---|" * len(impls)]
+    lines += ["### Median ns per call (native builds, the peer, Python)", "",
+              "| robot | n | " + " | ".join(wide) + " |",
+              "|---|---|" + "---|" * len(wide)]
     for rb in robots:
         n = next(r["n"] for r in tim if r["robot"] == rb)
-        lines.append(f"| {rb} | {n} | " + " | ".join(_fmt(_t(records, rb, i)) for i in impls)
+        lines.append(f"| {rb} | {n} | " + " | ".join(_fmt(_t(records, rb, i)) for i in wide)
                      + " |")
-    lines += ["", "Min-max of the blocks (ns), repeats, non-zero statuses:", "",
-              "| robot | impl | min | max | blocks | non-zero | flops/step | Gflop/s |",
-              "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "Every implementation: ns a call (median, min, max of the blocks), statuses, "
+                  "flops a step (CasADi's count of the stages plus the C update and table "
+                  "products), instructions a call (callgrind; native C builds and the peer "
+                  "counted without AVX-512, see below), and the ratio of the median to the "
+                  "Pinocchio implementation of the same quantity on the same robot (ne: rnea, "
+                  "le-online: the regressor):", "",
+              "| robot | impl | median | min | max | blocks | non-zero | flops/step | "
+              "instructions | instructions / ns | ratio to Pinocchio |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in tim:
-        gf = r.get("flops_per_s")
-        lines.append(f"| {r['robot']} | {r['impl']} | {_fmt(r['ns_per_call_min'])} | "
-                     f"{_fmt(r['ns_per_call_max'])} | {r['repeats']} | {r['nonzero_status']} | "
-                     f"{_fmt(r.get('flops'))} | {_fmt(None if gf is None else gf / 1e9)} |")
+        ins = r.get("instructions")
+        ref = _reference(r["impl"])
+        ratio = _div(r["ns_per_call_median"], _t(records, r["robot"], ref)) if ref and \
+            r["impl"].startswith("c-") else None
+        lines.append(f"| {r['robot']} | {r['impl']} | {_fmt(r['ns_per_call_median'])} | "
+                     f"{_fmt(r['ns_per_call_min'])} | {_fmt(r['ns_per_call_max'])} | "
+                     f"{r['repeats']} | {r['nonzero_status']} | {_fmt(r.get('flops'))} | "
+                     f"{_fmt(None if ins is None else round(ins))} | "
+                     f"{_fmt(None if ins is None else ins / r['ns_per_call_median'])} | "
+                     f"{_fmt(ratio)} |")
     gens = [r for r in records if r.get("kind") == "generation"]
     lines += ["", "### Generation and build (through the CLI; CPU = user + sys of the child)", "",
-              "| robot | n | scheme | generate wall / CPU s | build wall / CPU s | C source | "
+              "| robot | n | impl | generate wall / CPU s | build wall / CPU s | C source | "
               ".text | RAM (state) | ROM table | ROM traj | flops/step | skipped |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for g in gens:
@@ -241,12 +292,13 @@ def markdown_tables(records: list[dict]) -> str:
             if "generate_wall_s" in g else "-"
         bw = f"{_fmt(g.get('build_wall_s'))} / {_fmt(g.get('build_cpu_s'))}" \
             if "build_wall_s" in g else "-"
-        lines.append(f"| {g['robot']} | {g['n']} | {g['scheme']} | {gw} | {bw} | "
+        lines.append(f"| {g['robot']} | {g['n']} | {g.get('impl', g['scheme'])} | {gw} | {bw} | "
                      f"{_fmt(g.get('source_bytes'))} | {_fmt(g.get('text_bytes'))} | "
                      f"{_fmt(g.get('ram_bytes'))} | {_fmt(g.get('rom_table_bytes'))} | "
                      f"{_fmt(g.get('rom_trajectory_bytes'))} | {_fmt(g.get('step_flops'))} | "
                      f"{g.get('skipped') or ''} |")
-    led = [g for g in gens if g.get("table_bytes_per_sample")]
+    led = [g for g in gens if g.get("table_bytes_per_sample") and g.get("impl", "").endswith(
+        "le-desired-native")]
     if led:
         lines += ["", f"### le-desired tables ({DESIRED_STORAGE} storage)", "",
                   "| robot | n | bytes / sample | bytes, whole trajectory | trajectory s | "
@@ -259,11 +311,14 @@ def markdown_tables(records: list[dict]) -> str:
     if bw:
         lines += ["", f"Measured bandwidth over {bw['mbytes']} MB: stream read "
                       f"{bw['read_gb_per_s_median']:.2f} GB/s, memcpy "
-                      f"{bw['copy_gb_per_s_median']:.2f} GB/s (bytes read a second)."]
+                      f"{bw['copy_gb_per_s_median']:.2f} GB/s (bytes read a second). A table "
+                      f"that streams from memory costs at least its bytes a step over that "
+                      f"(the bandwidth bound)."]
     sto = [r for r in records if r.get("kind") == "storage"]
     if sto:
         lines += ["", "### le-desired table storage, Panda, "
-                      f"{sto[0]['duration_s']:g} s at {sto[0]['rate']:g} Hz", "",
+                      f"{sto[0]['duration_s']:g} s at {sto[0]['rate']:g} Hz "
+                      f"({sto[0].get('profile', 'portable')} build, as shipped)", "",
                   "| storage | k | lossless | samples | table bytes | bytes / control step | "
                   "step ns (median) | bandwidth bound ns | max torque deviation vs dense | "
                   "tracking: pos. RMS last s (rad) | force RMS (N) | diverged |",
@@ -283,23 +338,27 @@ def markdown_tables(records: list[dict]) -> str:
     if grw:
         lines += ["", "### Growth on the chains: t = a n^b (fits of log t on log n)", "",
                   "| impl | b (medians, all n) | b (medians, n >= 8) | b (min blocks) | "
-                  "b (CasADi flops) | n timed |", "|---|---|---|---|---|---|"]
+                  "b (flops) | n timed |", "|---|---|---|---|---|---|"]
         for g in grw:
             lines.append(f"| {g['impl']} | {g['exponent']:.2f} | {_fmt(g['exponent_n_ge_8'])} | "
                          f"{_fmt(g.get('exponent_min_blocks'))} | "
                          f"{_fmt(g.get('exponent_flops'))} | {', '.join(map(str, g['n']))} |")
     cr = next((r for r in records if r.get("kind") == "crossover"), None)
-    if cr:
-        lines += ["", f"c-ne is faster than c-le-online from n = {_fmt(cr['ne_faster_from_n'])} "
-                      f"(measured medians); the fitted power laws cross at n = "
-                      f"{_fmt(cr['fitted_crossing_n'])}; c-ne needs fewer operations from n = "
-                      f"{_fmt(cr.get('ne_fewer_flops_from_n'))}."]
+    if cr and cr.get("ne"):
+        lines += ["", f"{cr['ne']} is faster than {cr['le_online']} from n = "
+                      f"{_fmt(cr['ne_faster_from_n'])} (measured medians); the fitted power laws "
+                      f"cross at n = {_fmt(cr['fitted_crossing_n'])}; {cr['ne']} needs fewer "
+                      f"operations from n = {_fmt(cr.get('ne_fewer_flops_from_n'))}."]
     lines += ["", "### Targets (ratio <= 1 passes)", "",
               "| target | measured | limit | ratio | verdict |", "|---|---|---|---|---|"]
     for t in (r for r in records if r.get("kind") == "target"):
         verdict = "n/a" if t["pass"] is None else ("pass" if t["pass"] else "MISS")
         lines.append(f"| {t['what']} | {_fmt(t['value'])} | {t['sense']} {_fmt(t['limit'])} | "
                      f"{_fmt(t['ratio'])} | {verdict} |")
+    details = [t for t in records if t.get("kind") == "target" and t.get("detail")]
+    if details:
+        lines += ["", "Chains, c-ne / pinocchio-rnea by n:", ""]
+        lines += [f"- {t['what']}: {t['detail']}" for t in details]
     return "\n".join(lines) + "\n"
 
 

@@ -20,6 +20,7 @@
 //   pinocchio_peer save  URDF OUT.txt [joint=value ...]        (linked build only)
 //   pinocchio_peer time  MODEL STATES REPEATS TARGET_MS [joint=value ...]
 //   pinocchio_peer check MODEL STATES K [joint=value ...]
+//   pinocchio_peer count MODEL STATES IMPL [joint=value ...]   (for callgrind: see cmd_count)
 // MODEL is a .urdf (linked build; the listed joints are locked at the values) or a saved .txt.
 // STATES is the binary file peer_build.write_states writes: int64 magic, N, nv, np, then float64
 // arrays q, dq, dqr, ddqr (N x nv each, row-major; q holds joint angles, continuous joints as one
@@ -373,6 +374,36 @@ static int cmd_time(const Model & model, const States & s, int repeats, double t
   return 0;
 }
 
+// Every state through one implementation twice; the second pass runs inside ahc_count_pass,
+// which is never inlined, so `valgrind --tool=callgrind --toggle-collect=ahc_count_pass` counts
+// exactly N calls (the first pass takes the one-time costs: allocation, caches).
+extern "C" __attribute__((noinline)) double ahc_count_pass(int kind, Peer & p, const States & s,
+                                                          Outputs & o, LeWork & w) {
+  double acc = 0.0;
+  for (int64_t i = 0; i < s.N; ++i) {
+    call(kind, p, s, i, o, w);
+    acc += touch(kind, p, o, i);
+  }
+  return acc;
+}
+
+static int cmd_count(const Model & model, const States & s, const std::string & impl) {
+  int kind = -1;
+  for (int m = 0; m < N_IMPLS; ++m)
+    if (impl == IMPLS[m].name) kind = IMPLS[m].kind;
+  if (kind < 0) throw std::runtime_error("unknown implementation " + impl);
+  Peer p(model);
+  Outputs o;
+  LeWork w;
+  init_outputs(model, o, w);
+  double sink = 0.0;
+  for (int64_t i = 0; i < s.N; ++i) call(kind, p, s, i, o, w);
+  sink += ahc_count_pass(kind, p, s, o, w);
+  std::printf("{\"impl\": \"%s\", \"calls\": %lld, \"checksum\": %.17g}\n", impl.c_str(),
+              (long long)s.N, sink);
+  return 0;
+}
+
 static int cmd_check(const Model & model, const States & s, int64_t K) {
   Peer p(model);
   Outputs o;
@@ -422,9 +453,15 @@ int main(int argc, char ** argv) {
       const States s = read_states(argv[3], model);
       return cmd_check(model, s, std::atoll(argv[4]));
     }
+    if (cmd == "count" && argc >= 5) {
+      Model model = load_model(argv[2], parse_locks(argc, argv, 5));
+      const States s = read_states(argv[3], model);
+      return cmd_count(model, s, argv[4]);
+    }
     std::fprintf(stderr, "usage: %s info | save URDF OUT.txt [joint=value ...] | "
                  "time MODEL STATES REPEATS TARGET_MS [joint=value ...] | "
-                 "check MODEL STATES K [joint=value ...]\n", argv[0]);
+                 "check MODEL STATES K [joint=value ...] | "
+                 "count MODEL STATES IMPL [joint=value ...]\n", argv[0]);
     return 2;
   } catch (const std::exception & e) {
     std::fprintf(stderr, "pinocchio_peer: %s\n", e.what());
