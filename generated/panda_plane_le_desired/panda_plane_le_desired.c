@@ -180,7 +180,7 @@ static const int panda_plane_le_desired_upd_link[11] = {
 };
 /* Of each updated link: dt R_j by columns, each padded to 12 numbers (R_j is symmetric, so these
  * are its rows too; the padding lets y = -dt R g run as whole vectors); the mass floor (kg);
- * log det (J - floor e4 e4^T) at theta0, less C_IN: the projection acts below it. */
+ * log det (J - floor e4 e4^T) at theta0, less C_IN, and its exp: the projection acts below. */
 static const double panda_plane_le_desired_gain[11][10][12] = {
     {{0.008894342421589855, -0.00047678648821321854, 0.0009451534709095262, 0.0002644106612952235, 0.00010814752224654459, 5.059266277368052e-05, 3.333206028996395e-05, 1.4207525069310596e-05, -2.815722477514622e-05, 0.00012582510180659276, 0.0, 0.0}, {-0.00047678648821321854, 0.00016415349623460183, -0.00014014682943067053, 4.831606204933604e-06, -2.415497106899009e-05, -2.2733759414002373e-05, -1.6039152738274855e-05, -3.6767837557452443e-06, 2.0099169131795742e-06, -4.1539920151698776e-05, 0.0, 0.0}, {0.0009451534709095262, -0.00014014682943067053, 0.0003032256479638024, -8.901606628702481e-05, 4.8874742651179695e-05, 2.632702496256572e-05, 6.736856467387643e-06, -2.410816850019267e-06, 3.932564753847765e-06, 6.73626257100865e-05, 0.0, 0.0}, {0.0002644106612952235, 4.831606204933604e-06, -8.901606628702481e-05, 0.00011777988419736666, -1.595765922906859e-05, -7.042886476242491e-06, 5.181551676706836e-06, 5.963241294733886e-06, -9.436360947431578e-06, -2.3824391681576103e-05, 0.0, 0.0}, {0.00010814752224654459, -2.415497106899009e-05, 4.8874742651179695e-05, -1.595765922906859e-05, 1.2081463317482897e-05, 5.636569208590141e-06, 2.923499350598402e-06, -9.545954755580216e-07, 2.3686658929524176e-06, 1.46312090712165e-05, 0.0, 0.0}, {5.059266277368052e-05, -2.2733759414002373e-05, 2.632702496256572e-05, -7.042886476242491e-06, 5.636569208590141e-06, 4.4571339670401105e-06, 2.5977189202221354e-06, -2.3385883647777777e-07, 5.079525191165594e-07, 8.907222528314836e-06, 0.0, 0.0}, {3.333206028996395e-05, -1.6039152738274855e-05, 6.736856467387643e-06, 5.181551676706836e-06, 2.923499350598402e-06, 2.5977189202221354e-06, 3.4015958327889437e-06, 4.644966965994545e-07, 2.3767658531839605e-08, 4.647644809365799e-06, 0.0, 0.0}, {1.4207525069310596e-05, -3.6767837557452443e-06, -2.410816850019267e-06, 5.963241294733886e-06, -9.545954755580216e-07, -2.3385883647777777e-07, 4.644966965994545e-07, 7.687168574769758e-07, -8.177936585938738e-07, -9.464263259519491e-07, 0.0, 0.0}, {-2.815722477514622e-05, 2.0099169131795742e-06, 3.932564753847765e-06, -9.436360947431578e-06, 2.3686658929524176e-06, 5.079525191165594e-07, 2.3767658531839605e-08, -8.177936585938738e-07, 1.6583610931999655e-06, 2.2392830964848683e-06, 0.0, 0.0}, {0.00012582510180659276, -4.1539920151698776e-05, 6.73626257100865e-05, -2.3824391681576103e-05, 1.46312090712165e-05, 8.907222528314836e-06, 4.647644809365799e-06, -9.464263259519491e-07, 2.2392830964848683e-06, 2.0901905095421403e-05, 0.0, 0.0}},
     {{0.008993658768163252, -0.00010948688758259046, 0.00037467068865296155, -0.0003222392702302893, 2.6754851351634892e-05, 4.561890183439521e-06, 1.250038922670313e-05, -3.884104671863982e-06, 1.3373557546698087e-05, 1.6908540679256027e-05, 0.0, 0.0}, {-0.00010948688758259046, 4.785674896889328e-05, 7.66865536674202e-05, 0.0001447108689530811, -4.5584270052986484e-06, -1.033705556475477e-06, -1.2492169333415203e-05, 3.650274445891202e-06, -2.9307851120765355e-06, 5.587838619528317e-06, 0.0, 0.0}, {0.00037467068865296155, 7.66865536674202e-05, 0.000291401358027219, -1.9434814208446234e-05, 2.5056573022353534e-05, 1.5230857940984838e-07, -1.1417035235485288e-06, 3.03091329926643e-06, 1.1848469346338721e-05, 2.2255896338779623e-05, 0.0, 0.0}, {-0.0003222392702302893, 0.0001447108689530811, -1.9434814208446234e-05, 0.0009999023495144265, -7.971772597571315e-05, -6.266262717125964e-06, -8.221131324011149e-05, 1.796443139839588e-05, -4.297172734554877e-05, -4.575913285262629e-06, 0.0, 0.0}, {2.6754851351634892e-05, -4.5584270052986484e-06, 2.5056573022353534e-05, -7.971772597571315e-05, 6.388037093072813e-05, -4.952088353425777e-07, 5.9769894034812135e-05, -8.555043398231337e-06, 4.715184858818323e-06, 7.051067526943801e-06, 0.0, 0.0}, {4.561890183439521e-06, -1.033705556475477e-06, 1.5230857940984838e-07, -6.266262717125964e-06, -4.952088353425777e-07, 5.026305705172774e-07, 3.7924513054666556e-07, 1.6222098137509384e-07, 1.2248349880647565e-06, -1.1857154284264891e-06, 0.0, 0.0}, {1.250038922670313e-05, -1.2492169333415203e-05, -1.1417035235485288e-06, -8.221131324011149e-05, 5.9769894034812135e-05, 3.7924513054666556e-07, 6.107954409536905e-05, -9.272613331802652e-06, 3.1546047477767955e-06, 1.635162998896112e-06, 0.0, 0.0}, {-3.884104671863982e-06, 3.650274445891202e-06, 3.03091329926643e-06, 1.796443139839588e-05, -8.555043398231337e-06, 1.6222098137509384e-07, -9.272613331802652e-06, 2.0764441514761925e-06, 1.3425107717600095e-06, -1.357710385354278e-07, 0.0, 0.0}, {1.3373557546698087e-05, -2.9307851120765355e-06, 1.1848469346338721e-05, -4.297172734554877e-05, 4.715184858818323e-06, 1.2248349880647565e-06, 3.1546047477767955e-06, 1.3425107717600095e-06, 9.080653713317195e-06, 5.574259661412895e-07, 0.0, 0.0}, {1.6908540679256027e-05, 5.587838619528317e-06, 2.2255896338779623e-05, -4.575913285262629e-06, 7.051067526943801e-06, -1.1857154284264891e-06, 1.635162998896112e-06, -1.357710385354278e-07, 5.574259661412895e-07, 5.954349650285436e-06, 0.0, 0.0}},
@@ -201,6 +201,10 @@ static const double panda_plane_le_desired_upd_floor[11] = {
 static const double panda_plane_le_desired_logdet_in[11] = {
     -25.84277449150507, -30.186280840401345, -33.93875765164708, -27.709973177309656, -21.90136685353432, -34.9553380294611,
     -31.70152480492181, -25.84277449150507, -30.186280840401345, -33.93875765164708, -27.709973177309656
+};
+static const double panda_plane_le_desired_det_in[11] = {
+    5.978959908097654e-12, 7.767205611349619e-14, 1.8221529531635706e-15, 9.240842227046556e-13, 3.0786281022426476e-10, 6.593098752753656e-16,
+    1.7068788980785204e-14, 5.978959908097654e-12, 7.767205611349619e-14, 1.8221529531635706e-15, 9.240842227046556e-13
 };
 #define panda_plane_le_desired_WIDTH 9.210340371976184   /* C_OUT - C_IN */
 
@@ -231,15 +235,16 @@ static int panda_plane_le_desired_pseudo_ldl(const double *t, double floor, doub
     return d[3] > 0.0;
 }
 
-/* The log det of J' of every updated link of theta (physical: the caller checked): the state's
- * cache, which each step's certificate then keeps up to date. */
-static void panda_plane_le_desired_logdets(const double *theta, double *logdet)
+/* det J' (the product of its pivots) of every updated link of theta (physical: the caller
+ * checked): the state's cache, which each step's certificate then keeps up to date. The
+ * projection's test needs no log: log det < log det0 - C_IN is det < det_in. */
+static void panda_plane_le_desired_dets(const double *theta, double *det)
 {
     int k;
     for (k = 0; k < panda_plane_le_desired_UPD_LINKS; ++k) {
         double l[6], d[4] = {1.0, 1.0, 1.0, 1.0};
         (void)panda_plane_le_desired_pseudo_ldl(theta + 10 * panda_plane_le_desired_upd_link[k], panda_plane_le_desired_upd_floor[k], l, d);
-        logdet[k] = log(d[0] * d[1] * d[2] * d[3]);
+        det[k] = d[0] * d[1] * d[2] * d[3];
     }
 }
 
@@ -287,12 +292,12 @@ static void panda_plane_le_desired_project(const double gain[10][12], const doub
 }
 
 /* The physical update of every listed link: y = -dt R g, projected in the boundary layer of the
- * log-det set (logdet: the cache of log det J'(theta)), then the certificate: the link takes
- * theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and
- * its log dets; returns the number of links refused (a diagnostic: 0 expected). */
+ * log-det set (det: the cache of det J'(theta)), then the certificate: the link takes theta + y
+ * only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and its
+ * dets; returns the number of links refused (a diagnostic: 0 expected). */
 static int panda_plane_le_desired_update(const double *restrict theta, const double *restrict g,
-                             const double *restrict logdet, double *restrict theta_next,
-                             double *restrict logdet_next)
+                             const double *restrict det, double *restrict theta_next,
+                             double *restrict det_next)
 {
     int k, i, j, refused = 0;
     memcpy(theta_next, theta, sizeof(double) * panda_plane_le_desired_NP);
@@ -317,17 +322,17 @@ static int panda_plane_le_desired_update(const double *restrict theta, const dou
         y[7] = y7;
         y[8] = y8;
         y[9] = y9;
-        if (logdet[k] < panda_plane_le_desired_logdet_in[k]) {
+        if (det[k] < panda_plane_le_desired_det_in[k]) {
             /* f = (-(log det - log det0) - C_IN) / WIDTH > 0 */
             panda_plane_le_desired_project(panda_plane_le_desired_gain[k], t, panda_plane_le_desired_upd_floor[k],
-                               (panda_plane_le_desired_logdet_in[k] - logdet[k]) / panda_plane_le_desired_WIDTH, y);
+                               (panda_plane_le_desired_logdet_in[k] - log(det[k])) / panda_plane_le_desired_WIDTH, y);
         }
         for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
         if (panda_plane_le_desired_pseudo_ldl(cand, panda_plane_le_desired_upd_floor[k], l, d)) {
             memcpy(out, cand, sizeof(cand));
-            logdet_next[k] = log(d[0] * d[1] * d[2] * d[3]);
+            det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
-            logdet_next[k] = logdet[k];
+            det_next[k] = det[k];
             refused += 1;
         }
     }
@@ -475,7 +480,7 @@ int panda_plane_le_desired_init(panda_plane_le_desired_state *s, const double *t
     if (!all_finite(theta0, 140)) return panda_plane_le_desired_ERR_NONFINITE_INPUT;
     if (!physical(theta0)) return panda_plane_le_desired_ERR_NONPHYSICAL;
     memcpy(s->theta, theta0, sizeof(s->theta));
-    panda_plane_le_desired_logdets(s->theta, s->logdet);
+    panda_plane_le_desired_dets(s->theta, s->det);
     s->sample = 0;
     s->initialised = panda_plane_le_desired_INIT_MAGIC;
     return panda_plane_le_desired_OK;
@@ -494,7 +499,7 @@ int panda_plane_le_desired_set_theta(panda_plane_le_desired_state *s, const doub
     if (!all_finite(theta, panda_plane_le_desired_NP)) return panda_plane_le_desired_ERR_NONFINITE_INPUT;
     if (!physical(theta)) return panda_plane_le_desired_ERR_NONPHYSICAL;
     memcpy(s->theta, theta, sizeof(s->theta));
-    panda_plane_le_desired_logdets(s->theta, s->logdet);
+    panda_plane_le_desired_dets(s->theta, s->det);
     return panda_plane_le_desired_OK;
 }
 
@@ -599,7 +604,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
     if (status != panda_plane_le_desired_OK) return status;
     panda_plane_le_desired_table_g(row, s->e, s->g);       /* g += Yd^T e */
     /* update, then use: the torque is built with theta_next */
-    (void)panda_plane_le_desired_update(s->theta, s->g, s->logdet, s->theta_next, s->logdet_next);
+    (void)panda_plane_le_desired_update(s->theta, s->g, s->det, s->theta_next, s->det_next);
     /* stage 2: the torque */
     panda_plane_le_desired_table_tau(row, s->theta_next, s->tau_y);     /* Yd theta_next, row by row */
     s->arg[0] = s->tau_y;
@@ -611,7 +616,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
         return panda_plane_le_desired_ERR_NONFINITE_OUTPUT;
     }
     memcpy(s->theta, s->theta_next, sizeof(s->theta));
-    memcpy(s->logdet, s->logdet_next, sizeof(s->logdet));
+    memcpy(s->det, s->det_next, sizeof(s->det));
     memcpy(s->z, s->z_next, sizeof(s->z));
     /* the torque of the dependent rows, held until the next sample */
     s->comp_next[1] = s->tau[3];

@@ -67,8 +67,8 @@ typedef struct panda_plane_le_desired_state {
     double e[7];
     double tau_y[7];
     double ed[1];
-    double logdet[11];
-    double logdet_next[11];
+    double det[11];
+    double det_next[11];
     double w[265];
     const double *arg[9];
     double *res[7];

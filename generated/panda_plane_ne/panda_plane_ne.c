@@ -180,7 +180,7 @@ static const int panda_plane_ne_upd_link[11] = {
 };
 /* Of each updated link: dt R_j by columns, each padded to 12 numbers (R_j is symmetric, so these
  * are its rows too; the padding lets y = -dt R g run as whole vectors); the mass floor (kg);
- * log det (J - floor e4 e4^T) at theta0, less C_IN: the projection acts below it. */
+ * log det (J - floor e4 e4^T) at theta0, less C_IN, and its exp: the projection acts below. */
 static const double panda_plane_ne_gain[11][10][12] = {
     {{0.01778868484317971, -0.0009535729764264371, 0.0018903069418190525, 0.000528821322590447, 0.00021629504449308917, 0.00010118532554736104, 6.66641205799279e-05, 2.8415050138621192e-05, -5.631444955029244e-05, 0.0002516502036131855, 0.0, 0.0}, {-0.0009535729764264371, 0.00032830699246920366, -0.00028029365886134106, 9.663212409867207e-06, -4.830994213798018e-05, -4.5467518828004746e-05, -3.207830547654971e-05, -7.353567511490489e-06, 4.0198338263591485e-06, -8.307984030339755e-05, 0.0, 0.0}, {0.0018903069418190525, -0.00028029365886134106, 0.0006064512959276048, -0.00017803213257404962, 9.774948530235939e-05, 5.265404992513144e-05, 1.3473712934775287e-05, -4.821633700038534e-06, 7.86512950769553e-06, 0.000134725251420173, 0.0, 0.0}, {0.000528821322590447, 9.663212409867207e-06, -0.00017803213257404962, 0.00023555976839473332, -3.191531845813718e-05, -1.4085772952484981e-05, 1.0363103353413673e-05, 1.1926482589467773e-05, -1.8872721894863157e-05, -4.764878336315221e-05, 0.0, 0.0}, {0.00021629504449308917, -4.830994213798018e-05, 9.774948530235939e-05, -3.191531845813718e-05, 2.4162926634965794e-05, 1.1273138417180282e-05, 5.846998701196804e-06, -1.9091909511160433e-06, 4.737331785904835e-06, 2.9262418142433e-05, 0.0, 0.0}, {0.00010118532554736104, -4.5467518828004746e-05, 5.265404992513144e-05, -1.4085772952484981e-05, 1.1273138417180282e-05, 8.914267934080221e-06, 5.195437840444271e-06, -4.6771767295555553e-07, 1.0159050382331189e-06, 1.781444505662967e-05, 0.0, 0.0}, {6.66641205799279e-05, -3.207830547654971e-05, 1.3473712934775287e-05, 1.0363103353413673e-05, 5.846998701196804e-06, 5.195437840444271e-06, 6.8031916655778875e-06, 9.28993393198909e-07, 4.753531706367921e-08, 9.295289618731598e-06, 0.0, 0.0}, {2.8415050138621192e-05, -7.353567511490489e-06, -4.821633700038534e-06, 1.1926482589467773e-05, -1.9091909511160433e-06, -4.6771767295555553e-07, 9.28993393198909e-07, 1.5374337149539516e-06, -1.6355873171877475e-06, -1.8928526519038983e-06, 0.0, 0.0}, {-5.631444955029244e-05, 4.0198338263591485e-06, 7.86512950769553e-06, -1.8872721894863157e-05, 4.737331785904835e-06, 1.0159050382331189e-06, 4.753531706367921e-08, -1.6355873171877475e-06, 3.316722186399931e-06, 4.478566192969737e-06, 0.0, 0.0}, {0.0002516502036131855, -8.307984030339755e-05, 0.000134725251420173, -4.764878336315221e-05, 2.9262418142433e-05, 1.781444505662967e-05, 9.295289618731598e-06, -1.8928526519038983e-06, 4.478566192969737e-06, 4.1803810190842806e-05, 0.0, 0.0}},
     {{0.017987317536326503, -0.00021897377516518092, 0.0007493413773059231, -0.0006444785404605786, 5.3509702703269785e-05, 9.123780366879042e-06, 2.500077845340626e-05, -7.768209343727965e-06, 2.6747115093396175e-05, 3.3817081358512055e-05, 0.0, 0.0}, {-0.00021897377516518092, 9.571349793778655e-05, 0.0001533731073348404, 0.0002894217379061622, -9.116854010597297e-06, -2.067411112950954e-06, -2.4984338666830406e-05, 7.300548891782404e-06, -5.861570224153071e-06, 1.1175677239056634e-05, 0.0, 0.0}, {0.0007493413773059231, 0.0001533731073348404, 0.000582802716054438, -3.886962841689247e-05, 5.011314604470707e-05, 3.0461715881969676e-07, -2.2834070470970576e-06, 6.06182659853286e-06, 2.3696938692677443e-05, 4.451179267755925e-05, 0.0, 0.0}, {-0.0006444785404605786, 0.0002894217379061622, -3.886962841689247e-05, 0.001999804699028853, -0.0001594354519514263, -1.2532525434251928e-05, -0.00016442262648022298, 3.592886279679176e-05, -8.594345469109754e-05, -9.151826570525258e-06, 0.0, 0.0}, {5.3509702703269785e-05, -9.116854010597297e-06, 5.011314604470707e-05, -0.0001594354519514263, 0.00012776074186145626, -9.904176706851554e-07, 0.00011953978806962427, -1.7110086796462674e-05, 9.430369717636646e-06, 1.4102135053887602e-05, 0.0, 0.0}, {9.123780366879042e-06, -2.067411112950954e-06, 3.0461715881969676e-07, -1.2532525434251928e-05, -9.904176706851554e-07, 1.0052611410345548e-06, 7.584902610933311e-07, 3.244419627501877e-07, 2.449669976129513e-06, -2.3714308568529783e-06, 0.0, 0.0}, {2.500077845340626e-05, -2.4984338666830406e-05, -2.2834070470970576e-06, -0.00016442262648022298, 0.00011953978806962427, 7.584902610933311e-07, 0.0001221590881907381, -1.8545226663605304e-05, 6.309209495553591e-06, 3.270325997792224e-06, 0.0, 0.0}, {-7.768209343727965e-06, 7.300548891782404e-06, 6.06182659853286e-06, 3.592886279679176e-05, -1.7110086796462674e-05, 3.244419627501877e-07, -1.8545226663605304e-05, 4.152888302952385e-06, 2.685021543520019e-06, -2.715420770708556e-07, 0.0, 0.0}, {2.6747115093396175e-05, -5.861570224153071e-06, 2.3696938692677443e-05, -8.594345469109754e-05, 9.430369717636646e-06, 2.449669976129513e-06, 6.309209495553591e-06, 2.685021543520019e-06, 1.816130742663439e-05, 1.114851932282579e-06, 0.0, 0.0}, {3.3817081358512055e-05, 1.1175677239056634e-05, 4.451179267755925e-05, -9.151826570525258e-06, 1.4102135053887602e-05, -2.3714308568529783e-06, 3.270325997792224e-06, -2.715420770708556e-07, 1.114851932282579e-06, 1.1908699300570872e-05, 0.0, 0.0}},
@@ -201,6 +201,10 @@ static const double panda_plane_ne_upd_floor[11] = {
 static const double panda_plane_ne_logdet_in[11] = {
     -25.84277449150507, -30.186280840401345, -33.93875765164708, -27.709973177309656, -21.90136685353432, -34.9553380294611,
     -31.70152480492181, -25.84277449150507, -30.186280840401345, -33.93875765164708, -27.709973177309656
+};
+static const double panda_plane_ne_det_in[11] = {
+    5.978959908097654e-12, 7.767205611349619e-14, 1.8221529531635706e-15, 9.240842227046556e-13, 3.0786281022426476e-10, 6.593098752753656e-16,
+    1.7068788980785204e-14, 5.978959908097654e-12, 7.767205611349619e-14, 1.8221529531635706e-15, 9.240842227046556e-13
 };
 #define panda_plane_ne_WIDTH 9.210340371976184   /* C_OUT - C_IN */
 
@@ -231,15 +235,16 @@ static int panda_plane_ne_pseudo_ldl(const double *t, double floor, double l[6],
     return d[3] > 0.0;
 }
 
-/* The log det of J' of every updated link of theta (physical: the caller checked): the state's
- * cache, which each step's certificate then keeps up to date. */
-static void panda_plane_ne_logdets(const double *theta, double *logdet)
+/* det J' (the product of its pivots) of every updated link of theta (physical: the caller
+ * checked): the state's cache, which each step's certificate then keeps up to date. The
+ * projection's test needs no log: log det < log det0 - C_IN is det < det_in. */
+static void panda_plane_ne_dets(const double *theta, double *det)
 {
     int k;
     for (k = 0; k < panda_plane_ne_UPD_LINKS; ++k) {
         double l[6], d[4] = {1.0, 1.0, 1.0, 1.0};
         (void)panda_plane_ne_pseudo_ldl(theta + 10 * panda_plane_ne_upd_link[k], panda_plane_ne_upd_floor[k], l, d);
-        logdet[k] = log(d[0] * d[1] * d[2] * d[3]);
+        det[k] = d[0] * d[1] * d[2] * d[3];
     }
 }
 
@@ -287,12 +292,12 @@ static void panda_plane_ne_project(const double gain[10][12], const double *t, d
 }
 
 /* The physical update of every listed link: y = -dt R g, projected in the boundary layer of the
- * log-det set (logdet: the cache of log det J'(theta)), then the certificate: the link takes
- * theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and
- * its log dets; returns the number of links refused (a diagnostic: 0 expected). */
+ * log-det set (det: the cache of det J'(theta)), then the certificate: the link takes theta + y
+ * only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and its
+ * dets; returns the number of links refused (a diagnostic: 0 expected). */
 static int panda_plane_ne_update(const double *restrict theta, const double *restrict g,
-                             const double *restrict logdet, double *restrict theta_next,
-                             double *restrict logdet_next)
+                             const double *restrict det, double *restrict theta_next,
+                             double *restrict det_next)
 {
     int k, i, j, refused = 0;
     memcpy(theta_next, theta, sizeof(double) * panda_plane_ne_NP);
@@ -317,17 +322,17 @@ static int panda_plane_ne_update(const double *restrict theta, const double *res
         y[7] = y7;
         y[8] = y8;
         y[9] = y9;
-        if (logdet[k] < panda_plane_ne_logdet_in[k]) {
+        if (det[k] < panda_plane_ne_det_in[k]) {
             /* f = (-(log det - log det0) - C_IN) / WIDTH > 0 */
             panda_plane_ne_project(panda_plane_ne_gain[k], t, panda_plane_ne_upd_floor[k],
-                               (panda_plane_ne_logdet_in[k] - logdet[k]) / panda_plane_ne_WIDTH, y);
+                               (panda_plane_ne_logdet_in[k] - log(det[k])) / panda_plane_ne_WIDTH, y);
         }
         for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
         if (panda_plane_ne_pseudo_ldl(cand, panda_plane_ne_upd_floor[k], l, d)) {
             memcpy(out, cand, sizeof(cand));
-            logdet_next[k] = log(d[0] * d[1] * d[2] * d[3]);
+            det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
-            logdet_next[k] = logdet[k];
+            det_next[k] = det[k];
             refused += 1;
         }
     }
@@ -351,7 +356,7 @@ int panda_plane_ne_init(panda_plane_ne_state *s, const double *theta0)
     if (!all_finite(theta0, 140)) return panda_plane_ne_ERR_NONFINITE_INPUT;
     if (!physical(theta0)) return panda_plane_ne_ERR_NONPHYSICAL;
     memcpy(s->theta, theta0, sizeof(s->theta));
-    panda_plane_ne_logdets(s->theta, s->logdet);
+    panda_plane_ne_dets(s->theta, s->det);
     s->sample = 0;
     s->initialised = panda_plane_ne_INIT_MAGIC;
     return panda_plane_ne_OK;
@@ -370,7 +375,7 @@ int panda_plane_ne_set_theta(panda_plane_ne_state *s, const double theta[panda_p
     if (!all_finite(theta, panda_plane_ne_NP)) return panda_plane_ne_ERR_NONFINITE_INPUT;
     if (!physical(theta)) return panda_plane_ne_ERR_NONPHYSICAL;
     memcpy(s->theta, theta, sizeof(s->theta));
-    panda_plane_ne_logdets(s->theta, s->logdet);
+    panda_plane_ne_dets(s->theta, s->det);
     return panda_plane_ne_OK;
 }
 
@@ -443,7 +448,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     if (status == panda_plane_ne_OK && !(s->sv[0] >= panda_plane_ne_PHI1_MIN_SV)) status = panda_plane_ne_ERR_PHI1_SINGULAR;
     if (status != panda_plane_ne_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    (void)panda_plane_ne_update(s->theta, s->g, s->logdet, s->theta_next, s->logdet_next);
+    (void)panda_plane_ne_update(s->theta, s->g, s->det, s->theta_next, s->det_next);
     /* stage 2: the torque */
     s->arg[0] = s->theta_next;
     s->arg[1] = s->mid;
@@ -454,7 +459,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
         return panda_plane_ne_ERR_NONFINITE_OUTPUT;
     }
     memcpy(s->theta, s->theta_next, sizeof(s->theta));
-    memcpy(s->logdet, s->logdet_next, sizeof(s->logdet));
+    memcpy(s->det, s->det_next, sizeof(s->det));
     memcpy(s->z, s->z_next, sizeof(s->z));
     /* the torque of the dependent rows, held until the next sample */
     s->comp_next[1] = s->tau[3];

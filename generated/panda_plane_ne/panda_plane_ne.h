@@ -64,8 +64,8 @@ typedef struct panda_plane_ne_state {
     double g[140];
     double mid[202];
     double sc[14];
-    double logdet[11];
-    double logdet_next[11];
+    double det[11];
+    double det_next[11];
     double w[409];
     const double *arg[8];
     double *res[6];

@@ -67,8 +67,8 @@ typedef struct planar3_line_le_desired_state {
     double e[3];
     double tau_y[3];
     double ed[1];
-    double logdet[5];
-    double logdet_next[5];
+    double det[5];
+    double det_next[5];
     double w[78];
     const double *arg[9];
     double *res[7];

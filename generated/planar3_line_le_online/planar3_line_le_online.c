@@ -164,7 +164,7 @@ static const int planar3_line_le_online_upd_link[5] = {
 };
 /* Of each updated link: dt R_j by columns, each padded to 12 numbers (R_j is symmetric, so these
  * are its rows too; the padding lets y = -dt R g run as whole vectors); the mass floor (kg);
- * log det (J - floor e4 e4^T) at theta0, less C_IN: the projection acts below it. */
+ * log det (J - floor e4 e4^T) at theta0, less C_IN, and its exp: the projection acts below. */
 static const double planar3_line_le_online_gain[5][10][12] = {
     {{0.00849444666136603, 0.0020007778380751766, 0.0, 0.0, -2.3154528071317303e-09, -0.0, 0.0004630928768873904, -0.0, 0.0, 0.0004630928768873904, 0.0, 0.0}, {0.0020007778380751766, 0.0012237068761434767, 0.0, 0.0, -2.492615950815884e-09, 0.0, 0.0004985256827879944, 0.0, 0.0, 0.0004985256827879945, 0.0, 0.0}, {0.0, 0.0, 2.3938651145103304e-05, 0.0, 0.0, -6.2337474375760495e-06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 2.3938651145103304e-05, 0.0, 0.0, 0.0, -6.2337474375760495e-06, 0.0, 0.0, 0.0, 0.0}, {-2.3154528071317303e-09, -2.492615950815884e-09, 0.0, 0.0, 4.9999631454066175e-08, 0.0, 2.370955532812638e-08, 0.0, 0.0, 2.3709555328126385e-08, 0.0, 0.0}, {-0.0, 0.0, -6.2337474375760495e-06, 0.0, 0.0, 2.066509718044635e-06, 0.0, -0.0, 0.0, 0.0, 0.0, 0.0}, {0.0004630928768873904, 0.0004985256827879944, 0.0, 0.0, 2.370955532812638e-08, 0.0, 0.0002580777247927439, 0.0, 0.0, 0.00025805272485524374, 0.0, 0.0}, {-0.0, 0.0, 0.0, -6.2337474375760495e-06, 0.0, -0.0, 0.0, 2.066509718044635e-06, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2499984375019554e-08, 0.0, 0.0, 0.0}, {0.0004630928768873904, 0.0004985256827879945, 0.0, 0.0, 2.3709555328126385e-08, 0.0, 0.00025805272485524374, 0.0, 0.0, 0.0002580777247927439, 0.0, 0.0}},
     {{0.008675423092821578, 0.0017013771206611846, 0.0, 0.0, -1.6577017871675718e-09, -0.0, 0.00033154201518452, -0.0, 0.0, 0.0003315420151837101, 0.0, 0.0}, {0.0017013771206611846, 0.0008335880535862565, 0.0, 0.0, -1.3640073828947792e-09, 0.0, 0.0002728028406000448, 0.0, 0.0, 0.000272802840599951, 0.0, 0.0}, {0.0, 0.0, 2.3940050193921466e-05, 0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 2.3940050193921466e-05, 0.0, 0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 0.0, 0.0}, {-1.6577017871675718e-09, -1.3640073828947792e-09, 0.0, 0.0, 4.999962778951344e-08, 0.0, 2.4442469544292594e-08, 0.0, 0.0, 2.444246954430043e-08, 0.0, 0.0}, {-0.0, 0.0, -4.987371226286906e-06, 0.0, 0.0, 1.3181655400217805e-06, -0.0, -0.0, 0.0, 0.0, 0.0, 0.0}, {0.00033154201518452, 0.0002728028406000448, 0.0, 0.0, 2.4442469544292594e-08, -0.0, 0.00011149414864400329, -0.0, 0.0, 0.00011146914870650312, 0.0, 0.0}, {-0.0, 0.0, 0.0, -4.987371226286906e-06, 0.0, -0.0, -0.0, 1.3181655400217805e-06, 0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.2499984375019554e-08, 0.0, 0.0, 0.0}, {0.0003315420151837101, 0.000272802840599951, 0.0, 0.0, 2.444246954430043e-08, 0.0, 0.00011146914870650312, 0.0, 0.0, 0.0001114941486440033, 0.0, 0.0}},
@@ -177,6 +177,9 @@ static const double planar3_line_le_online_upd_floor[5] = {
 };
 static const double planar3_line_le_online_logdet_in[5] = {
     -28.48551050682719, -30.098517704206948, -32.33118903053892, -30.098517704206948, -32.33118903053892
+};
+static const double planar3_line_le_online_det_in[5] = {
+    4.2550040000000145e-13, 8.479687500000036e-14, 9.093749999999969e-15, 8.479687500000036e-14, 9.093749999999969e-15
 };
 #define planar3_line_le_online_WIDTH 9.210340371976184   /* C_OUT - C_IN */
 
@@ -207,15 +210,16 @@ static int planar3_line_le_online_pseudo_ldl(const double *t, double floor, doub
     return d[3] > 0.0;
 }
 
-/* The log det of J' of every updated link of theta (physical: the caller checked): the state's
- * cache, which each step's certificate then keeps up to date. */
-static void planar3_line_le_online_logdets(const double *theta, double *logdet)
+/* det J' (the product of its pivots) of every updated link of theta (physical: the caller
+ * checked): the state's cache, which each step's certificate then keeps up to date. The
+ * projection's test needs no log: log det < log det0 - C_IN is det < det_in. */
+static void planar3_line_le_online_dets(const double *theta, double *det)
 {
     int k;
     for (k = 0; k < planar3_line_le_online_UPD_LINKS; ++k) {
         double l[6], d[4] = {1.0, 1.0, 1.0, 1.0};
         (void)planar3_line_le_online_pseudo_ldl(theta + 10 * planar3_line_le_online_upd_link[k], planar3_line_le_online_upd_floor[k], l, d);
-        logdet[k] = log(d[0] * d[1] * d[2] * d[3]);
+        det[k] = d[0] * d[1] * d[2] * d[3];
     }
 }
 
@@ -263,12 +267,12 @@ static void planar3_line_le_online_project(const double gain[10][12], const doub
 }
 
 /* The physical update of every listed link: y = -dt R g, projected in the boundary layer of the
- * log-det set (logdet: the cache of log det J'(theta)), then the certificate: the link takes
- * theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and
- * its log dets; returns the number of links refused (a diagnostic: 0 expected). */
+ * log-det set (det: the cache of det J'(theta)), then the certificate: the link takes theta + y
+ * only if J'(theta + y) has positive pivots, else it keeps theta. Writes theta_next and its
+ * dets; returns the number of links refused (a diagnostic: 0 expected). */
 static int planar3_line_le_online_update(const double *restrict theta, const double *restrict g,
-                             const double *restrict logdet, double *restrict theta_next,
-                             double *restrict logdet_next)
+                             const double *restrict det, double *restrict theta_next,
+                             double *restrict det_next)
 {
     int k, i, j, refused = 0;
     memcpy(theta_next, theta, sizeof(double) * planar3_line_le_online_NP);
@@ -293,17 +297,17 @@ static int planar3_line_le_online_update(const double *restrict theta, const dou
         y[7] = y7;
         y[8] = y8;
         y[9] = y9;
-        if (logdet[k] < planar3_line_le_online_logdet_in[k]) {
+        if (det[k] < planar3_line_le_online_det_in[k]) {
             /* f = (-(log det - log det0) - C_IN) / WIDTH > 0 */
             planar3_line_le_online_project(planar3_line_le_online_gain[k], t, planar3_line_le_online_upd_floor[k],
-                               (planar3_line_le_online_logdet_in[k] - logdet[k]) / planar3_line_le_online_WIDTH, y);
+                               (planar3_line_le_online_logdet_in[k] - log(det[k])) / planar3_line_le_online_WIDTH, y);
         }
         for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
         if (planar3_line_le_online_pseudo_ldl(cand, planar3_line_le_online_upd_floor[k], l, d)) {
             memcpy(out, cand, sizeof(cand));
-            logdet_next[k] = log(d[0] * d[1] * d[2] * d[3]);
+            det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
-            logdet_next[k] = logdet[k];
+            det_next[k] = det[k];
             refused += 1;
         }
     }
@@ -327,7 +331,7 @@ int planar3_line_le_online_init(planar3_line_le_online_state *s, const double *t
     if (!all_finite(theta0, 60)) return planar3_line_le_online_ERR_NONFINITE_INPUT;
     if (!physical(theta0)) return planar3_line_le_online_ERR_NONPHYSICAL;
     memcpy(s->theta, theta0, sizeof(s->theta));
-    planar3_line_le_online_logdets(s->theta, s->logdet);
+    planar3_line_le_online_dets(s->theta, s->det);
     s->sample = 0;
     s->initialised = planar3_line_le_online_INIT_MAGIC;
     return planar3_line_le_online_OK;
@@ -346,7 +350,7 @@ int planar3_line_le_online_set_theta(planar3_line_le_online_state *s, const doub
     if (!all_finite(theta, planar3_line_le_online_NP)) return planar3_line_le_online_ERR_NONFINITE_INPUT;
     if (!physical(theta)) return planar3_line_le_online_ERR_NONPHYSICAL;
     memcpy(s->theta, theta, sizeof(s->theta));
-    planar3_line_le_online_logdets(s->theta, s->logdet);
+    planar3_line_le_online_dets(s->theta, s->det);
     return planar3_line_le_online_OK;
 }
 
@@ -419,7 +423,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     if (status == planar3_line_le_online_OK && !(s->sv[0] >= planar3_line_le_online_PHI1_MIN_SV)) status = planar3_line_le_online_ERR_PHI1_SINGULAR;
     if (status != planar3_line_le_online_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    (void)planar3_line_le_online_update(s->theta, s->g, s->logdet, s->theta_next, s->logdet_next);
+    (void)planar3_line_le_online_update(s->theta, s->g, s->det, s->theta_next, s->det_next);
     /* stage 2: the torque */
     s->arg[0] = s->theta_next;
     s->arg[1] = s->mid;
@@ -430,7 +434,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
         return planar3_line_le_online_ERR_NONFINITE_OUTPUT;
     }
     memcpy(s->theta, s->theta_next, sizeof(s->theta));
-    memcpy(s->logdet, s->logdet_next, sizeof(s->logdet));
+    memcpy(s->det, s->det_next, sizeof(s->det));
     memcpy(s->z, s->z_next, sizeof(s->z));
     /* the torque of the dependent rows, held until the next sample */
     s->comp_next[1] = s->tau[0];

@@ -64,8 +64,8 @@ typedef struct planar3_line_ne_state {
     double g[60];
     double mid[21];
     double sc[6];
-    double logdet[5];
-    double logdet_next[5];
+    double det[5];
+    double det_next[5];
     double w[108];
     const double *arg[8];
     double *res[6];
