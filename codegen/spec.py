@@ -219,6 +219,11 @@ FIELDS: tuple[Field, ...] = (
           "held before the first tick makes on a rigid contact (the run starts in equilibrium "
           "along the normal, as on the reference plant) | surface: on the surface, unloaded",
           ("preloaded", "surface")),
+    Field("build.profile", "choice", "portable",
+          "compiler flags of `ahc build` and the generated Makefile and CMakeLists.txt: "
+          "portable (C99, -O2: any compiler, any target) | native (also -O3 -march=native "
+          "-ffp-contract=fast: this machine's vector units and fused multiply-adds; results "
+          "move by rounding, about 1e-16)", ("portable", "native")),
 )
 FIELD_BY_KEY = {f.key: f for f in FIELDS}
 

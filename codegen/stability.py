@@ -92,11 +92,12 @@ class Check:
     def __init__(self, model: Model, explicit: bool = False):
         self.model = model
         spec = model.spec
-        self.step, self.table_sp = laws.step_function(model, "stability_step", explicit)
+        self.step, self.table_sp = laws.composed_step(model, explicit)
         self.dt = 1.0 / spec["controller.rate"]
         self.plant = _plant(model)
         m, n, r, p, P = model.m, model.n, model.r, model.p, model.n_estimates
-        self.comp_n = composite.state_size(r, p) if spec["gains.gamma_f"] > 0 else 0
+        self.comp_n = (composite.state_size(model.robot, model.part.dep)
+                       if spec["gains.gamma_f"] > 0 else 0)
         self.sizes = dict(q2=m, dq2=m, tau_prev=n, theta=P, z=r, comp=self.comp_n)
         # the closed-loop tick as one graph in the state xi and the time-dependent data
         xi = SX.sym("xi", sum(self.sizes.values()))
@@ -113,7 +114,7 @@ class Check:
             ins.append(parts["comp"])
         outs = self.step(*ins)
         tau, theta_n, z_n = outs[0], outs[1], outs[4]
-        nxt = [tau, theta_n, z_n] + ([outs[6]] if self.comp_n else [])
+        nxt = [tau, theta_n, z_n] + ([outs[5]] if self.comp_n else [])
         xs, taus, gs = SX.sym("x", 2 * m), SX.sym("tau", n), SX.sym("g", r)
         xdot = self.plant(xs, taus, gs)[0]
         lin = ca.Function("lin", [xs, taus, gs],

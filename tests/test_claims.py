@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from codegen import spec as specmod
-from harness.sim import analysis, simulate
+from harness.oracle import analysis
+from harness.sim import simulate
 from harness.studies import boundary
 
 FAST = ["gains.Gamma=0.1", "gains.sigma_j=0.1", "gains.K_fi=0.0", "gains.gamma_f=0.0",

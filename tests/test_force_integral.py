@@ -11,7 +11,8 @@ from codegen.emit import generate_c
 from codegen.model import build as build_model
 from harness.compiled import verify
 from harness.compiled.build import build
-from harness.sim import analysis, simulate
+from harness.oracle import analysis
+from harness.sim import simulate
 from harness.studies import boundary
 
 

@@ -1,5 +1,5 @@
 """The design-time stability check (codegen.stability) against what is known of the sampled loop:
-the force loop's boundary K_f = 2 (harness.sim.analysis: radius |1 - K_f| without the integral),
+the force loop's boundary K_f = 2 (harness.oracle.analysis: radius |1 - K_f| without the integral),
 the refusal and the report of `ahc generate-c` / `ahc model`, and the explicit Euler rule's
 unstable wrist mode that update-then-use removes (panda-plane: measured 1.09-1.23 against 0.995;
 the Panda case is in docs/paper-claims.md, it takes seconds)."""

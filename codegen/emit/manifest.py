@@ -10,13 +10,32 @@ import json
 import casadi as ca
 
 from .. import __version__, composite, limits
-from ..laws import REF_PARTS, Law
+from ..laws import REF_PARTS, Law, step_flops
 from ..model import flops
 from ..robot import BUILTIN_MODELS
 from ..status import DIAGNOSTICS, STATUS
 from .table import TableData
 
+# build.profile -> the optimisation flags added to -std=c99 -pedantic -Wall -Wextra. -std=c99
+# turns floating-point contraction off (ISO C), so native asks for it: a * b + c as one fused
+# multiply-add, rounded once (results move by about 1e-16; never fast-math).
+BUILD_PROFILES = {"portable": ("-O2",), "native": ("-O3", "-march=native", "-ffp-contract=fast")}
+
 PARAMETER_ORDER = ("m", "mc_x", "mc_y", "mc_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz", "I_zz")
+
+
+STEP_ROLES = ("step", "step_tau")      # in NAME_casadi.c; every other role in NAME_roles.c
+
+
+def is_role(role: str) -> bool:
+    """Whether a function is one of the model functions exported by role (NAME_roles.c, built
+    for `ahc verify` only), not a stage of the step (NAME_casadi.c)."""
+    return role not in STEP_ROLES
+
+
+def library(name: str, role: str) -> str:
+    """The shared library (lib<this>.so) a function of the controller `name` is in."""
+    return f"{name}_roles" if is_role(role) else name
 
 
 def _io(f: ca.Function, out: bool) -> list:
@@ -29,31 +48,50 @@ def _io(f: ca.Function, out: bool) -> list:
 
 def composite_size(mdl) -> int:
     """Length of the composite law's state (0 without it: gains.gamma_f = 0)."""
-    return composite.state_size(mdl.r, mdl.p) if mdl.spec["gains.gamma_f"] > 0 else 0
+    return composite.state_size(mdl.robot, mdl.part.dep) if mdl.spec["gains.gamma_f"] > 0 \
+        else 0
+
+
+def _work(law: Law, kind: str) -> int:
+    """The largest work size of the step's stages (they share the state's work arrays)."""
+    return max(getattr(f, f"sz_{kind}")() for f in law.step_functions)
 
 
 def state_layout(law: Law, table: TableData) -> dict:
     """Members of NAME_state and their counts; the C struct is emitted from this, so the byte
     count below equals sizeof(NAME_state) on LP64 (checked against the library in the tests)."""
-    mdl, f = law.model, law.step
-    row = table.rows.shape[1] if table.rows is not None else 0
+    mdl = law.model
+    sp = mdl.spec
+    desired = sp["controller.scheme"] == "le-desired"
+    # the interpolated table row (decimation > 1); at decimation 1 the row is read in place
+    row = table.rows.shape[1] if table.rows is not None and table.decimation > 1 else 0
     comp = composite_size(mdl)
+    mid = law.functions["step"].sparsity_out(1).nnz()
+    extra = [("e", mdl.n), ("tau_y", mdl.n),
+             ("ed", mdl.r * mdl.m if sp["table.storage"] == "float32" else 1)] if desired else []
+    if sp["controller.adaptation"] == "physical":
+        # det J' of each updated link at theta (and at theta_next): the physical update's
+        # projection reads it, its certificate keeps it up to date (templates/update.c.j2)
+        nl = len(law.stages.updated)
+        extra += [("det", max(nl, 1)), ("det_next", max(nl, 1))]
     return {
         "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
                    ("z", mdl.r), ("z_next", mdl.r), ("comp", max(comp, 1)),
                    ("comp_next", max(comp, 1)),
                    ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("diag_step", STEP_DIAG),
                    ("q_last", mdl.n), ("ref", 3 * mdl.m + mdl.r),
-                   ("row", max(row, 1)), ("w", max(f.sz_w(), 1))],
-        "pointer": [("arg", max(f.sz_arg(), 1)), ("res", max(f.sz_res(), 1))],
+                   ("row", max(row, 1)), ("g", mdl.n_estimates), ("mid", max(mid, 1)),
+                   ("sc", 2 * mdl.n),
+                   *extra, ("w", max(_work(law, "w"), 1))],
+        "pointer": [("arg", max(_work(law, "arg"), 1)), ("res", max(_work(law, "res"), 1))],
         "long": [("sample", 1), ("stale", 1), ("no_contact", 1), ("diag", len(DIAGNOSTICS))],
-        "int": [("iw", max(f.sz_iw(), 1)), ("initialised", 1), ("have_last", 1)],
+        "int": [("iw", max(_work(law, "iw"), 1)), ("initialised", 1), ("have_last", 1)],
     }
 
 
 # Members of NAME_state that are scalars (the others are arrays, whatever their count)
 SCALARS = ("sample", "stale", "no_contact", "initialised", "have_last")
-STEP_DIAG = 4       # the law's diag output: saturated joints, shortened, refused, clamped
+STEP_DIAG = 2       # the stages' diag outputs: integrals clamped (NAME_law), joints saturated (_tau)
 
 
 def work_sizes(layout: dict) -> dict:
@@ -95,7 +133,6 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
     mdl = law.model
     sp = mdl.spec
     rob, part = mdl.robot, mdl.part
-    f = law.step
     layout = state_layout(law, table)
     return {
         "generated_by": f"ahc {__version__}; do not edit: regenerate instead",
@@ -121,17 +158,22 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
                    for k, v in STATUS.items()},
         "diagnostics": [{"name": k, "meaning": v} for k, v in DIAGNOSTICS],
         "limits": _limits(mdl),
-        "functions": [{"symbol": fn.name(), "role": role, "inputs": _io(fn, False),
+        "functions": [{"symbol": fn.name(), "role": role, "library": library(sp.name, role),
+                       "inputs": _io(fn, False),
                        "outputs": _io(fn, True), "instructions": fn.n_instructions(),
                        "flops": flops(fn)}
                       for role, fn in law.functions.items()],
+        "step_flops": step_flops(law, table.y_nnz),
+        "build": {"profile": sp["build.profile"],
+                  "flags": list(BUILD_PROFILES[sp["build.profile"]])},
         "table": {"samples": table.samples, "steps": table.steps,
                   "decimation": table.decimation,
                   "storage": sp["table.storage"] if table.rows is not None else None,
                   "row_length": 0 if table.rows is None else int(table.rows.shape[1]),
                   "regressor_nnz": table.y_nnz},
         "bytes": {"state": state_bytes(layout),
-                  "work": f.sz_w() * 8 + f.sz_iw() * 4 + (f.sz_arg() + f.sz_res()) * 8,
+                  "work": _work(law, "w") * 8 + _work(law, "iw") * 4
+                  + (_work(law, "arg") + _work(law, "res")) * 8,
                   "trajectory": table.ref_bytes, "table": table.table_bytes,
                   "note": "state and work on LP64; work is inside the state"},
         "files": sorted(files),

@@ -68,18 +68,26 @@ typedef struct panda_plane_le_desired_state {
     double theta_next[140];
     double z[1];
     double z_next[1];
-    double comp[143];
-    double comp_next[143];
+    double comp[76];
+    double comp_next[76];
     double tau[7];
     double phi[1];
     double sv[1];
-    double diag_step[4];
+    double diag_step[2];
     double q_last[7];
     double ref[19];
-    double row[496];
-    double w[1177];
+    double row[1];
+    double g[140];
+    double mid[7];
+    double sc[14];
+    double e[7];
+    double tau_y[7];
+    double ed[1];
+    double det[11];
+    double det_next[11];
+    double w[265];
     const double *arg[9];
-    double *res[7];
+    double *res[8];
     long sample;
     long stale;
     long no_contact;
@@ -89,7 +97,7 @@ typedef struct panda_plane_le_desired_state {
     int have_last;
 } panda_plane_le_desired_state;
 
-/* sizeof(panda_plane_le_desired_state): 18464 bytes on LP64. */
+/* sizeof(panda_plane_le_desired_state): 7712 bytes on LP64. */
 size_t panda_plane_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

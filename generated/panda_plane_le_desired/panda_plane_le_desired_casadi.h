@@ -34,99 +34,27 @@ const casadi_int* panda_plane_le_desired_law_sparsity_out(casadi_int i);
 int panda_plane_le_desired_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int panda_plane_le_desired_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define panda_plane_le_desired_law_SZ_ARG 9
-#define panda_plane_le_desired_law_SZ_RES 7
+#define panda_plane_le_desired_law_SZ_RES 8
 #define panda_plane_le_desired_law_SZ_IW 0
 #define panda_plane_le_desired_law_SZ_W 0
-int panda_plane_le_desired_regressor(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int panda_plane_le_desired_regressor_checkout(void);
-void panda_plane_le_desired_regressor_release(int mem);
-void panda_plane_le_desired_regressor_incref(void);
-void panda_plane_le_desired_regressor_decref(void);
-casadi_int panda_plane_le_desired_regressor_n_in(void);
-casadi_int panda_plane_le_desired_regressor_n_out(void);
-casadi_real panda_plane_le_desired_regressor_default_in(casadi_int i);
-const char* panda_plane_le_desired_regressor_name_in(casadi_int i);
-const char* panda_plane_le_desired_regressor_name_out(casadi_int i);
-const casadi_int* panda_plane_le_desired_regressor_sparsity_in(casadi_int i);
-const casadi_int* panda_plane_le_desired_regressor_sparsity_out(casadi_int i);
-int panda_plane_le_desired_regressor_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int panda_plane_le_desired_regressor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define panda_plane_le_desired_regressor_SZ_ARG 4
-#define panda_plane_le_desired_regressor_SZ_RES 1
-#define panda_plane_le_desired_regressor_SZ_IW 0
-#define panda_plane_le_desired_regressor_SZ_W 0
-int panda_plane_le_desired_constraint(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int panda_plane_le_desired_constraint_checkout(void);
-void panda_plane_le_desired_constraint_release(int mem);
-void panda_plane_le_desired_constraint_incref(void);
-void panda_plane_le_desired_constraint_decref(void);
-casadi_int panda_plane_le_desired_constraint_n_in(void);
-casadi_int panda_plane_le_desired_constraint_n_out(void);
-casadi_real panda_plane_le_desired_constraint_default_in(casadi_int i);
-const char* panda_plane_le_desired_constraint_name_in(casadi_int i);
-const char* panda_plane_le_desired_constraint_name_out(casadi_int i);
-const casadi_int* panda_plane_le_desired_constraint_sparsity_in(casadi_int i);
-const casadi_int* panda_plane_le_desired_constraint_sparsity_out(casadi_int i);
-int panda_plane_le_desired_constraint_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int panda_plane_le_desired_constraint_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define panda_plane_le_desired_constraint_SZ_ARG 1
-#define panda_plane_le_desired_constraint_SZ_RES 1
-#define panda_plane_le_desired_constraint_SZ_IW 0
-#define panda_plane_le_desired_constraint_SZ_W 0
-int panda_plane_le_desired_E(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int panda_plane_le_desired_E_checkout(void);
-void panda_plane_le_desired_E_release(int mem);
-void panda_plane_le_desired_E_incref(void);
-void panda_plane_le_desired_E_decref(void);
-casadi_int panda_plane_le_desired_E_n_in(void);
-casadi_int panda_plane_le_desired_E_n_out(void);
-casadi_real panda_plane_le_desired_E_default_in(casadi_int i);
-const char* panda_plane_le_desired_E_name_in(casadi_int i);
-const char* panda_plane_le_desired_E_name_out(casadi_int i);
-const casadi_int* panda_plane_le_desired_E_sparsity_in(casadi_int i);
-const casadi_int* panda_plane_le_desired_E_sparsity_out(casadi_int i);
-int panda_plane_le_desired_E_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int panda_plane_le_desired_E_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define panda_plane_le_desired_E_SZ_ARG 1
-#define panda_plane_le_desired_E_SZ_RES 1
-#define panda_plane_le_desired_E_SZ_IW 0
-#define panda_plane_le_desired_E_SZ_W 0
-int panda_plane_le_desired_ne_torque(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int panda_plane_le_desired_ne_torque_checkout(void);
-void panda_plane_le_desired_ne_torque_release(int mem);
-void panda_plane_le_desired_ne_torque_incref(void);
-void panda_plane_le_desired_ne_torque_decref(void);
-casadi_int panda_plane_le_desired_ne_torque_n_in(void);
-casadi_int panda_plane_le_desired_ne_torque_n_out(void);
-casadi_real panda_plane_le_desired_ne_torque_default_in(casadi_int i);
-const char* panda_plane_le_desired_ne_torque_name_in(casadi_int i);
-const char* panda_plane_le_desired_ne_torque_name_out(casadi_int i);
-const casadi_int* panda_plane_le_desired_ne_torque_sparsity_in(casadi_int i);
-const casadi_int* panda_plane_le_desired_ne_torque_sparsity_out(casadi_int i);
-int panda_plane_le_desired_ne_torque_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int panda_plane_le_desired_ne_torque_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define panda_plane_le_desired_ne_torque_SZ_ARG 5
-#define panda_plane_le_desired_ne_torque_SZ_RES 1
-#define panda_plane_le_desired_ne_torque_SZ_IW 0
-#define panda_plane_le_desired_ne_torque_SZ_W 0
-int panda_plane_le_desired_omega(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int panda_plane_le_desired_omega_checkout(void);
-void panda_plane_le_desired_omega_release(int mem);
-void panda_plane_le_desired_omega_incref(void);
-void panda_plane_le_desired_omega_decref(void);
-casadi_int panda_plane_le_desired_omega_n_in(void);
-casadi_int panda_plane_le_desired_omega_n_out(void);
-casadi_real panda_plane_le_desired_omega_default_in(casadi_int i);
-const char* panda_plane_le_desired_omega_name_in(casadi_int i);
-const char* panda_plane_le_desired_omega_name_out(casadi_int i);
-const casadi_int* panda_plane_le_desired_omega_sparsity_in(casadi_int i);
-const casadi_int* panda_plane_le_desired_omega_sparsity_out(casadi_int i);
-int panda_plane_le_desired_omega_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int panda_plane_le_desired_omega_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define panda_plane_le_desired_omega_SZ_ARG 2
-#define panda_plane_le_desired_omega_SZ_RES 1
-#define panda_plane_le_desired_omega_SZ_IW 0
-#define panda_plane_le_desired_omega_SZ_W 0
+int panda_plane_le_desired_law_tau(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int panda_plane_le_desired_law_tau_checkout(void);
+void panda_plane_le_desired_law_tau_release(int mem);
+void panda_plane_le_desired_law_tau_incref(void);
+void panda_plane_le_desired_law_tau_decref(void);
+casadi_int panda_plane_le_desired_law_tau_n_in(void);
+casadi_int panda_plane_le_desired_law_tau_n_out(void);
+casadi_real panda_plane_le_desired_law_tau_default_in(casadi_int i);
+const char* panda_plane_le_desired_law_tau_name_in(casadi_int i);
+const char* panda_plane_le_desired_law_tau_name_out(casadi_int i);
+const casadi_int* panda_plane_le_desired_law_tau_sparsity_in(casadi_int i);
+const casadi_int* panda_plane_le_desired_law_tau_sparsity_out(casadi_int i);
+int panda_plane_le_desired_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int panda_plane_le_desired_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define panda_plane_le_desired_law_tau_SZ_ARG 2
+#define panda_plane_le_desired_law_tau_SZ_RES 2
+#define panda_plane_le_desired_law_tau_SZ_IW 0
+#define panda_plane_le_desired_law_tau_SZ_W 0
 void panda_plane_le_desired_casadi_version_numbers(int* major, int* minor, int* patch);
 int panda_plane_le_desired_casadi_int_size(void);
 int panda_plane_le_desired_casadi_real_size(void);

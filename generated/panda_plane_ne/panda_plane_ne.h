@@ -68,17 +68,22 @@ typedef struct panda_plane_ne_state {
     double theta_next[140];
     double z[1];
     double z_next[1];
-    double comp[143];
-    double comp_next[143];
+    double comp[76];
+    double comp_next[76];
     double tau[7];
     double phi[1];
     double sv[1];
-    double diag_step[4];
+    double diag_step[2];
     double q_last[7];
     double ref[19];
     double row[1];
-    double w[1025];
-    const double *arg[7];
+    double g[140];
+    double mid[202];
+    double sc[14];
+    double det[11];
+    double det_next[11];
+    double w[410];
+    const double *arg[8];
     double *res[7];
     long sample;
     long stale;
@@ -89,7 +94,7 @@ typedef struct panda_plane_ne_state {
     int have_last;
 } panda_plane_ne_state;
 
-/* sizeof(panda_plane_ne_state): 13272 bytes on LP64. */
+/* sizeof(panda_plane_ne_state): 10296 bytes on LP64. */
 size_t panda_plane_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -68,18 +68,26 @@ typedef struct planar3_line_le_desired_state {
     double theta_next[60];
     double z[1];
     double z_next[1];
-    double comp[63];
-    double comp_next[63];
+    double comp[20];
+    double comp_next[20];
     double tau[3];
     double phi[1];
     double sv[1];
-    double diag_step[4];
+    double diag_step[2];
     double q_last[3];
     double ref[7];
-    double row[92];
-    double w[295];
+    double row[1];
+    double g[60];
+    double mid[3];
+    double sc[6];
+    double e[3];
+    double tau_y[3];
+    double ed[1];
+    double det[5];
+    double det_next[5];
+    double w[78];
     const double *arg[9];
-    double *res[7];
+    double *res[8];
     long sample;
     long stale;
     long no_contact;
@@ -89,7 +97,7 @@ typedef struct planar3_line_le_desired_state {
     int have_last;
 } planar3_line_le_desired_state;
 
-/* sizeof(planar3_line_le_desired_state): 5456 bytes on LP64. */
+/* sizeof(planar3_line_le_desired_state): 2984 bytes on LP64. */
 size_t planar3_line_le_desired_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -68,17 +68,22 @@ typedef struct planar3_line_ne_state {
     double theta_next[60];
     double z[1];
     double z_next[1];
-    double comp[63];
-    double comp_next[63];
+    double comp[20];
+    double comp_next[20];
     double tau[3];
     double phi[1];
     double sv[1];
-    double diag_step[4];
+    double diag_step[2];
     double q_last[3];
     double ref[7];
     double row[1];
-    double w[280];
-    const double *arg[7];
+    double g[60];
+    double mid[21];
+    double sc[6];
+    double det[5];
+    double det_next[5];
+    double w[110];
+    const double *arg[8];
     double *res[7];
     long sample;
     long stale;
@@ -89,7 +94,7 @@ typedef struct planar3_line_ne_state {
     int have_last;
 } planar3_line_ne_state;
 
-/* sizeof(planar3_line_ne_state): 4592 bytes on LP64. */
+/* sizeof(planar3_line_ne_state): 3312 bytes on LP64. */
 size_t planar3_line_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -33,100 +33,28 @@ const casadi_int* planar3_line_ne_law_sparsity_in(casadi_int i);
 const casadi_int* planar3_line_ne_law_sparsity_out(casadi_int i);
 int planar3_line_ne_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int planar3_line_ne_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define planar3_line_ne_law_SZ_ARG 7
+#define planar3_line_ne_law_SZ_ARG 8
 #define planar3_line_ne_law_SZ_RES 7
 #define planar3_line_ne_law_SZ_IW 0
 #define planar3_line_ne_law_SZ_W 0
-int planar3_line_ne_regressor(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int planar3_line_ne_regressor_checkout(void);
-void planar3_line_ne_regressor_release(int mem);
-void planar3_line_ne_regressor_incref(void);
-void planar3_line_ne_regressor_decref(void);
-casadi_int planar3_line_ne_regressor_n_in(void);
-casadi_int planar3_line_ne_regressor_n_out(void);
-casadi_real planar3_line_ne_regressor_default_in(casadi_int i);
-const char* planar3_line_ne_regressor_name_in(casadi_int i);
-const char* planar3_line_ne_regressor_name_out(casadi_int i);
-const casadi_int* planar3_line_ne_regressor_sparsity_in(casadi_int i);
-const casadi_int* planar3_line_ne_regressor_sparsity_out(casadi_int i);
-int planar3_line_ne_regressor_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int planar3_line_ne_regressor_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define planar3_line_ne_regressor_SZ_ARG 4
-#define planar3_line_ne_regressor_SZ_RES 1
-#define planar3_line_ne_regressor_SZ_IW 0
-#define planar3_line_ne_regressor_SZ_W 0
-int planar3_line_ne_constraint(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int planar3_line_ne_constraint_checkout(void);
-void planar3_line_ne_constraint_release(int mem);
-void planar3_line_ne_constraint_incref(void);
-void planar3_line_ne_constraint_decref(void);
-casadi_int planar3_line_ne_constraint_n_in(void);
-casadi_int planar3_line_ne_constraint_n_out(void);
-casadi_real planar3_line_ne_constraint_default_in(casadi_int i);
-const char* planar3_line_ne_constraint_name_in(casadi_int i);
-const char* planar3_line_ne_constraint_name_out(casadi_int i);
-const casadi_int* planar3_line_ne_constraint_sparsity_in(casadi_int i);
-const casadi_int* planar3_line_ne_constraint_sparsity_out(casadi_int i);
-int planar3_line_ne_constraint_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int planar3_line_ne_constraint_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define planar3_line_ne_constraint_SZ_ARG 1
-#define planar3_line_ne_constraint_SZ_RES 1
-#define planar3_line_ne_constraint_SZ_IW 0
-#define planar3_line_ne_constraint_SZ_W 0
-int planar3_line_ne_E(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int planar3_line_ne_E_checkout(void);
-void planar3_line_ne_E_release(int mem);
-void planar3_line_ne_E_incref(void);
-void planar3_line_ne_E_decref(void);
-casadi_int planar3_line_ne_E_n_in(void);
-casadi_int planar3_line_ne_E_n_out(void);
-casadi_real planar3_line_ne_E_default_in(casadi_int i);
-const char* planar3_line_ne_E_name_in(casadi_int i);
-const char* planar3_line_ne_E_name_out(casadi_int i);
-const casadi_int* planar3_line_ne_E_sparsity_in(casadi_int i);
-const casadi_int* planar3_line_ne_E_sparsity_out(casadi_int i);
-int planar3_line_ne_E_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int planar3_line_ne_E_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define planar3_line_ne_E_SZ_ARG 1
-#define planar3_line_ne_E_SZ_RES 1
-#define planar3_line_ne_E_SZ_IW 0
-#define planar3_line_ne_E_SZ_W 0
-int planar3_line_ne_ne_torque(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int planar3_line_ne_ne_torque_checkout(void);
-void planar3_line_ne_ne_torque_release(int mem);
-void planar3_line_ne_ne_torque_incref(void);
-void planar3_line_ne_ne_torque_decref(void);
-casadi_int planar3_line_ne_ne_torque_n_in(void);
-casadi_int planar3_line_ne_ne_torque_n_out(void);
-casadi_real planar3_line_ne_ne_torque_default_in(casadi_int i);
-const char* planar3_line_ne_ne_torque_name_in(casadi_int i);
-const char* planar3_line_ne_ne_torque_name_out(casadi_int i);
-const casadi_int* planar3_line_ne_ne_torque_sparsity_in(casadi_int i);
-const casadi_int* planar3_line_ne_ne_torque_sparsity_out(casadi_int i);
-int planar3_line_ne_ne_torque_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int planar3_line_ne_ne_torque_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define planar3_line_ne_ne_torque_SZ_ARG 5
-#define planar3_line_ne_ne_torque_SZ_RES 1
-#define planar3_line_ne_ne_torque_SZ_IW 0
-#define planar3_line_ne_ne_torque_SZ_W 0
-int planar3_line_ne_omega(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
-int planar3_line_ne_omega_checkout(void);
-void planar3_line_ne_omega_release(int mem);
-void planar3_line_ne_omega_incref(void);
-void planar3_line_ne_omega_decref(void);
-casadi_int planar3_line_ne_omega_n_in(void);
-casadi_int planar3_line_ne_omega_n_out(void);
-casadi_real planar3_line_ne_omega_default_in(casadi_int i);
-const char* planar3_line_ne_omega_name_in(casadi_int i);
-const char* planar3_line_ne_omega_name_out(casadi_int i);
-const casadi_int* planar3_line_ne_omega_sparsity_in(casadi_int i);
-const casadi_int* planar3_line_ne_omega_sparsity_out(casadi_int i);
-int planar3_line_ne_omega_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-int planar3_line_ne_omega_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-#define planar3_line_ne_omega_SZ_ARG 2
-#define planar3_line_ne_omega_SZ_RES 1
-#define planar3_line_ne_omega_SZ_IW 0
-#define planar3_line_ne_omega_SZ_W 0
+int planar3_line_ne_law_tau(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int planar3_line_ne_law_tau_checkout(void);
+void planar3_line_ne_law_tau_release(int mem);
+void planar3_line_ne_law_tau_incref(void);
+void planar3_line_ne_law_tau_decref(void);
+casadi_int planar3_line_ne_law_tau_n_in(void);
+casadi_int planar3_line_ne_law_tau_n_out(void);
+casadi_real planar3_line_ne_law_tau_default_in(casadi_int i);
+const char* planar3_line_ne_law_tau_name_in(casadi_int i);
+const char* planar3_line_ne_law_tau_name_out(casadi_int i);
+const casadi_int* planar3_line_ne_law_tau_sparsity_in(casadi_int i);
+const casadi_int* planar3_line_ne_law_tau_sparsity_out(casadi_int i);
+int planar3_line_ne_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int planar3_line_ne_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define planar3_line_ne_law_tau_SZ_ARG 2
+#define planar3_line_ne_law_tau_SZ_RES 2
+#define planar3_line_ne_law_tau_SZ_IW 0
+#define planar3_line_ne_law_tau_SZ_W 0
 void planar3_line_ne_casadi_version_numbers(int* major, int* minor, int* patch);
 int planar3_line_ne_casadi_int_size(void);
 int planar3_line_ne_casadi_real_size(void);

@@ -32,7 +32,7 @@ from codegen.errors import SpecError
 from codegen.model import build
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
-from harness.sim import analysis
+from harness.oracle import analysis
 
 from .generate import sample_desired
 

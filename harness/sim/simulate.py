@@ -50,7 +50,7 @@ from harness.oracle.plant import Plant, Sensor
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory, check_trajectory
 
-from . import analysis
+from ..oracle import analysis
 
 # quantity -> largest sane magnitude (rad, rad/s, N m, N, estimate units, m)
 DIVERGENCE_BOUNDS = {"q": 1e2, "dq": 1e3, "tau": 1e5, "force": 1e6, "theta": 1e8,

@@ -1,5 +1,5 @@
 """The sampled loop's stability boundary found by closed-loop simulation, against the analysis of
-harness.sim.analysis (THEORY 9): `loop_grows` judges a run, `bisect_boundary` bisects a gain.
+harness.oracle.analysis (THEORY 9): `loop_grows` judges a run, `bisect_boundary` bisects a gain.
 It runs simulations, so it sits above harness.sim."""
 from __future__ import annotations
 

@@ -14,7 +14,8 @@ from codegen import spec as specmod
 from harness.oracle.controllers import make_controller, signals
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
-from harness.sim import analysis, simulate
+from harness.oracle import analysis
+from harness.sim import simulate
 from harness.sim.plots import plot, plt
 
 from . import boundary

@@ -309,7 +309,7 @@ def force_loop_radius(K: float, m: float, zeta: float, K_f: float, K_fi: float,
     """Spectral radius of the sampled force loop on a compliant contact: the normal direction
     as m r'' + B r' + K r = p (r pressed depth, B = 2 zeta sqrt(K m)), f = K r + B r', p held
     over the period (ZOH), the law's force channel p_k = K_f f_d - (K_f - 1) f_k - K_fi z_k,
-    z_{k+1} = z_k + dt (f_k - f_d). As K -> inf it is harness.sim.analysis's rigid loop
+    z_{k+1} = z_k + dt (f_k - f_d). As K -> inf it is harness.oracle.analysis's rigid loop
     e_{k+1} = (1 - K_f) e_k - K_fi z_k."""
     B = 2 * zeta * np.sqrt(K * m)
     A = np.array([[0.0, 1.0], [-K / m, -B / m]])
@@ -697,7 +697,7 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
     add("so with K_f = 1 any K_fi is stable for zeta >= 1/2, and K_fi < 2 zeta omega / "
         "(1 - 4 zeta^2) below it: a lightly damped soft contact caps the integral gain near "
         "2 zeta omega. The sampled loop (ZOH at 1 kHz, the force read at the tick) adds the "
-        "rigid limits of harness/sim/analysis.py (0 < K_f < 2, dt K_fi < 1) as K grows. "
+        "rigid limits of harness/oracle/analysis.py (0 < K_f < 2, dt K_fi < 1) as K grows. "
         f"Spectral radius of the sampled loop at the spec's K_f = {panda['gains.K_f']:g}, "
         f"K_fi = {panda['gains.K_fi']:g}, and the largest stable K_fi (sampled, by "
         f"bisection; continuous bound beside it), m_n = {m_n:.3g} kg:")
