@@ -15,6 +15,8 @@ from codegen.model import build as build_model
 from . import cases, driver
 
 STORAGE_OPTIONS = (("dense", 1), ("sparse", 1), ("float32", 1), ("sparse", 10), ("float32", 10))
+# short tags: the controller name (robot, scheme, profile and tag) stays within 40 characters
+_TAG = {"dense": "d", "sparse": "s", "float32": "f"}
 # The sampled le-desired Panda run diverged within 30 ms at the earlier spec gains K_p = 100,
 # K_v = 20 (Python and C controller alike: dt eig(Mbar^-1 K_v) > 2, not the table); the
 # tracking comparison of the storage options pins these gains so it does not depend on the spec.
@@ -68,7 +70,7 @@ def storage_study(case: cases.Case, work: Path, st, bw: dict | None,
             rec["bandwidth_bound_ns"] = rec["bytes_per_control_step"] / bw["copy_gb_per_s_median"]
         cases._log(f"storage {storage} k={k}: generate + build + time")
         got = cases.generate_and_build(case, "le-desired", work, st, profile=profile,
-                                       sets=tuple(sets), tag=f"{storage}-k{k}")
+                                       sets=tuple(sets), tag=f"{_TAG[storage]}{k}")
         if isinstance(got, cases.Controller):
             sfile = work / "states" / f"{case.robot}-walk.bin"
             chk = driver.check_states(got, sfile)
