@@ -212,6 +212,12 @@ FIELDS: tuple[Field, ...] = (
           "spring-damper; near 1 it passes a fraction d of any push straight through (rigid-like)"),
     Field("mujoco.friction", "nonneg", 0.0,
           "Coulomb friction coefficient at the contact (elliptic cone); 0: frictionless"),
+    Field("mujoco.friction_softening", "pos", 1000.0,
+          "friction rows damped this many times less than the normal row (pair "
+          "solreffriction), with impratio this: a Coulomb-like friction whose normal force is "
+          "the spring-damper law's; 1 is MuJoCo's default, whose elliptic cone then adds a "
+          "normal force of about mu B v (B the normal damping, v the sliding speed) that "
+          "pushes a sliding tip off the surface (docs/mujoco.md); from 1 to 1e6"),
     Field("mujoco.tip_radius", "pos", 0.005,
           "radius of the sphere at the contact point, m (the surface geoms are shrunk by it)"),
     Field("mujoco.initial", "choice", "preloaded",

@@ -133,6 +133,8 @@ def test_printed_mjcf_reloads_with_the_calibration(capsys):
     pl._calibrate(pl.ref.q_nominal)
     assert np.array_equal(m.pair_solref, pl.model.pair_solref)
     assert np.array_equal(m.pair_solimp, pl.model.pair_solimp)
+    assert np.array_equal(m.pair_solreffriction, pl.model.pair_solreffriction)
+    assert m.opt.impratio == pl.model.opt.impratio == pl.softening
     assert m.nbody == pl.model.nbody and m.ngeom == pl.model.ngeom
 
 
@@ -147,6 +149,8 @@ def test_bad_mujoco_fields_name_the_field(capsys):
     assert "mujoco.timestep" in err("--sensor", "sampled", "--set", "mujoco.stiffness=1e10")
     assert "mujoco.impedance" in err("--sensor", "sampled", "--set", "mujoco.impedance=1.0")
     assert "mujoco.initial" in err("--sensor", "sampled", "--set", 'mujoco.initial="x"')
+    assert "mujoco.friction_softening" in err("--sensor", "sampled", "--set",
+                                              "mujoco.friction_softening=0.5")
     assert "--sensor sampled" in err()
     with pytest.raises(SpecError, match="mujoco.tip_radius"):
         plant_of("panda-sphere", "mujoco.tip_radius=0.5")
@@ -220,23 +224,82 @@ def test_compiled_controller_on_mujoco_through_the_cli(tmp_path, capsys):
     assert abs(py.summary["force_error_rms"] - sm["force_error_rms"]) < 0.1
 
 
+def contact_slip(s, res) -> np.ndarray:
+    """(N,) the contact point's slip speed at each sample of a MuJoCo run (the state and the
+    held torque replayed through a fresh plant calibrated where the run's was)."""
+    pl = MujocoPlant(s, Reference.from_spec(s), f_preload=res.f[0])
+    pl._calibrate(res.q[0])
+    out = np.zeros(len(res.t))
+    for k in range(len(res.t)):
+        pl.accel_and_force(res.q[k], res.dq[k], res.tau[k])
+        out[k] = pl.last_contact.slip[0]
+    return out
+
+
 def test_friction_is_coulomb_while_sliding():
-    """friction 0.5, 0.3 s from rest: the tangential force never exceeds mu f, and is mu f (to
-    1 %) whenever the tip slides faster than 1.2 mu f / B: MuJoCo's friction is viscous (about
-    B, the normal damping, per m/s) below mu f / B, a few mm/s here."""
+    """friction 0.5, the default friction_softening, 0.3 s from rest: the tangential force
+    never exceeds mu f, and is mu f (to 1 %) whenever the contact point slides faster than
+    20 mm/s. (Below the cone the friction rows are f_T = B v_t + X m_a a_t, a stick nearly rigid
+    with a virtual mass X m_a = 66 kg, so a tip decelerating onto the surface is held below mu f
+    at a few mm/s: measured 11 % off at 5 mm/s, 2.6 % at 10 mm/s, 2e-16 above 20 mm/s.)"""
     s = panda("mujoco.friction=0.5")
     res = simulate.run(s, sensor="sampled", duration=0.3, progress=False, diagnostics=False,
                        plant="mujoco")
-    rt = Reference.from_spec(s)
     f, ft = res.f[:, 0], res.extra["f_tangential"][:, 0]
+    assert res.summary["contact_kept"]
     assert np.all(ft <= 0.5 * f * (1 + 1e-6) + 1e-9)
-    v = np.array([rt.Jh(q) @ dq for q, dq in zip(res.q, res.dq)])
-    n = rt.normals(res.q[0])[0]
-    slip = np.linalg.norm(v - np.outer(v @ n, n), axis=1)
-    B = res.meta["mujoco"]["damping"][0]
-    sliding = (B * slip > 1.2 * 0.5 * f) & (f > 0)
-    assert sliding.sum() > 20
+    sliding = contact_slip(s, res) > 0.02
+    assert sliding.sum() > 50                  # 100 measured
     assert np.allclose(ft[sliding], 0.5 * f[sliding], rtol=1e-2)
+
+
+def test_friction_softening_keeps_a_sliding_tip_on_the_surface():
+    """The mechanism of docs/mujoco.md, "Friction". panda-plane, friction 0.5, 0.3 s, the
+    spec's controller. With MuJoCo's default friction rows (friction_softening = 1: damped like
+    the normal row, impratio 1) the tip starts sliding and the elliptic cone's projection adds
+    a normal force mu f_T* / (1 + mu^2) to the spring-damper law f_N* (the frictionless contact
+    at the same state and torque): measured at 0.080 s, f = 8.46 N where the law gives -3.56 N
+    (the tip moving out), cone formula 8.51 N; largest excess 14.5 N, the formula to 0.054 N;
+    contact lost at 0.082 s. With the default (1000) at the same states the normal force is the
+    law's (0.078 N at most), and the run keeps contact (min f 5.49 N). Asserted: lost before
+    0.15 s, excess > 5 N, the formula to 0.2 N, the default's excess < 0.3 N and its run's
+    min f > 2 N."""
+    mu = 0.5
+    base = spec.load("panda-plane")
+    faithful = base.with_overrides([f"mujoco.friction={mu}", "mujoco.friction_softening=1"])
+    run = simulate.run(faithful, sensor="sampled", duration=0.3, progress=False,
+                       diagnostics=False, plant="mujoco")
+    first = run.summary["contact_lost_first_at_s"]
+    assert not run.summary["contact_kept"] and first < 0.15, first
+    ref = Reference.from_spec(base)
+
+    def plant(*sets):
+        pl = MujocoPlant(base.with_overrides(list(sets)), ref, f_preload=run.f[0])
+        pl._calibrate(run.q[0])
+        return pl
+    cone1 = plant(f"mujoco.friction={mu}", "mujoco.friction_softening=1")
+    cone = plant(f"mujoco.friction={mu}")
+    law = plant("mujoco.friction=0.0")
+    excess1, excess, formula = [], [], []
+    rt = law.ref_true
+    for k in np.flatnonzero(run.t < first):
+        q, dq, tau = run.q[k], run.dq[k], run.tau[k]
+        ddq0, _ = law.accel_and_force(q, dq, tau)
+        Phi = rt.Phi(q)[0]
+        f_law = -law.K * rt.phi(q)[0] - law.B[0] * (Phi @ dq) - law.m_virtual * (Phi @ ddq0)
+        _, f1 = cone1.accel_and_force(q, dq, tau)
+        f_t, on_cone = cone1.friction_rows()
+        if on_cone[0]:
+            excess1.append(f1[0] - f_law)
+            formula.append(abs(f1[0] - (f_law + mu * f_t[0]) / (1 + mu ** 2)))
+        _, f = cone.accel_and_force(q, dq, tau)
+        excess.append(f[0] - max(f_law, 0.0))
+    assert max(excess1) > 5.0, max(excess1)
+    assert max(formula) < 0.2, max(formula)
+    assert max(np.abs(excess)) < 0.3, max(np.abs(excess))
+    kept = simulate.run(base.with_overrides([f"mujoco.friction={mu}"]), sensor="sampled",
+                        duration=0.3, progress=False, diagnostics=False, plant="mujoco")
+    assert kept.summary["contact_kept"] and kept.summary["normal_force_min_N"] > 2.0
 
 
 def test_contact_is_one_sided():

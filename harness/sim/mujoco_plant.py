@@ -31,8 +31,21 @@ So choosing k_s = K (1-d) A^, b_s = B (1-d) A^ gives a contact of static stiffne
 (mujoco.damping_ratio zeta, m_n the robot's effective mass along the normal at the initial
 state), plus a virtual mass m_a that small d (mujoco.impedance) makes negligible. Large d makes
 MuJoCo's contact rigid-like instead (it passes a fraction d of any push straight through).
-Friction: an elliptic cone with coefficient mujoco.friction (MuJoCo's regularised Coulomb law:
-viscous below a small slip speed, mu f above it).
+Friction: an elliptic cone with coefficient mujoco.friction (MuJoCo's regularised Coulomb law).
+The two friction rows are soft constraints too, with direct damping b_T (pair solreffriction)
+and impedance R_T = R / impratio, so below the cone, in newtons,
+    f_T = -B_T v_t - m_T a_t,   B_T = B (b_T / b_s) impratio,   m_T = m_a impratio
+(v_t, a_t the contact point's slip velocity and acceleration). While sliding MuJoCo's solver
+projects the unconstrained pair (f_N*, f_T*) on the cone in the metric of R, which gives
+    f_N = (f_N* + mu f_T* / impratio) / (1 + mu^2 / impratio),
+f_N* the normal row's own law above: a normal force beyond the law of about mu f_T* / impratio.
+With MuJoCo's defaults (b_T = b_s, impratio 1) the friction is viscous with the normal row's
+damping B below the cone and that excess is about mu B v_t: tens of newtons at a few cm/s, so
+a sliding tip is pushed off the surface (docs/mujoco.md, "Friction"). The plant sets b_T = b_s / X
+and impratio = X, X = mujoco.friction_softening: B_T stays B, the excess is X times smaller
+(mu B v_t / X), and the rows' virtual mass m_T = X m_a makes them nearly rigid below the cone
+(impedance X d / (X d + 1 - d), 0.91 at d = 0.01, X = 1000): stick, or slide with mu f, i.e.
+Coulomb's law. X = 1 is MuJoCo's default.
 
 Measured force: mj_contactForce of each tip-surface contact, turned into the world frame and
 projected on the surface's outward normal at the contact point (newtons, pressing positive; 0
@@ -65,12 +78,23 @@ CYLINDER_HALF_LENGTH = 2.0      # m; MuJoCo's cylinder is finite, ours is not
 PLANE_SIZE = 2.0                # m, drawing size only (a MuJoCo plane collides everywhere)
 SOLVER_TOLERANCE = 1e-10        # Newton solver; default 1e-8 leaves visible force noise
 STABLE_OMEGA_H = 0.5            # semi-implicit Euler on a critically damped spring: < 0.83
+FRICTION_SOFTENING_RANGE = (1.0, 1e6)   # mujoco.friction_softening (1: MuJoCo's default)
 
 
 def _require_mujoco() -> None:
     if mujoco is None:
         raise SpecError("--plant mujoco: the mujoco package is not installed "
                         "(pip install 'ahc[mujoco]')")
+
+
+def friction_softening(spec: Spec) -> float:
+    """X = mujoco.friction_softening, checked: the friction rows are damped X times less than
+    the normal row and impratio is X (the module's docstring)."""
+    x = float(spec["mujoco.friction_softening"])
+    if not FRICTION_SOFTENING_RANGE[0] <= x <= FRICTION_SOFTENING_RANGE[1]:
+        raise SpecError(f"spec field mujoco.friction_softening: {x:g} is outside "
+                        f"[{FRICTION_SOFTENING_RANGE[0]:g}, {FRICTION_SOFTENING_RANGE[1]:g}]")
+    return x
 
 
 def _f(x) -> str:
@@ -139,7 +163,8 @@ def mjcf(spec: Spec, ref: Reference, theta: np.ndarray | None = None) -> str:
          '  <compiler angle="radian" inertiafromgeom="false" balanceinertia="false" '
          'boundmass="0" boundinertia="0"/>',
          f'  <option timestep="{_f(spec["mujoco.timestep"])}" gravity="{_f(robot.gravity)}" '
-         f'integrator="Euler" cone="elliptic" tolerance="{SOLVER_TOLERANCE!r}"/>',
+         f'integrator="Euler" cone="elliptic" impratio="{_f(friction_softening(spec))}" '
+         f'tolerance="{SOLVER_TOLERANCE!r}"/>',
          '  <worldbody>']
     L += [f"    {_surface_geom(i, s, rho)}" for i, s in enumerate(ref.surfaces)]
     indent = "    "
@@ -180,6 +205,8 @@ class Contact:
     normal: np.ndarray          # N, along the surface's outward normal, pressing positive
     tangential: np.ndarray      # N, magnitude of the rest of the contact force
     penetration: np.ndarray     # m, max(0, -signed distance) (0 when apart)
+    slip: np.ndarray            # m/s, tangential speed at the contact point (MuJoCo's friction
+    #                             rows' velocity; 0 when apart or frictionless): not recorded
 
     def series(self) -> dict:
         """The recorded series (the normal force is the run's f)."""
@@ -211,6 +238,7 @@ class MujocoPlant:
             raise SpecError(f"spec field mujoco.impedance: {self.d_imp} is outside MuJoCo's "
                             f"range [0.0001, 0.9999]")
         self.K = float(spec["mujoco.stiffness"])
+        self.softening = friction_softening(spec)
         self.zeta = float(spec["mujoco.damping_ratio"])
         self.f_preload = (np.zeros(self.r) if f_preload is None
                           else np.atleast_1d(np.asarray(f_preload, float)))
@@ -241,13 +269,18 @@ class MujocoPlant:
         return 1.0 / np.einsum("ij,ij->i", Phi, np.linalg.solve(self.ref_true.M(q), Phi.T).T)
 
     def _calibrate(self, q: np.ndarray) -> None:
-        """solref of each pair for stiffness K and damping 2 zeta sqrt(K (m_n + m_a)) at q, and
-        the time-step check: semi-implicit Euler on the contact mode needs omega h small."""
+        """solref of each pair for stiffness K and damping 2 zeta sqrt(K (m_n + m_a)) at q, its
+        solreffriction (the friction rows' damping b_s / X; with impratio X their viscous slope
+        is B and the elliptic cone's normal-force excess mu B v_t / X), and the time-step check:
+        semi-implicit Euler on the contact mode needs omega h small."""
         m_n = self.normal_mass(q) + self.m_virtual
         self.B = 2.0 * self.zeta * np.sqrt(self.K * m_n)
         scale = (1.0 - self.d_imp) * self.A_hat
         for i in range(self.r):
             self.model.pair_solref[i] = [-self.K * scale, -self.B[i] * scale]
+            # the stiffness entry acts on no friction row (they have no residual)
+            self.model.pair_solreffriction[i] = [-self.K * scale,
+                                                 -self.B[i] * scale / self.softening]
             self.model.pair_solimp[i] = [self.d_imp, self.d_imp, 0.001, 0.5, 2.0]
         self.omega = float(np.sqrt(self.K / np.min(m_n)))
         h = self.model.opt.timestep
@@ -287,7 +320,7 @@ class MujocoPlant:
     def contact(self) -> Contact:
         """The tip-surface contact of the last forward pass."""
         m, d = self.model, self.data
-        out = Contact(*(np.zeros(self.r) for _ in range(4)))
+        out = Contact(*(np.zeros(self.r) for _ in range(5)))
         for k in range(d.ncon):
             c = d.contact[k]
             if c.exclude != 0 or c.efc_address < 0:
@@ -306,7 +339,34 @@ class MujocoPlant:
             out.normal[i] += fn
             out.tangential[i] = float(np.linalg.norm(F_tip - fn * nrm))
             out.penetration[i] = max(out.penetration[i], -float(c.dist))
+            if c.dim > 1:       # rows efc_address + 1, + 2: the tangents of the contact frame
+                a = c.efc_address
+                out.slip[i] = float(np.linalg.norm(d.efc_vel[a + 1:a + c.dim]))
         return out
+
+    def friction_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Of the last forward pass, per surface: the friction rows' unconstrained force
+        f_T* = |J_T ddq - a_ref_T| / R_T (N; what they would carry without the cone) and whether
+        the contact is on the cone (sliding: MuJoCo's constraint state mjCNSTRSTATE_CONE). On
+        the cone MuJoCo's normal force is (f_N* + mu f_T* / impratio) / (1 + mu^2 / impratio),
+        f_N* the normal row's own law (the module's docstring)."""
+        m, d = self.model, self.data
+        f_t, cone = np.zeros(self.r), np.zeros(self.r, bool)
+        if d.nefc == 0:
+            return f_t, cone
+        Jddq = np.zeros(d.nefc)
+        mujoco.mj_mulJacVec(m, d, Jddq, d.qacc)
+        jar = Jddq - d.efc_aref[:d.nefc]
+        for k in range(d.ncon):
+            c = d.contact[k]
+            i = next((i for i, s in enumerate(self._surf) if {c.geom1, c.geom2} == {self._tip, s}),
+                     None)
+            if i is None or c.efc_address < 0 or c.dim < 3:
+                continue
+            a = c.efc_address
+            f_t[i] = float(np.linalg.norm(jar[a + 1:a + c.dim] / d.efc_R[a + 1:a + c.dim]))
+            cone[i] = int(d.efc_state[a]) == int(mujoco.mjtConstraintState.mjCNSTRSTATE_CONE)
+        return f_t, cone
 
     def accel_and_force(self, q: np.ndarray, dq: np.ndarray,
                         tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -341,19 +401,23 @@ class MujocoPlant:
                     stiffness=self.K, damping=self.B.tolist(), damping_ratio=self.zeta,
                     impedance=self.d_imp, virtual_mass=self.m_virtual,
                     friction=float(self.spec["mujoco.friction"]),
+                    friction_softening=self.softening, impratio=float(self.model.opt.impratio),
+                    solreffriction=self.model.pair_solreffriction[:self.r].tolist(),
                     tip_radius=float(self.spec["mujoco.tip_radius"]),
                     initial=self.spec["mujoco.initial"], contact_omega=self.omega,
                     solref=self.model.pair_solref[:self.r].tolist(),
                     mujoco_version=mujoco.__version__)
 
     def calibrated_mjcf(self) -> str:
-        """The MJCF with each pair's calibrated solref / solimp written in (self.xml carries
-        MuJoCo's defaults there: the calibration needs the compiled model)."""
+        """The MJCF with each pair's calibrated solref / solreffriction / solimp written in
+        (self.xml carries MuJoCo's defaults there: the calibration needs the compiled model)."""
         out = self.xml
+        m = self.model
         for i in range(self.r):
             tag = f'geom2="{SURFACE}{i}"'
-            out = out.replace(tag, f'{tag} solref="{_f(self.model.pair_solref[i])}" '
-                                   f'solimp="{_f(self.model.pair_solimp[i])}"', 1)
+            out = out.replace(tag, f'{tag} solref="{_f(m.pair_solref[i])}" '
+                                   f'solreffriction="{_f(m.pair_solreffriction[i])}" '
+                                   f'solimp="{_f(m.pair_solimp[i])}"', 1)
         return out
 
     def constraint_residual(self, x: np.ndarray) -> float:

@@ -35,7 +35,7 @@ IMG = DOCS / "img"
 PANDA, SECOND = "panda-plane", "ur5-cylinder"
 DURATION = 10.0                 # s, the compiled-controller runs
 STIFF, COMPLIANT = 1e6, 1e4     # N/m
-FRICTIONS = (0.0, 0.5)
+FRICTIONS = (0.0, 0.5)         # the main runs' mujoco.friction
 # The conversion check: the robots of tests/conftest.py, random states.
 ROBOTS = {"planar2": "planar2-line", "planar3": "planar3-line", "ur5": "ur5-plane",
           "panda": "panda-plane"}
@@ -50,6 +50,12 @@ SLOW_ADAPTATION = 100.0         # sigma_j x this: the NE adaptation 100 times sl
 FROZEN = 1e12                   # sigma_j: adaptation rate 1e-12, the estimates frozen
 # frozen at the true link parameters: theta0 = 1.2 x URDF = plant.mass_scale, payload removed
 FROZEN_TRUE = [f"gains.sigma_j={FROZEN}", "controller.theta0=1.2", "plant.payload_mass=0.0"]
+# Friction: the spec's friction_softening (a Coulomb contact) against MuJoCo's own friction rows
+SOFTENING = float(specmod.FIELD_BY_KEY["mujoco.friction_softening"].default)
+MUJOCO_CONE = "mujoco.friction_softening=1"
+MU = 0.5                        # the friction of the main runs
+THRESHOLD_S = 3.0               # s, the threshold runs (friction_softening 1)
+THRESHOLD_MU = {10.0: (0.002, 0.004, 0.006, 0.01, 0.05), 40.0: (0.01, 0.015, 0.02, 0.03, 0.05)}
 
 
 def fmt(x, digits=3) -> str:
@@ -388,6 +394,101 @@ def off_constraint_gap(compiled: "Compiled", name: str, depths, speeds) -> dict:
     return out
 
 
+# --- 5. friction: MuJoCo's elliptic cone and a Coulomb contact --------------------------------
+
+def replay(name: str, sets: list, res, every: int = 1) -> dict:
+    """A MuJoCo run's states and held torques replayed (every `every`-th sample) through fresh
+    plants calibrated where the run's was: the run's own contact (its normal force f, the
+    contact point's slip speed, the friction rows' unconstrained force f_T* and whether the
+    contact is on the cone), the same contact frictionless (the spring-damper law f_N*,
+    unclipped: -K r - B v - m_a a1 with the frictionless acceleration), and the same contact with
+    the default friction_softening (its normal force f_default)."""
+    sp = specmod.load(name).with_overrides(sets)
+    ref = Reference.from_spec(sp)
+
+    def plant(extra):
+        pl = MujocoPlant(sp.with_overrides(extra), ref, f_preload=res.f[0])
+        pl._calibrate(res.q[0])
+        return pl
+    own = plant([])
+    law = plant(["mujoco.friction=0.0"])
+    default = plant([f"mujoco.friction_softening={SOFTENING}"])
+    rt = law.ref_true
+    idx = np.arange(0, len(res.t), every)
+    out = {k: np.zeros(len(idx)) for k in ("f", "slip", "f_t_star", "cone", "law", "f_default")}
+    for j, k in enumerate(idx):
+        q, dq, tau = res.q[k], res.dq[k], res.tau[k]
+        _, f = own.accel_and_force(q, dq, tau)
+        f_t, cone = own.friction_rows()
+        out["f"][j], out["slip"][j] = f[0], own.last_contact.slip[0]
+        out["f_t_star"][j], out["cone"][j] = f_t[0], cone[0]
+        ddq0, _ = law.accel_and_force(q, dq, tau)
+        Phi = rt.Phi(q)[0]
+        out["law"][j] = (-law.K * rt.phi(q)[0] - law.B[0] * (Phi @ dq)
+                         - law.m_virtual * (Phi @ ddq0))
+        out["f_default"][j] = default.accel_and_force(q, dq, tau)[1][0]
+    out["t"] = res.t[idx]
+    out["B"] = float(own.B[0])
+    out["m_a"] = float(own.m_virtual)
+    out["d"] = float(own.d_imp)
+    return out
+
+
+def desired_tip_speeds(name: str, until: float, step: float = 0.01) -> np.ndarray:
+    """Speed of the contact point along the desired trajectory on [0, until], every step, m/s."""
+    from harness.oracle.trajectory import Trajectory
+    sp = specmod.load(name)
+    ref = Reference.from_spec(sp)
+    traj = Trajectory(sp, ref)
+    return np.array([float(np.linalg.norm(ref.Jh(traj.desired(t)["q"]) @ traj.desired(t)["dq"]))
+                     for t in np.arange(0.0, until + 1e-12, step)])
+
+
+def threshold_mu(f_d: float, B: float, v: float) -> float:
+    """The smaller root of mu^2 f_d - mu B v + f_d = 0: steady sliding at v holds f_d on the
+    elliptic cone of MuJoCo's default friction rows only for mu below it (about f_d / (B v))."""
+    disc = (B * v) ** 2 - 4 * f_d ** 2
+    return float("inf") if disc < 0 else (B * v - np.sqrt(disc)) / (2 * f_d)
+
+
+def cone_figure(rp: dict, res, lost_at: float, mu: float, png: Path) -> Path:
+    """MuJoCo's normal force (friction_softening 1) against the spring-damper law and the
+    default contact at the same states; the slip speed against the steady-sliding limit."""
+    t_end = lost_at + 0.03
+    w = rp["t"] <= t_end
+    f_d = float(res.f_d[0, 0])
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    ax[0].plot(rp["t"][w], rp["f"][w], lw=1.2, label="MuJoCo, friction_softening 1 (the run)")
+    ax[0].plot(rp["t"][w], rp["law"][w], lw=1.0, label="spring-damper law f_N* (friction off, "
+               "same state and torque)")
+    ax[0].plot(rp["t"][w], rp["f_default"][w], "--", lw=1.0,
+               label=f"MuJoCo, friction_softening {SOFTENING:g} (same state and torque)")
+    cone = (rp["cone"] > 0) & w
+    ax[0].plot(rp["t"][cone], np.zeros(cone.sum()), "k|", ms=5, label="on the cone (sliding)")
+    ax[0].axhline(f_d, color="k", lw=0.6, ls=":")
+    ax[0].set_ylabel("normal force (N)")
+    ax[0].set_title(f"{PANDA}, stiff contact, friction {mu:g}: the elliptic cone's normal force")
+    ax[0].legend(fontsize=7, loc="lower left")
+    ax[1].semilogy(rp["t"][w], np.maximum(1e3 * rp["slip"][w], 1e-3), lw=1.0,
+                   label="slip speed of the contact point")
+    v_lim = (1 + mu ** 2) * f_d / (mu * rp["B"])
+    ax[1].axhline(1e3 * v_lim, color="r", ls="--", lw=0.8,
+                  label=f"(1 + mu^2) f_d / (mu B) = {1e3 * v_lim:.3g} mm/s")
+    ax[1].set_ylabel("mm/s")
+    ax[1].set_xlabel("t (s)")
+    ax[1].set_xlim(0, t_end)
+    ax[1].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    return png
+
+
+def slip_rms(name: str, sets: list, res, every: int = 10) -> float:
+    """RMS of the contact point's slip speed over a MuJoCo run, m/s."""
+    return float(np.sqrt(np.mean(replay(name, sets, res, every)["slip"] ** 2)))
+
+
 # --- the document -----------------------------------------------------------------------------
 
 def main() -> int:
@@ -421,6 +522,30 @@ def main() -> int:
         g_max = friction_ratio(runs[1][1], true_model.ref_true)
         f0 = float(ref_run.f[0, 0])
         gap = off_constraint_gap(compiled, PANDA, (f0 / STIFF, f0 / COMPLIANT), (1e-3, 1e-2))
+        # 4. friction: MuJoCo's own friction rows (friction_softening 1) against the default
+        cone_runs = {}
+        for robot in (PANDA, SECOND):
+            for K, kname in ((STIFF, "stiff"), (COMPLIANT, "compliant")):
+                c = Case(f"{robot}: MuJoCo {kname}, friction {MU:g}, friction_softening 1",
+                         "mujoco", [f"mujoco.stiffness={K}", f"mujoco.friction={MU}",
+                                    MUJOCO_CONE])
+                cone_runs[(robot, kname)] = (c, run_case(compiled, robot, c))
+        c_st, r_st = cone_runs[(PANDA, "stiff")]
+        timeline = replay(PANDA, c_st.sets, r_st)
+        lost_at = r_st.summary["contact_lost_first_at_s"]
+        cone_png = (cone_figure(timeline, r_st, lost_at, MU, IMG / "mujoco-friction-cone.png")
+                    if lost_at is not None else None)
+        thr_rows = []
+        for f_d, mus in THRESHOLD_MU.items():
+            for mu in mus:
+                c = Case(f"friction {mu:g}, desired {f_d:g} N, friction_softening 1", "mujoco",
+                         [f"mujoco.stiffness={STIFF}", f"mujoco.friction={mu}",
+                          f"force.desired={f_d}", MUJOCO_CONE])
+                thr_rows.append(dict(row(c, run_case(compiled, PANDA, c, THRESHOLD_S)),
+                                     f_d=f_d))
+        fric = dict(timeline=timeline, lost_at=lost_at, cone_png=cone_png, thr_rows=thr_rows,
+                    v_peak=float(np.max(desired_tip_speeds(PANDA, THRESHOLD_S))),
+                    cone_rows={k: row(c, r) for k, (c, r) in cone_runs.items()})
         # 5. the force loop on a compliant contact
         loop_rows = []
         K_f, K_fi = float(panda["gains.K_f"]), float(panda["gains.K_fi"])
@@ -466,6 +591,10 @@ def main() -> int:
             Case(f"stiff, friction 0.5, desired {FRICTION_FORCE:g} N, frozen at the true "
                  f"links", "mujoco", [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
                                       f"force.desired={FRICTION_FORCE}", *FROZEN_TRUE]),
+            Case(f"stiff, friction 0.5, desired {FRICTION_FORCE:g} N, frozen at the true "
+                 f"links, friction_softening 1", "mujoco",
+                 [f"mujoco.stiffness={STIFF}", "mujoco.friction=0.5",
+                  f"force.desired={FRICTION_FORCE}", *FROZEN_TRUE, MUJOCO_CONE]),
             Case(f"compliant, friction 0.5, desired {FRICTION_FORCE:g} N, adapting", "mujoco",
                  [f"mujoco.stiffness={COMPLIANT}", "mujoco.friction=0.5",
                   f"force.desired={FRICTION_FORCE}", f"controller.phi_tol={PHI_TOL_COMPLIANT}"]),
@@ -480,23 +609,42 @@ def main() -> int:
         ]
         rem_runs = [(c, run_case(compiled, PANDA, c)) for c in remedies]
         rem_rows = [row(c, r) for c, r in rem_runs]
+        for (c, r), rr in zip(rem_runs, rem_rows):
+            if "friction 0.5" in c.label:
+                rr["slip_rms"] = slip_rms(PANDA, c.sets, r)
+        fric["v_desired_rms"] = float(np.sqrt(np.mean(desired_tip_speeds(PANDA, DURATION) ** 2)))
         rem_png = force_figure([(c.label, r) for c, r in rem_runs],
                                IMG / "mujoco-remedies.png", "what holds contact")
         # 7. a second robot
         second = [(c, run_case(compiled, SECOND, c)) for c in main_cases()]
         second_rows = [row(c, r) for c, r in second]
+        # the default contact's normal force against the law along the friction runs
+        fric["excess"] = {}
+        for robot, rr in ((PANDA, runs), (SECOND, second)):
+            for c, r in rr:
+                if c.plant == "mujoco" and f"mujoco.friction={MU}" in c.sets:
+                    rp = replay(robot, c.sets, r, every=10)
+                    on = rp["f"] > 0
+                    fric["excess"][(robot, c.label)] = (rp["f"] - rp["law"])[on]
+        fric["effect"] = []
+        for robot, rr in ((PANDA, runs), (SECOND, second)):
+            for kname in ("stiff", "compliant"):
+                c, r = next((c, r) for c, r in rr if c.slug == f"{kname}-mu{MU:g}".replace(".", ""))
+                fric["effect"].append(row(Case(f"{robot}: {c.label}, friction_softening "
+                                               f"{SOFTENING:g}", c.plant, c.sets), r))
+                fric["effect"].append(fric["cone_rows"][(robot, kname)])
         second_png = force_figure([(c.label, r) for c, r in second], IMG / "mujoco-ur5.png",
                                   f"{SECOND}: compiled LE controller, sampled 1 kHz, "
                                   f"{DURATION:g} s")
     write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop_rows,
               [row(c, r) for c, r in validation], loop_png, rem_rows, rem_png, second_rows,
-              second_png, time.perf_counter() - wall, g_max, gap, c_vs_py)
+              second_png, time.perf_counter() - wall, g_max, gap, c_vs_py, fric)
     return 0
 
 
 def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop_rows,
               val_rows, loop_png, rem_rows, rem_png, second_rows, second_png, wall, g_max,
-              gap, c_vs_py) -> None:
+              gap, c_vs_py, fric) -> None:
     panda = specmod.load(PANDA)
     second = specmod.load(SECOND)
     L: list[str] = []
@@ -562,7 +710,11 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         f"velocities and torques ({law['pressing']} pressing, {law['released']} released) the "
         f"force follows the law to {law['law_error']:.1e} (relative), and is exactly 0 when "
         "the law is negative: the contact is one-sided. Friction: elliptic cone, coefficient "
-        "mujoco.friction (MuJoCo's regularised Coulomb law). Stepping: MuJoCo's semi-implicit "
+        "mujoco.friction, its two rows damped mujoco.friction_softening times less than the "
+        f"normal row and impratio that number (default {SOFTENING:g}), so that it is Coulomb's "
+        "law: stick, or slide with mu f (the section on friction below; at 1, MuJoCo's "
+        "default, the cone adds a normal force that grows with the sliding speed). "
+        "Stepping: MuJoCo's semi-implicit "
         "Euler at mujoco.timestep (default 0.1 ms, 10 steps a control period), the torque "
         "held over the period; the force the controller reads at tick k is computed at the "
         "state of tick k under the torque held from tick k-1, as on the reference plant "
@@ -608,7 +760,9 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         f"K_fi = {panda['gains.K_fi']:g}, phi_tol = {panda['controller.phi_tol'] * 1e3:g} mm), "
         f"sampled at 1 kHz, {DURATION:g} s, true plant 1.2 x the URDF masses plus a 1 kg "
         f"payload, estimates starting at 0.5 x the URDF. Stiff contact {STIFF:.0e} N/m, "
-        f"compliant {COMPLIANT:.0e} N/m, both critically damped. "
+        f"compliant {COMPLIANT:.0e} N/m, both critically damped; friction with the default "
+        f"mujoco.friction_softening = {SOFTENING:g} (a Coulomb contact; the friction section "
+        "below runs MuJoCo's own friction rows). "
         "\"contact kept\": normal force > 0 at every 1 kHz sample; on the reference plant "
         "(bilateral) the same column says whether its force stayed positive, i.e. whether a "
         "one-sided contact could have produced it. \"CONTACT_LOST\": when the C step "
@@ -661,28 +815,196 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         + ".")
     add("")
     fr = [r for r in main_rows if r["mu"] and r["mu"] > 0]
-    add("**Friction.** With friction " + ", ".join(sorted({fmt(r["mu"]) for r in fr}))
-        + " the contact is lost within "
-        + " and ".join(f"{fmt(r['first'])} s ({r['label'].replace('MuJoCo ', '')})"
-                       for r in fr)
-        + ("; the runs stop at "
-           + " and ".join(f"{r['at']:.3f} s ({r['what'].split(':')[0]})"
-                          for r in fr if r["diverged"])
-           + ("; status -4: the tip has left the surface by more than phi_tol"
-              if any("-4" in (r["what"] or "") for r in fr) else "")
-           if any(r["diverged"] for r in fr) else "")
-        + ". The tip bounces: each return is an impact (the force spikes of the plots, up to "
-        f"{fmt(max(r['fmax'] for r in fr))} N). The tangential force "
-        "mu f is in no regressor: it is a disturbance of the motion, and the adaptation, "
-        "driven by the motion error s that friction creates, moves the estimates to explain "
-        "a force the regressor cannot represent; the friction runs of the last section "
-        "(adapting against frozen estimates) separate the two"
-        + ". The rigid-body effect of friction on the normal force is small here: on a rigid "
+    kept_fr = [r for r in fr if r["kept"]]
+    lost_fr = [r for r in fr if not r["kept"]]
+
+    def where(r):
+        return r["label"].replace("MuJoCo ", "")
+    comp_mu = next(r for r in main_rows if r["K"] == COMPLIANT and r["mu"] and r["mu"] > 0)
+    txt = (f"**Friction.** With friction {fmt(MU)} (a Coulomb contact: the default "
+           "friction_softening, next section) ")
+    if kept_fr:
+        txt += ("the contact is kept (" + "; ".join(f"{where(r)}: min f {fmt(r['fmin'])} N"
+                                                   for r in kept_fr) + ")")
+    if lost_fr:
+        txt += (("; " if kept_fr else "") + "it is lost (" + "; ".join(
+            f"{where(r)}: first f <= 0 at {fmt(r['first'])} s"
+            + (f", stopped at {r['at']:.3f} s, {r['what'].split(':')[0]}" if r["diverged"]
+               else "") for r in lost_fr) + ")")
+    add(txt + ". The tangential force mu f is in no regressor: it is a disturbance of the "
+        "motion, which the laws meet only through the motion error s it creates, and the "
+        "adaptation, driven by s, moves the estimates to explain a force the regressor cannot "
+        "represent; the position error over the last second is "
+        f"{fmt(stiff_mu['pos'])} rad with friction against {fmt(stiff0['pos'])} rad without "
+        f"(stiff), {fmt(comp_mu['pos'])} against {fmt(comp0['pos'])} rad (compliant), and the "
+        "friction runs of the last section (adapting against frozen estimates) separate the "
+        "two. The rigid-body effect of friction on the normal force is small here: on a rigid "
         "contact f = f0 / (1 - mu g), g = n^T A_c t / n^T A_c n with A_c = J M^-1 J^T the "
         "contact point's inverse inertia and t the sliding direction (Painlevé's ratio; "
         f"mu g >= 1 would jam); along the stiff run max abs(g) = {g_max:.3g}, so mu g <= "
-        f"{0.5 * g_max:.2g} at mu = 0.5.")
+        f"{MU * g_max:.2g} at mu = {MU:g}.")
     add("")
+    # --- the friction section
+    tl, lost_at = fric["timeline"], fric["lost_at"]
+    B, m_a, d_imp = tl["B"], tl["m_a"], tl["d"]
+    f_d = float(panda["force.desired"]["value"])
+    add("## Friction: MuJoCo's elliptic cone and a Coulomb contact")
+    add("")
+    add("MuJoCo's friction is two more soft-constraint rows of the contact, like the normal row "
+        "of the model section: direct damping b_T (the pair's solreffriction), impedance "
+        "R_T = R / impratio. Below the cone, in newtons, with v_t and a_t the contact point's "
+        "slip velocity and acceleration:")
+    add("")
+    add("    f_T = -B_T v_t - m_T a_t,   B_T = B (b_T / b_s) impratio,   m_T = m_a impratio")
+    add("")
+    add("While the contact slides, the solver projects the unconstrained forces (f_N*, f_T*) "
+        "(f_N* the normal row's spring-damper law, f_T* what the friction rows would carry "
+        "without the cone) on the cone |f_T| <= mu f_N in the metric of R:")
+    add("")
+    add("    f_N = (f_N* + mu f_T* / impratio) / (1 + mu^2 / impratio),   |f_T| = mu f_N")
+    add("")
+    add("MuJoCo's defaults (solreffriction = solref, impratio 1: mujoco.friction_softening = 1 "
+        "here) make the friction viscous with the normal row's damping below the cone, "
+        f"f_T* about B v_t (B = {B:.4g} N s/m on {PANDA}'s stiff contact), so the cone adds "
+        f"about mu B v_t / (1 + mu^2) to the normal force, {1e-3 * MU * B / (1 + MU ** 2):.3g} N "
+        f"per mm/s of slip at mu = {MU:g}: a force the spring-damper law does not have. The "
+        "controller keeps pressing with the force it measures, so the spring unloads and the "
+        "tip moves out of the surface while the measured force stays near the desired one, "
+        "until the projection cannot hold it and the contact lets go.")
+    add("")
+    if lost_at is not None:
+        cone_i = np.flatnonzero(tl["cone"] > 0)
+        first_cone = float(tl["t"][cone_i[0]]) if cone_i.size else None
+        k_lost = int(np.argmax(tl["t"] >= lost_at))
+        t0 = max(0.0, (first_cone if first_cone is not None else lost_at) - 0.010)
+        rows_i = [k for k in range(len(tl["t"])) if t0 - 1e-9 <= tl["t"][k] <= lost_at + 1e-9
+                  and round(tl["t"][k] * 1e3) % 2 == round(lost_at * 1e3) % 2]
+        add(f"{PANDA}, stiff contact, friction {MU:g}, friction_softening 1, the compiled "
+            "controller (the run of the table below); the run's states and held torques "
+            "replayed: f_N* from the same contact without friction (unclipped), f_T* from "
+            "MuJoCo's friction rows, and the normal force the default friction_softening "
+            f"({SOFTENING:g}) gives at the same state and torque:")
+        add("")
+        add("| t (s) | slip (mm/s) | on the cone | MuJoCo f (N) | law f_N* (N) | f_T* (N) | "
+            "(f_N* + mu f_T*) / (1 + mu^2) (N) | f, friction_softening "
+            f"{SOFTENING:g} (N) |")
+        add("|---|---|---|---|---|---|---|---|")
+        for k in rows_i:
+            on = tl["cone"][k] > 0
+            pred = (tl["law"][k] + MU * tl["f_t_star"][k]) / (1 + MU ** 2)
+            add(f"| {tl['t'][k]:.3f} | {1e3 * tl['slip'][k]:.3g} | {fmt(bool(on))} | "
+                f"{tl['f'][k]:.3f} | {tl['law'][k]:.3f} | {tl['f_t_star'][k]:.3g} | "
+                + (f"{pred:.3f}" if on else "-") + f" | {tl['f_default'][k]:.3f} |")
+        add("")
+        pre = slice(0, max(1, cone_i[0]) if cone_i.size else k_lost)
+        on_c = cone_i[cone_i < k_lost]
+        formula = np.abs(tl["f"] - (tl["law"] + MU * tl["f_t_star"]) / (1 + MU ** 2))
+        k_big = int(on_c[np.argmax((tl["f"] - tl["law"])[on_c])]) if on_c.size else None
+        add("Inside the cone the tip creeps (slip at most "
+            f"{1e3 * np.max(tl['slip'][pre]):.2g} mm/s until "
+            f"{tl['t'][pre][-1]:.3f} s) and the "
+            "normal force is the law's (to "
+            f"{np.max(np.abs(tl['f'] - tl['law'])[pre]):.2g} N); "
+            + (f"on the cone from {first_cone:.3f} s the formula gives MuJoCo's force to "
+               f"{np.max(formula[on_c]):.2g} N, and the excess grows with the slip: at "
+               f"{tl['t'][k_big]:.3f} s MuJoCo gives {tl['f'][k_big]:.3g} N where the law "
+               f"gives {tl['law'][k_big]:.3g} N"
+               + (" (the tip moving out of the surface)" if tl["law"][k_big] < 0 else "")
+               + f", the default friction_softening {tl['f_default'][k_big]:.3g} N; "
+               if k_big is not None else "")
+            + f"the contact is lost at {lost_at:.3f} s. The tip then bounces, each return "
+            "an impact of the slip speed's size (the runs of the table below).")
+        add("")
+        add(f"![friction cone](img/{fric['cone_png'].name})")
+        add("")
+    v_lim = (1 + MU ** 2) * f_d / (MU * B)
+    v_peak = fric["v_peak"]
+    add("**A threshold.** Sliding steadily at v_t (a_t = 0, f_T* = B v_t) on the cone holds the "
+        "desired force f_d only if f_N* = (1 + mu^2) f_d - mu B v_t >= 0:")
+    add("")
+    add("    v_t < (1 + mu^2) f_d / (mu B)")
+    add("")
+    add(f"{1e3 * v_lim:.3g} mm/s at mu = {MU:g} and f_d = {f_d:g} N, while the desired "
+        f"speed of {PANDA}'s contact point reaches {1e3 * v_peak:.0f} mm/s in the first "
+        f"{THRESHOLD_S:g} s. A run that follows the trajectory keeps contact only for mu "
+        "below the smaller root mu* of mu^2 f_d - mu B v_peak + f_d = 0 (about "
+        f"f_d / (B v_peak)). Measured: stiff contact, friction_softening 1, compiled "
+        f"controller, {THRESHOLD_S:g} s:")
+    add("")
+    add("| desired force (N) | friction | predicted mu* | contact kept | first f <= 0 (s) | "
+        "min f (N) | max f (N) | stopped |")
+    add("|---|---|---|---|---|---|---|---|")
+    verdicts = []
+    for fd in THRESHOLD_MU:
+        rs = [r for r in fric["thr_rows"] if r["f_d"] == fd]
+        mu_star = threshold_mu(fd, B, v_peak)
+        for r in rs:
+            stop = "no" if not r["diverged"] else f"{r['at']:.3f} s ({r['what'].split(':')[0]})"
+            add(f"| {fd:g} | {fmt(r['mu'])} | {mu_star:.3f} | {fmt(r['kept'])} | "
+                f"{fmt(r['first'])} | {fmt(r['fmin'])} | {fmt(r['fmax'])} | {stop} |")
+        kept_mu = [r["mu"] for r in rs if r["kept"]]
+        lost_mu = [r["mu"] for r in rs if not r["kept"]]
+        v = f"at {fd:g} N "
+        if kept_mu and lost_mu and max(kept_mu) < min(lost_mu):
+            v += (f"kept up to {fmt(max(kept_mu))} and lost from {fmt(min(lost_mu))}, predicted "
+                  f"{mu_star:.3f}"
+                  + (" (inside)" if max(kept_mu) <= mu_star <= min(lost_mu) else
+                     " (outside that interval)"))
+        else:
+            v += ("kept at " + (", ".join(fmt(m) for m in kept_mu) or "none") + ", lost at "
+                  + (", ".join(fmt(m) for m in lost_mu) or "none")
+                  + f", predicted {mu_star:.3f}")
+        verdicts.append(v)
+    add("")
+    add("Contact " + "; ".join(verdicts) + ". With MuJoCo's own friction rows a sliding "
+        "contact holds only a friction coefficient of the order f_d / (B v), far below any "
+        "real tool's.")
+    add("")
+    X = SOFTENING
+    d_T = X * d_imp / (X * d_imp + 1 - d_imp)
+    add(f"**The remedy** (`mujoco.friction_softening` = X, default {X:g}): the plant sets "
+        "b_T = b_s / X and impratio = X. B_T stays B; the normal-force excess mu f_T* / X is "
+        f"X times smaller; and the rows' virtual mass m_T = X m_a ({X * m_a:.3g} kg here) makes "
+        f"them nearly rigid below the cone (impedance X d / (X d + 1 - d) = {d_T:.2f}, against "
+        f"d = {d_imp:g} of the normal row): the contact sticks, or slides with f_T = mu f_N, "
+        "Coulomb's law (tests/test_mujoco.py: mu f to 1 % above 20 mm/s of slip). Neither "
+        "change alone does it: impratio alone raises f_T* with it (B_T = B impratio), so "
+        "mu f_T* / impratio stays mu B v_t; solreffriction alone divides B_T by X, a viscous "
+        f"friction up to X times the slip speed (mu f_d / B_T = {MU * f_d * X / B:.3g} m/s "
+        f"at {f_d:g} N), not Coulomb's. Along the default runs, every 10 ms while in "
+        "contact, MuJoCo's normal force exceeds the spring-damper law by "
+        + "; ".join(f"{robot} {label.replace('MuJoCo ', '')}: median {np.median(e):+.2g} N, "
+                    f"largest {np.max(e):+.2g} N"
+                    for (robot, label), e in fric["excess"].items() if e.size)
+        + f". The runs, compiled controllers, {DURATION:g} s, both robots, the default "
+        "against MuJoCo's own friction rows:")
+    add("")
+    L.extend(table(fric["effect"]))
+    add("")
+    eff = fric["effect"]
+    pairs = [(eff[i], eff[i + 1]) for i in range(0, len(eff), 2)]
+
+    def verdict(r):
+        return ("kept contact" if r["kept"] else f"lost contact at {fmt(r['first'])} s"
+                + (f" and stopped at {r['at']:.3f} s" if r["diverged"] else ""))
+    add("By run: " + "; ".join(
+        f"{a['label'].split(',')[0]}: {verdict(a)} with the default, {verdict(b)} with "
+        "friction_softening 1" for a, b in pairs) + ".")
+    add("")
+    comp_lost = [(a, robot) for (a, _), robot in zip(pairs, [PANDA, PANDA, SECOND, SECOND])
+                 if a["K"] == COMPLIANT and not a["kept"]]
+    if comp_lost:
+        msg = []
+        for a, robot in comp_lost:
+            rows0 = main_rows if robot == PANDA else second_rows
+            c0 = next(r for r in rows0 if r["K"] == COMPLIANT and r["mu"] == 0.0)
+            msg.append(f"{robot}: first f <= 0 at {fmt(a['first'])} s with friction, where the "
+                       f"frictionless compliant run dips to {fmt(c0['fmin'])} N (at "
+                       f"{fmt(c0['t_fmin'])} s)")
+        add("The compliant contacts still let go with friction (" + "; ".join(msg) + "): the "
+            "compliant contact's own thin margin at the start, which a small tangential "
+            "disturbance closes (the desired-force floor of the last section widens it).")
+        add("")
     add("## The force loop on a compliant contact: a gain bound")
     add("")
     add("Along the normal the contact is m_n r'' + B r' + K r = p, f = K r + B r' (r the "
@@ -747,29 +1069,74 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
            if unstable else "none of the tabulated contacts")
         + "; and damping along the normal must come from the contact or the tool (the laws "
         "add none).")
-    fric = [r for r in rem_rows if "friction 0.5" in r["label"]]
-    adapting = [r for r in fric if "adapting" in r["label"]]
-    frozen = [r for r in fric if "frozen" in r["label"]]
+    fric_rem = [r for r in rem_rows if "friction 0.5" in r["label"]]
+    cone_rem = [r for r in fric_rem if "friction_softening" in r["label"]]
+    fric_rem = [r for r in fric_rem if r not in cone_rem]
+    adapting = [r for r in fric_rem if "adapting" in r["label"]]
+    frozen = [r for r in fric_rem if "frozen" in r["label"]]
     true_links = [r for r in frozen if "true links" in r["label"]]
 
     def short(r):
         return f"{r['label'].split(',')[0]} {r['label'].split(', ')[-1]}"
-    add("- **Keep friction out of the adaptation.** Under friction 0.5 at "
-        f"{FRICTION_FORCE:g} N: "
+
+    def kind(r):
+        return r["label"].split(",")[0]
+    better = [(a, t) for a in adapting for t in true_links
+              if kind(a) == kind(t) and "slower" not in a["label"]]
+    summary = ""
+    if adapting and all(r["kept"] for r in adapting):
+        summary = "Every adapting run keeps contact"
+        if better and all(a["pos"] < t["pos"] for a, t in better):
+            summary += (" and tracks better than the estimates frozen at the true links ("
+                        + "; ".join(f"{kind(a)}: {fmt(a['pos'])} against {fmt(t['pos'])} rad"
+                                    for a, t in better) + ")")
+        summary += ". "
+    elif adapting:
+        summary = ("Adapting runs that lost contact: "
+                   + ", ".join(short(r) for r in adapting if not r["kept"]) + ". ")
+    stiff_true = next((r for r in true_links if kind(r) == "stiff"), None)
+    stiff_adapt = next((r for r in adapting if kind(r) == "stiff"), None)
+    history = ""
+    if cone_rem and stiff_true is not None:
+        c = cone_rem[0]
+        history = (
+            "An earlier version of this document ran these rows on MuJoCo's own friction rows "
+            "(friction_softening 1), where every adapting run lost contact and the runs frozen "
+            "at the true links kept it, and concluded that friction must be kept out of the "
+            "adaptation. It was the elliptic cone's normal force of the friction section, "
+            "which grows with the slip speed, not the adaptation: the stiff run frozen at the "
+            f"true links, run again at friction_softening 1, {'kept' if c['kept'] else 'lost'} "
+            f"contact with its contact point slipping {1e3 * c['slip_rms']:.2g} mm/s RMS, "
+            f"against {1e3 * stiff_true['slip_rms']:.3g} mm/s for the same estimates on the "
+            "Coulomb contact"
+            + (f" and {1e3 * stiff_adapt['slip_rms']:.3g} mm/s adapting" if stiff_adapt else "")
+            + f" (desired {1e3 * fric['v_desired_rms']:.3g} mm/s): the frozen arm "
+            + ("hardly slid, so the cone had little to add."
+               if c["kept"] and c["slip_rms"] < 0.1 * fric["v_desired_rms"] else
+               "slid.")
+            + " ")
+    add(f"- **Friction and the adaptation.** Under friction {MU:g} at {FRICTION_FORCE:g} N "
+        "(the default friction_softening): "
         + "; ".join(f"{short(r)}: {'kept' if r['kept'] else 'lost'} contact, "
                     f"{fmt(r['pos'])} rad RMS" for r in adapting + frozen) + ". "
-        + ("Every adapting run lost contact, also with the adaptation "
-           f"{SLOW_ADAPTATION:g} x slower, and every run frozen at the true links kept it: "
-           "the friction itself is a disturbance the loop survives, the adaptation that "
-           "feeds on it is not. Frozen at wrong estimates the arm hardly tracks. "
-           if not any(r["kept"] for r in adapting) and all(r["kept"] for r in true_links)
-           else "")
+        + summary + history
+        + ("Frozen at the initial estimates the arm hardly tracks. "
+           if all(r["pos"] > 0.5 for r in frozen if "theta0" in r["label"]) and frozen else "")
         + "The physical adaptation keeps the estimates physical meanwhile (its certificate "
         + (f"refused {fmt(stiff_mu['refused'])} link updates in the {stiff_mu['end']:.3g} s "
-           "of the stiff friction run" if stiff_mu["refused"] else "refused none")
-        + ") but cannot tell friction from inertia. A law that meets friction needs a "
-        "friction term in its regressor (mu f along the sliding direction is linear in mu, "
-        "and f is measured), or a dead zone on s: work for codegen/laws.py, not done here.")
+           "of the stiff friction run of the main table" if stiff_mu["refused"]
+           else "refused no update in the stiff friction run of the main table")
+        + ").")
+    add("- **Next: a Coulomb friction term in the law.** The tangential force is mu f along "
+        "the slip, linear in mu, and f is measured: a term tau += J^T (f t_hat) mu_hat, "
+        "t_hat = v_t / sqrt(|v_t|^2 + (5 mm/s)^2), with mu_hat known or adapted from s like "
+        "the inertial estimates, would take out the disturbance the regressor cannot "
+        "represent (the position error friction leaves in the tables above). Not built: work "
+        "for codegen/laws.py. A prototype outside the product (a script wrapping the Python "
+        "reference controller, panda-plane, friction 0.5 and mu_hat = 0.5 known, 10 N, "
+        "friction_softening 1000, 5 s; these two numbers are not from this study's run) "
+        "measured the position RMS over the last second at 0.0375 rad without the term and "
+        "0.0105 rad with it.")
     warned = [(robot, r) for robot, rows in ((PANDA, main_rows), (SECOND, second_rows))
               for r in rows if r["warned"] is not None]
     add("- **The contact-loss status.** The C step returns CONTACT_LOST (status 1, a "
