@@ -111,3 +111,33 @@ def test_cortex_m7_cross_build_reports_size_and_stack(source, tmp_path, capsys):
     assert f"{NAME}_law" in st["deepest_path"]
     assert st["worst_case_bytes"] > st["frame_bytes"] > 0
     assert st["qualifiers"] == ["static"]               # no dynamic stack (VLA, alloca)
+
+
+def test_host_build_reports_code_size_and_stack(source, tmp_path, capsys):
+    """`ahc build` (gcc) writes build/report.json: the generate-time manifest cannot know the
+    code size nor NAME_step's stack, which holds the CasADi stages' intermediates."""
+    out = tmp_path / "host"
+    assert main(["build", str(source), "--build-dir", str(out)]) == 0
+    assert "stack" in capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    assert report["target"] == "host" and report["total"]["code"] > 1000
+    st = report["stack"]
+    assert f"{NAME}_law" in st["deepest_path"] and st["worst_case_bytes"] > st["frame_bytes"] > 0
+    assert st["qualifiers"] == ["static"]
+
+
+def test_state_holds_only_the_work_the_exported_c_uses(source):
+    """CasADi's C reports sz_w = 0 (its intermediates are locals): no w[] in the state, the
+    state's members sized by the header's macros, the manifest's work bytes the pointers."""
+    from codegen.emit.casadi_c import work_sizes
+    c = (source / f"{NAME}_casadi.c").read_text()
+    sizes = [work_sizes(c, f"{NAME}_{stage}") for stage in ("law", "law_tau")]
+    assert all(s["w"] == 0 and s["iw"] == 0 for s in sizes)
+    h = (source / f"{NAME}.h").read_text()
+    struct = h[h.index(f"typedef struct {NAME}_state"):h.index(f"}} {NAME}_state;")]
+    assert " w[" not in struct and " iw[" not in struct
+    assert not re.search(r"\[\d{2,}\]", struct), "a member sized by a bare number"
+    assert f"theta[{NAME}_NP]" in struct and f"arg[{NAME}_SZ_ARG]" in struct
+    man = json.loads((source / "manifest.json").read_text())
+    assert man["bytes"]["work"] == 8 * max(s["arg"] for s in sizes) \
+        + 8 * max(s["res"] for s in sizes)

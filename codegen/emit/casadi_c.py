@@ -14,7 +14,13 @@ CasADi 3.8 leaves three things that clash with our conventions (STYLE 4, 8), fix
 The role functions (regressor, constraint, E, ne_torque, omega: what `ahc verify` checks) go
 into a file of their own, NAME_roles.c (`export(..., roles=True)`), which only verify compiles:
 there the configuration functions (version, sizes) are dropped, the main file has them, and
-the internal helpers are prefixed NAME_roles (static)."""
+the internal helpers are prefixed NAME_roles (static).
+
+`work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
+function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
+Python's Function.sz_w() counts them (about 410 for Panda). With `avoid_stack` they would live
+in the caller's w[] instead, but that step costs 15 % more instructions (callgrind, Panda ne
+and le-online), so the state holds only what the exported C uses."""
 from __future__ import annotations
 
 import re
@@ -65,6 +71,20 @@ def export(name: str, functions: list[ca.Function], roles: bool = False) -> tupl
     c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
     c = c.replace("#include <math.h>\n", "#include <math.h>\n\n" + _PRAGMA, 1)
     return _tidy(c), _tidy(h)
+
+
+_WORK = re.compile(r"int (\w+)_work\(casadi_int \*sz_arg.*?\{\n"
+                   r"  if \(sz_arg\) \*sz_arg = (\d+);\n  if \(sz_res\) \*sz_res = (\d+);\n"
+                   r"  if \(sz_iw\) \*sz_iw = (\d+);\n  if \(sz_w\) \*sz_w = (\d+);", re.S)
+WORK_KINDS = ("arg", "res", "iw", "w")
+
+
+def work_sizes(c: str, symbol: str) -> dict[str, int]:
+    """{arg, res, iw, w} that `symbol`_work of the exported C text reports."""
+    for m in _WORK.finditer(c):
+        if m.group(1) == symbol:
+            return dict(zip(WORK_KINDS, map(int, m.groups()[1:])))
+    raise AssertionError(f"no {symbol}_work in CasADi's C")
 
 
 def _tidy(text: str) -> str:

@@ -74,12 +74,12 @@ def check_budget(est: SizeEstimate, max_table_mb: float = MAX_TABLE_MB) -> None:
                         f"or raise the budget (generate-c --max-table-mb)")
 
 
-def _context(law: Law, table: TableData) -> dict:
+def _context(law: Law, table: TableData, work: dict) -> dict:
     mdl = law.model
     sp = mdl.spec
     name = sp.name
     rob = mdl.robot
-    layout = manifest.state_layout(law, table)
+    layout = manifest.state_layout(law, table, work)
     return {
         "name": name, "spec_hash": sp.hash, "tool_version": __version__,
         "casadi_version": ca.__version__, "scheme": sp["controller.scheme"],
@@ -101,7 +101,7 @@ def _context(law: Law, table: TableData) -> dict:
         "dep": [comment(rob.joint_names[i]) for i in mdl.part.dep],
         "ind": [comment(rob.joint_names[i]) for i in mdl.part.ind],
         "layout": layout, "state_bytes": manifest.state_bytes(layout),
-        "work": manifest.work_sizes(layout),
+        "work": work,
         "status": [(code, f"{name}_{m}", msg) for code, (m, msg) in manifest.STATUS.items()],
         "functions": [(role, fn.name(), fn.n_instructions()) for role, fn in law.functions.items()],
         "table": table, "desired": sp["controller.scheme"] == "le-desired",
@@ -146,9 +146,10 @@ def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
         fns = [f for role, f in law.functions.items() if manifest.is_role(role) == roles]
         c, h = casadi_c.export(name, fns, roles)
         files[f"{stem}.c"], files[f"{stem}.h"] = ban + c, ban + h
-    files.update(render.render_all(_context(law, table)))
+    work = manifest.stage_work(files[f"{name}_casadi.c"], law)
+    files.update(render.render_all(_context(law, table, work)))
     files["manifest.json"] = manifest.dumps(
-        manifest.manifest(law, table, list(files) + ["manifest.json"]))
+        manifest.manifest(law, table, work, list(files) + ["manifest.json"]))
     return files
 
 

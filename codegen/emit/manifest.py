@@ -52,40 +52,52 @@ def composite_size(mdl) -> int:
         else 0
 
 
-def _work(law: Law, kind: str) -> int:
-    """The largest work size of the step's stages (they share the state's work arrays)."""
-    return max(getattr(f, f"sz_{kind}")() for f in law.step_functions)
-
-
-def state_layout(law: Law, table: TableData) -> dict:
-    """Members of NAME_state and their counts; the C struct is emitted from this, so the byte
-    count below equals sizeof(NAME_state) on LP64 (checked against the library in the tests)."""
+def state_layout(law: Law, table: TableData, work: dict) -> dict:
+    """Members of NAME_state as (member, count, C size): the C struct is emitted from this, its
+    sizes in the header's macros, so the byte count below equals sizeof(NAME_state) on LP64
+    (checked against the library in the tests). `work`: the stages' work sizes as the exported
+    C reports them (casadi_c.work_sizes; the arrays they share); a kind of size 0 has no member."""
     mdl = law.model
     sp = mdl.spec
+    nm = sp.name
     desired = sp["controller.scheme"] == "le-desired"
     # the interpolated table row (decimation > 1); at decimation 1 the row is read in place
     row = table.rows.shape[1] if table.rows is not None and table.decimation > 1 else 0
     comp = composite_size(mdl)
     mid = law.functions["step"].sparsity_out(1).nnz()
-    extra = [("e", mdl.n), ("tau_y", mdl.n),
-             ("ed", mdl.r * mdl.m if sp["table.storage"] == "float32" else 1)] if desired else []
+
+    def m(member, count, size=None):
+        return (member, count, size or str(count))
+    extra = [m("e", mdl.n, f"{nm}_NQ"), m("tau_y", mdl.n, f"{nm}_NQ"),
+             m("ed", mdl.r * mdl.m, f"{nm}_NC * {nm}_NM") if sp["table.storage"] == "float32"
+             else m("ed", 1)] if desired else []
+    if row:
+        extra.append(m("row", row, f"{nm}_TABLE_ROW"))
     if sp["controller.adaptation"] == "physical":
         # det J' of each updated link at theta (and at theta_next): the physical update's
         # projection reads it, its certificate keeps it up to date (templates/update.c.j2)
         nl = len(law.stages.updated)
-        extra += [("det", max(nl, 1)), ("det_next", max(nl, 1))]
+        extra += [m("det", max(nl, 1), f"{nm}_NUPDATED"),
+                  m("det_next", max(nl, 1), f"{nm}_NUPDATED")]
+    sizes = {"NCOMP": (max(comp, 1), "the composite filters' state (1: unused)"),
+             "NMID": (max(mid, 1), "what stage 1 hands to stage 2"),
+             "NUPDATED": (max(len(law.stages.updated), 1), "links the parameter update moves")}
+    work_members = {k: m(k, work[k], f"{nm}_SZ_{k.upper()}") for k in work if work[k]}
     return {
-        "double": [("theta", mdl.n_estimates), ("theta_next", mdl.n_estimates),
-                   ("z", mdl.r), ("z_next", mdl.r), ("comp", max(comp, 1)),
-                   ("comp_next", max(comp, 1)),
-                   ("tau", mdl.n), ("phi", mdl.r), ("sv", 1), ("diag_step", STEP_DIAG),
-                   ("q_last", mdl.n), ("ref", 3 * mdl.m + mdl.r),
-                   ("row", max(row, 1)), ("g", mdl.n_estimates), ("mid", max(mid, 1)),
-                   ("sc", 2 * mdl.n),
-                   *extra, ("w", max(_work(law, "w"), 1))],
-        "pointer": [("arg", max(_work(law, "arg"), 1)), ("res", max(_work(law, "res"), 1))],
-        "long": [("sample", 1), ("stale", 1), ("no_contact", 1), ("diag", len(DIAGNOSTICS))],
-        "int": [("iw", max(_work(law, "iw"), 1)), ("initialised", 1), ("have_last", 1)],
+        "real": [m("theta", mdl.n_estimates, f"{nm}_NP"), m("theta_next", mdl.n_estimates, f"{nm}_NP"),
+                 m("z", mdl.r, f"{nm}_NC"), m("z_next", mdl.r, f"{nm}_NC"),
+                 m("comp", max(comp, 1), f"{nm}_NCOMP"), m("comp_next", max(comp, 1), f"{nm}_NCOMP"),
+                 m("tau", mdl.n, f"{nm}_NQ"), m("phi", mdl.r, f"{nm}_NC"), m("sv", 1),
+                 m("diag_step", STEP_DIAG), m("q_last", mdl.n, f"{nm}_NQ"),
+                 m("ref", 3 * mdl.m + mdl.r, f"{nm}_NREF"), m("g", mdl.n_estimates, f"{nm}_NP"),
+                 m("mid", max(mid, 1), f"{nm}_NMID"), m("sc", 2 * mdl.n, f"2 * {nm}_NQ"),
+                 *extra, *[work_members[k] for k in ("w",) if k in work_members]],
+        "pointer": [work_members[k] for k in ("arg", "res") if k in work_members],
+        "long": [m("sample", 1), m("stale", 1), m("no_contact", 1),
+                 m("diag", len(DIAGNOSTICS), f"{nm}_NDIAG")],
+        "int": [*[work_members[k] for k in ("iw",) if k in work_members],
+                m("initialised", 1), m("have_last", 1)],
+        "sizes": sizes,
     }
 
 
@@ -94,15 +106,19 @@ SCALARS = ("sample", "stale", "no_contact", "initialised", "have_last")
 STEP_DIAG = 2       # the stages' diag outputs: integrals clamped (NAME_law), joints saturated (_tau)
 
 
-def work_sizes(layout: dict) -> dict:
-    """The CasADi work arrays' lengths in NAME_state (arg, res, iw, w), by member name."""
-    counts = {k: c for kind in layout.values() for k, c in kind}
-    return {k: counts[k] for k in ("arg", "res", "iw", "w")}
+def stage_work(c: str, law: Law) -> dict:
+    """The largest work size of each kind over the step's stages, as NAME_casadi.c reports
+    them (the stages share the state's work arrays)."""
+    from . import casadi_c
+    sizes = [casadi_c.work_sizes(c, f.name()) for f in law.step_functions]
+    return {k: max(s[k] for s in sizes) for k in casadi_c.WORK_KINDS}
 
 
-def state_bytes(layout: dict) -> int:
-    size = sum(c for _, c in layout["double"]) * 8 + sum(c for _, c in layout["pointer"]) * 8
-    size += 8 * sum(c for _, c in layout["long"]) + 4 * sum(c for _, c in layout["int"])
+def state_bytes(layout: dict, real_bytes: int = 8) -> int:
+    """sizeof(NAME_state) on LP64, for reals of real_bytes (build.real)."""
+    size = sum(c for _, c, _ in layout["real"]) * real_bytes
+    size = (size + 7) // 8 * 8 + sum(c for _, c, _ in layout["pointer"]) * 8
+    size += 8 * sum(c for _, c, _ in layout["long"]) + 4 * sum(c for _, c, _ in layout["int"])
     return (size + 7) // 8 * 8
 
 
@@ -129,11 +145,11 @@ def _limits(mdl) -> dict:
             "contact_samples": env.contact_samples}
 
 
-def manifest(law: Law, table: TableData, files: list[str]) -> dict:
+def manifest(law: Law, table: TableData, work: dict, files: list[str]) -> dict:
     mdl = law.model
     sp = mdl.spec
     rob, part = mdl.robot, mdl.part
-    layout = state_layout(law, table)
+    layout = state_layout(law, table, work)
     return {
         "generated_by": f"ahc {__version__}; do not edit: regenerate instead",
         "tool_version": __version__,
@@ -172,10 +188,12 @@ def manifest(law: Law, table: TableData, files: list[str]) -> dict:
                   "row_length": 0 if table.rows is None else int(table.rows.shape[1]),
                   "regressor_nnz": table.y_nnz},
         "bytes": {"state": state_bytes(layout),
-                  "work": _work(law, "w") * 8 + _work(law, "iw") * 4
-                  + (_work(law, "arg") + _work(law, "res")) * 8,
+                  "work": work["w"] * 8 + work["iw"] * 4 + (work["arg"] + work["res"]) * 8,
                   "trajectory": table.ref_bytes, "table": table.table_bytes,
-                  "note": "state and work on LP64; work is inside the state"},
+                  "note": "state and work on LP64; work (CasADi's arg, res, iw, w) is inside the state; "
+                          "the stages keep their intermediates on the stack: `ahc build` "
+                          "reports NAME_step's worst-case stack and code size in "
+                          "build/report.json"},
         "files": sorted(files),
     }
 

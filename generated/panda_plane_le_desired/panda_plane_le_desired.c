@@ -508,12 +508,12 @@ int panda_plane_le_desired_init(panda_plane_le_desired_state *s, const double *t
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return panda_plane_le_desired_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (panda_plane_le_desired_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 9
-        || n_res > 8 || n_iw > 1 || n_w > 265) {
+    if (panda_plane_le_desired_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_desired_SZ_ARG
+        || n_res > panda_plane_le_desired_SZ_RES || n_iw > panda_plane_le_desired_SZ_IW || n_w > panda_plane_le_desired_SZ_W) {
         return panda_plane_le_desired_ERR_CASADI;
     }
-    if (panda_plane_le_desired_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 9
-        || n_res > 8 || n_iw > 1 || n_w > 265) {
+    if (panda_plane_le_desired_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_desired_SZ_ARG
+        || n_res > panda_plane_le_desired_SZ_RES || n_iw > panda_plane_le_desired_SZ_IW || n_w > panda_plane_le_desired_SZ_W) {
         return panda_plane_le_desired_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_le_desired_theta0;
@@ -679,7 +679,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
     s->res[5] = s->diag_step;                  /* whether it was */
     s->res[6] = s->comp_next;
     s->res[7] = s->e;
-    if (panda_plane_le_desired_law(s->arg, s->res, s->iw, s->w, 0) != 0) return panda_plane_le_desired_ERR_CASADI;
+    if (panda_plane_le_desired_law(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_le_desired_ERR_CASADI;
     for (i = 0; i < panda_plane_le_desired_NC; ++i) {
         if (!(fabs(s->phi[i]) <= panda_plane_le_desired_PHI_TOL)) status = panda_plane_le_desired_ERR_CONSTRAINT;
     }
@@ -694,7 +694,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
     s->arg[1] = s->mid;
     s->res[0] = s->tau;                        /* saturated at limits.effort */
     s->res[1] = s->diag_step + 1;              /* the joints that were */
-    if (panda_plane_le_desired_law_tau(s->arg, s->res, s->iw, s->w, 0) != 0) return panda_plane_le_desired_ERR_CASADI;
+    if (panda_plane_le_desired_law_tau(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_le_desired_ERR_CASADI;
     if (!all_finite(s->tau, panda_plane_le_desired_NQ) || !all_finite(s->theta_next, panda_plane_le_desired_NP)
         || !all_finite(s->z_next, panda_plane_le_desired_NC)) {
         return panda_plane_le_desired_ERR_NONFINITE_OUTPUT;

@@ -384,12 +384,12 @@ int panda_plane_ne_init(panda_plane_ne_state *s, const double *theta0)
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return panda_plane_ne_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (panda_plane_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
-        || n_res > 7 || n_iw > 1 || n_w > 410) {
+    if (panda_plane_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_ne_SZ_ARG
+        || n_res > panda_plane_ne_SZ_RES || n_iw > panda_plane_ne_SZ_IW || n_w > panda_plane_ne_SZ_W) {
         return panda_plane_ne_ERR_CASADI;
     }
-    if (panda_plane_ne_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
-        || n_res > 7 || n_iw > 1 || n_w > 410) {
+    if (panda_plane_ne_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_ne_SZ_ARG
+        || n_res > panda_plane_ne_SZ_RES || n_iw > panda_plane_ne_SZ_IW || n_w > panda_plane_ne_SZ_W) {
         return panda_plane_ne_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_ne_theta0;
@@ -524,7 +524,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     s->res[4] = s->z_next;                     /* clamped at limits.integral_max (anti-windup) */
     s->res[5] = s->diag_step;                  /* whether it was */
     s->res[6] = s->comp_next;
-    if (panda_plane_ne_law(s->arg, s->res, s->iw, s->w, 0) != 0) return panda_plane_ne_ERR_CASADI;
+    if (panda_plane_ne_law(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_ne_ERR_CASADI;
     for (i = 0; i < panda_plane_ne_NC; ++i) {
         if (!(fabs(s->phi[i]) <= panda_plane_ne_PHI_TOL)) status = panda_plane_ne_ERR_CONSTRAINT;
     }
@@ -537,7 +537,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     s->arg[1] = s->mid;
     s->res[0] = s->tau;                        /* saturated at limits.effort */
     s->res[1] = s->diag_step + 1;              /* the joints that were */
-    if (panda_plane_ne_law_tau(s->arg, s->res, s->iw, s->w, 0) != 0) return panda_plane_ne_ERR_CASADI;
+    if (panda_plane_ne_law_tau(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_ne_ERR_CASADI;
     if (!all_finite(s->tau, panda_plane_ne_NQ) || !all_finite(s->theta_next, panda_plane_ne_NP)
         || !all_finite(s->z_next, panda_plane_ne_NC)) {
         return panda_plane_ne_ERR_NONFINITE_OUTPUT;

@@ -60,41 +60,48 @@ extern "C" {
 #define panda_plane_ne_ERR_IMPLAUSIBLE_FORCE (-12)   /* a measured force is above limits.force_max: sample rejected */
 #define panda_plane_ne_ERR_STALE_SENSOR (-13)   /* q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen */
 
-/* The state: estimates, the trajectory clock and the CasADi work memory (sizes from CasADi,
- * checked at init). Members are public so the state can be placed statically; treat them as
- * read-only and use the functions below. */
+/* Sizes of the state's members. SZ_*: the CasADi work memory of the two stages, as their *_work
+ * in panda_plane_ne_casadi.c report it (checked at init); their intermediates are locals, on the
+ * stack (`ahc build` reports panda_plane_ne_step's worst case), and a kind of size 0 has no member. */
+#define panda_plane_ne_NCOMP 76   /* the composite filters' state (1: unused) */
+#define panda_plane_ne_NMID 202   /* what stage 1 hands to stage 2 */
+#define panda_plane_ne_NUPDATED 11   /* links the parameter update moves */
+#define panda_plane_ne_SZ_ARG 8
+#define panda_plane_ne_SZ_RES 7
+#define panda_plane_ne_SZ_IW 0
+#define panda_plane_ne_SZ_W 0
+
+/* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
+ * the state can be placed statically; treat them as read-only and use the functions below. */
 typedef struct panda_plane_ne_state {
-    double theta[140];
-    double theta_next[140];
-    double z[1];
-    double z_next[1];
-    double comp[76];
-    double comp_next[76];
-    double tau[7];
-    double phi[1];
+    double theta[panda_plane_ne_NP];
+    double theta_next[panda_plane_ne_NP];
+    double z[panda_plane_ne_NC];
+    double z_next[panda_plane_ne_NC];
+    double comp[panda_plane_ne_NCOMP];
+    double comp_next[panda_plane_ne_NCOMP];
+    double tau[panda_plane_ne_NQ];
+    double phi[panda_plane_ne_NC];
     double sv[1];
     double diag_step[2];
-    double q_last[7];
-    double ref[19];
-    double row[1];
-    double g[140];
-    double mid[202];
-    double sc[14];
-    double det[11];
-    double det_next[11];
-    double w[410];
-    const double *arg[8];
-    double *res[7];
+    double q_last[panda_plane_ne_NQ];
+    double ref[panda_plane_ne_NREF];
+    double g[panda_plane_ne_NP];
+    double mid[panda_plane_ne_NMID];
+    double sc[2 * panda_plane_ne_NQ];
+    double det[panda_plane_ne_NUPDATED];
+    double det_next[panda_plane_ne_NUPDATED];
+    const double *arg[panda_plane_ne_SZ_ARG];
+    double *res[panda_plane_ne_SZ_RES];
     long sample;
     long stale;
     long no_contact;
-    long diag[7];
-    int iw[1];
+    long diag[panda_plane_ne_NDIAG];
     int initialised;
     int have_last;
 } panda_plane_ne_state;
 
-/* sizeof(panda_plane_ne_state): 10296 bytes on LP64. */
+/* sizeof(panda_plane_ne_state): 7000 bytes on LP64. */
 size_t panda_plane_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -357,12 +357,12 @@ int planar3_line_le_online_init(planar3_line_le_online_state *s, const double *t
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return planar3_line_le_online_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
-        || n_res > 7 || n_iw > 1 || n_w > 110) {
+    if (planar3_line_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > planar3_line_le_online_SZ_ARG
+        || n_res > planar3_line_le_online_SZ_RES || n_iw > planar3_line_le_online_SZ_IW || n_w > planar3_line_le_online_SZ_W) {
         return planar3_line_le_online_ERR_CASADI;
     }
-    if (planar3_line_le_online_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > 8
-        || n_res > 7 || n_iw > 1 || n_w > 110) {
+    if (planar3_line_le_online_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > planar3_line_le_online_SZ_ARG
+        || n_res > planar3_line_le_online_SZ_RES || n_iw > planar3_line_le_online_SZ_IW || n_w > planar3_line_le_online_SZ_W) {
         return planar3_line_le_online_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = planar3_line_le_online_theta0;
@@ -497,7 +497,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     s->res[4] = s->z_next;                     /* clamped at limits.integral_max (anti-windup) */
     s->res[5] = s->diag_step;                  /* whether it was */
     s->res[6] = s->comp_next;
-    if (planar3_line_le_online_law(s->arg, s->res, s->iw, s->w, 0) != 0) return planar3_line_le_online_ERR_CASADI;
+    if (planar3_line_le_online_law(s->arg, s->res, 0, 0, 0) != 0) return planar3_line_le_online_ERR_CASADI;
     for (i = 0; i < planar3_line_le_online_NC; ++i) {
         if (!(fabs(s->phi[i]) <= planar3_line_le_online_PHI_TOL)) status = planar3_line_le_online_ERR_CONSTRAINT;
     }
@@ -510,7 +510,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     s->arg[1] = s->mid;
     s->res[0] = s->tau;                        /* saturated at limits.effort */
     s->res[1] = s->diag_step + 1;              /* the joints that were */
-    if (planar3_line_le_online_law_tau(s->arg, s->res, s->iw, s->w, 0) != 0) return planar3_line_le_online_ERR_CASADI;
+    if (planar3_line_le_online_law_tau(s->arg, s->res, 0, 0, 0) != 0) return planar3_line_le_online_ERR_CASADI;
     if (!all_finite(s->tau, planar3_line_le_online_NQ) || !all_finite(s->theta_next, planar3_line_le_online_NP)
         || !all_finite(s->z_next, planar3_line_le_online_NC)) {
         return planar3_line_le_online_ERR_NONFINITE_OUTPUT;

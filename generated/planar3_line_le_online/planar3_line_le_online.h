@@ -60,41 +60,48 @@ extern "C" {
 #define planar3_line_le_online_ERR_IMPLAUSIBLE_FORCE (-12)   /* a measured force is above limits.force_max: sample rejected */
 #define planar3_line_le_online_ERR_STALE_SENSOR (-13)   /* q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen */
 
-/* The state: estimates, the trajectory clock and the CasADi work memory (sizes from CasADi,
- * checked at init). Members are public so the state can be placed statically; treat them as
- * read-only and use the functions below. */
+/* Sizes of the state's members. SZ_*: the CasADi work memory of the two stages, as their *_work
+ * in planar3_line_le_online_casadi.c report it (checked at init); their intermediates are locals, on the
+ * stack (`ahc build` reports planar3_line_le_online_step's worst case), and a kind of size 0 has no member. */
+#define planar3_line_le_online_NCOMP 20   /* the composite filters' state (1: unused) */
+#define planar3_line_le_online_NMID 21   /* what stage 1 hands to stage 2 */
+#define planar3_line_le_online_NUPDATED 5   /* links the parameter update moves */
+#define planar3_line_le_online_SZ_ARG 8
+#define planar3_line_le_online_SZ_RES 7
+#define planar3_line_le_online_SZ_IW 0
+#define planar3_line_le_online_SZ_W 0
+
+/* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
+ * the state can be placed statically; treat them as read-only and use the functions below. */
 typedef struct planar3_line_le_online_state {
-    double theta[60];
-    double theta_next[60];
-    double z[1];
-    double z_next[1];
-    double comp[20];
-    double comp_next[20];
-    double tau[3];
-    double phi[1];
+    double theta[planar3_line_le_online_NP];
+    double theta_next[planar3_line_le_online_NP];
+    double z[planar3_line_le_online_NC];
+    double z_next[planar3_line_le_online_NC];
+    double comp[planar3_line_le_online_NCOMP];
+    double comp_next[planar3_line_le_online_NCOMP];
+    double tau[planar3_line_le_online_NQ];
+    double phi[planar3_line_le_online_NC];
     double sv[1];
     double diag_step[2];
-    double q_last[3];
-    double ref[7];
-    double row[1];
-    double g[60];
-    double mid[21];
-    double sc[6];
-    double det[5];
-    double det_next[5];
-    double w[110];
-    const double *arg[8];
-    double *res[7];
+    double q_last[planar3_line_le_online_NQ];
+    double ref[planar3_line_le_online_NREF];
+    double g[planar3_line_le_online_NP];
+    double mid[planar3_line_le_online_NMID];
+    double sc[2 * planar3_line_le_online_NQ];
+    double det[planar3_line_le_online_NUPDATED];
+    double det_next[planar3_line_le_online_NUPDATED];
+    const double *arg[planar3_line_le_online_SZ_ARG];
+    double *res[planar3_line_le_online_SZ_RES];
     long sample;
     long stale;
     long no_contact;
-    long diag[7];
-    int iw[1];
+    long diag[planar3_line_le_online_NDIAG];
     int initialised;
     int have_last;
 } planar3_line_le_online_state;
 
-/* sizeof(planar3_line_le_online_state): 3312 bytes on LP64. */
+/* sizeof(planar3_line_le_online_state): 2416 bytes on LP64. */
 size_t planar3_line_le_online_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

@@ -2,8 +2,10 @@
 -Wextra -Werror and the optimisation flags of the spec's build.profile (portable: -O2; native:
 -O3 -march=native -ffp-contract=fast; `--profile` overrides), never fast-math. Produces
 lib<NAME>.so (for ctypes), lib<NAME>.a and the loop executable in DIR/build (or another build
-directory). The generated Makefile and CMakeLists.txt do the same for users; this module needs
-neither make nor cmake.
+directory). With gcc it also writes DIR/build/report.json: the code size of each library object
+and the worst-case stack of NAME_step (as for a cross build, below): the manifest is written at
+generate time and cannot know them. The generated Makefile and CMakeLists.txt do the same for
+users; this module needs neither make nor cmake.
 
 `ahc build DIR --target cortex-m7`: the library sources only (not the host loop) cross-compiled
 for a Cortex-M7 with its double-precision FPU, warning-free under the same flags; reports the
@@ -106,11 +108,16 @@ def build(directory: str | Path, build_dir: str | Path | None = None, cc: str = 
         raise SpecError(f"compiler {cc!r} not found")
     flags = flags_of(profile or profile_of(man)) + (list(SANITIZE) if sanitize else []) \
         + list(extra)
+    stems = library_stems(name)
+    account = not sanitize and _gcc(cc)      # clang has no -fcallgraph-info
     objs = []
-    for stem in (name, f"{name}_casadi", f"{name}_traj"):
+    for stem in stems:
         obj = out / f"{stem}.o"
-        _run([cc, *flags, "-fPIC", "-I", str(src), "-c", str(src / f"{stem}.c"), "-o", str(obj)])
+        _run([cc, *flags, "-fPIC", *(STACK_FLAGS if account else ()), "-I", str(src), "-c",
+              str(src / f"{stem}.c"), "-o", str(obj)])
         objs.append(str(obj))
+    if account:
+        write_report(out, "host", name, cc, [*flags, "-fPIC"], stems, "size")
     shared, static, loop = out / f"lib{name}.so", out / f"lib{name}.a", out / f"{name}_loop"
     _run([cc, *flags, "-shared", "-o", str(shared), *objs, "-lm"])
     static.unlink(missing_ok=True)
@@ -128,8 +135,8 @@ TARGETS = {
     "cortex-m7": ("arm-none-eabi-gcc",
                   ("-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-d16", "-mfloat-abi=hard")),
 }
-CROSS_FLAGS = ("-ffunction-sections", "-fdata-sections", "-fstack-usage",
-               "-fcallgraph-info=su")
+STACK_FLAGS = ("-fstack-usage", "-fcallgraph-info=su")     # GCC >= 10; no effect on the code
+CROSS_FLAGS = ("-ffunction-sections", "-fdata-sections", *STACK_FLAGS)
 _CI_NODE = re.compile(r'^node: \{ title: "([^"]+)" label: "([^"]*)"')
 _CI_EDGE = re.compile(r'^edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"')
 _CI_BYTES = re.compile(r"\\n(\d+) bytes \(([a-z, ]+)\)")
@@ -208,11 +215,28 @@ def cross_build(directory: str | Path, target: str = "cortex-m7",
     out = Path(build_dir) if build_dir is not None else src / BUILD_SUBDIR / target
     out.mkdir(parents=True, exist_ok=True)
     flags = [*CFLAGS, *machine, *CROSS_FLAGS]
-    stems = (name, f"{name}_casadi", f"{name}_traj")
+    stems = library_stems(name)
     for stem in stems:
         # GCC >= 11 writes <stem>.su and <stem>.ci beside the -o output
         _run([cc, *flags, "-I", str(src), "-c", str(src / f"{stem}.c"), "-o",
               str(out / f"{stem}.o")])
+    return write_report(out, target, name, cc, flags, stems, size_tool)
+
+
+def library_stems(name: str) -> tuple[str, ...]:
+    """The sources of the controller library (not the loop, not the role functions)."""
+    return name, f"{name}_casadi", f"{name}_traj"
+
+
+def _gcc(cc: str) -> bool:
+    res = subprocess.run([cc, "--version"], capture_output=True, text=True)
+    return res.returncode == 0 and "clang" not in res.stdout.lower()
+
+
+def write_report(out: Path, target: str, name: str, cc: str, flags: list, stems: tuple,
+                 size_tool: str) -> dict:
+    """out/report.json of objects compiled with STACK_FLAGS: the bytes of each object by kind
+    and the worst-case stack of NAME_step. Returned, with its "path"."""
     objects = {f"{s}.o": _sections(size_tool, out / f"{s}.o") for s in stems}
     frame, kind, calls = call_graph([out / f"{s}.ci" for s in stems])
     step = f"{name}_step"
@@ -257,6 +281,11 @@ def command(args) -> int:
         return 0
     b = build(args.directory, args.build_dir, args.cc, profile=args.profile)
     print(f"built {b.shared}\n      {b.static}\n      {b.loop}")
+    report = b.shared.parent / "report.json"
+    if report.is_file():         # gcc: code size and NAME_step's stack
+        rep = json.loads(report.read_text())
+        print(f"      {report}: code {rep['total']['code']} bytes, {b.name}_step stack "
+              f"{rep['stack']['worst_case_bytes']} bytes (worst case)")
     return 0
 
 
