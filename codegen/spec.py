@@ -176,6 +176,9 @@ FIELDS: tuple[Field, ...] = (
     Field("trajectory.duration", "pos", 10.0, "seconds"),
     Field("trajectory.ramp", "nonneg", 1.0,
           "seconds over which the motion fades in from rest (smooth start)"),
+    Field("trajectory.embed", "bool", True,
+          "embed the desired trajectory in NAME_traj.c; false (ne, le-online): no arrays, the "
+          "caller passes ref to every NAME_step (NULL is ERR_NULL)"),
     Field("trajectory.path", "nums", None,
           "surface-path: tangent direction of a straight Cartesian stroke, 3 numbers"),
     Field("force.desired", "force", 10.0,
@@ -542,6 +545,9 @@ def parse(raw: dict, text: str = "", source: str = "<spec>") -> Spec:
         surfaces = [_check_surface(-1, cons)]
     if len(surfaces) > 3:
         raise SpecError("spec field constraint: at most 3 constraints on a contact point")
+    if not values["trajectory.embed"] and values["controller.scheme"] == "le-desired":
+        raise SpecError("spec field trajectory.embed: le-desired needs its embedded table; "
+                        "false is for ne and le-online")
     return Spec(values=values, surfaces=surfaces, raw=raw, text=text, source=source)
 
 
@@ -550,6 +556,7 @@ def fields_markdown() -> str:
     rows = ["| field | default | meaning |", "| --- | --- | --- |"]
     for f in FIELDS:
         d = ("required" if f.default is REQUIRED else "—" if f.default is None
+             else str(f.default).lower() if isinstance(f.default, bool)     # TOML's spelling
              else repr(f.default).replace("'", '"'))
         rng = range_text(f.key)
         rows.append(f"| `{f.key}` | {d} | {f.doc}{'; ' + rng if rng else ''} |")

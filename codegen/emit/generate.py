@@ -105,6 +105,7 @@ def _context(law: Law, table: TableData, work: dict) -> dict:
         "status": [(code, f"{name}_{m}", msg) for code, (m, msg) in manifest.STATUS.items()],
         "functions": [(role, fn.name(), fn.n_instructions()) for role, fn in law.functions.items()],
         "table": table, "desired": sp["controller.scheme"] == "le-desired",
+        "embedded": table.samples > 0,
         "row_len": 0 if table.rows is None else int(table.rows.shape[1]),
         "storage": sp["table.storage"],
         "upd": update_tables(law), "trig": trig.context(),
@@ -133,12 +134,14 @@ def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
     cover trajectory.duration)."""
     mdl = spec_or_model if isinstance(spec_or_model, Model) else build(spec_or_model)
     law = build_law(mdl)
+    embed = mdl.spec["trajectory.embed"]
     if desired is not None:
         steps = len(desired) if isinstance(desired, Desired) else mdl.spec.steps
-        check_budget(estimate_sizes(law, steps), max_table_mb)
+        if embed:
+            check_budget(estimate_sizes(law, steps), max_table_mb)
         if not isinstance(desired, Desired):
-            desired = desired()
-    table = build_table(law, desired)
+            desired = desired()      # the caller's checks (the stability gate) run on it too
+    table = build_table(law, desired if embed else None)
     name = mdl.spec.name
     ban = render.banner("casadi CodeGenerator", name, mdl.spec.hash, "c")
     files = {}

@@ -182,7 +182,7 @@ def manifest(law: Law, table: TableData, work: dict, files: list[str]) -> dict:
         "step_flops": step_flops(law, table.y_nnz),
         "build": {"profile": sp["build.profile"],
                   "flags": list(BUILD_PROFILES[sp["build.profile"]])},
-        "table": {"samples": table.samples, "steps": table.steps,
+        "table": {"embedded": table.samples > 0, "samples": table.samples, "steps": table.steps,
                   "decimation": table.decimation,
                   "storage": sp["table.storage"] if table.rows is not None else None,
                   "row_length": 0 if table.rows is None else int(table.rows.shape[1]),
