@@ -233,6 +233,11 @@ FIELDS: tuple[Field, ...] = (
           "portable (C99, -O2: any compiler, any target) | native (also -O3 -march=native "
           "-ffp-contract=fast: this machine's vector units and fused multiply-adds; results "
           "move by rounding, about 1e-16)", ("portable", "native")),
+    Field("build.real", "choice", "double",
+          "the controller's number type: double | float (single precision, for MCUs with a "
+          "single-precision FPU such as the Cortex-M4F: ne and le-online; the API takes and "
+          "returns float; `ahc verify` holds it to the double reference at a derived tolerance)",
+          ("double", "float")),
 )
 FIELD_BY_KEY = {f.key: f for f in FIELDS}
 
@@ -548,6 +553,9 @@ def parse(raw: dict, text: str = "", source: str = "<spec>") -> Spec:
     if not values["trajectory.embed"] and values["controller.scheme"] == "le-desired":
         raise SpecError("spec field trajectory.embed: le-desired needs its embedded table; "
                         "false is for ne and le-online")
+    if values["build.real"] == "float" and values["controller.scheme"] == "le-desired":
+        raise SpecError("spec field build.real: \"float\" is for ne and le-online (le-desired's "
+                        "table has its own table.storage = \"float32\")")
     return Spec(values=values, surfaces=surfaces, raw=raw, text=text, source=source)
 
 

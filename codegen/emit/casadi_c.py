@@ -29,6 +29,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from .cformat import single_precision
+
 _NON_STATIC_HELPER = re.compile(r"^(casadi_real|casadi_int|void|int) (casadi_\w+)\(", re.M)
 _VERSION_FN = "casadi_version"
 VERSION_FN = "casadi_version_numbers"
@@ -38,9 +40,9 @@ _PRAGMA = ('#if defined(__GNUC__)\n'
            '#endif\n')
 
 
-def options(name: str) -> dict:
-    """The CodeGenerator options: internal symbols become NAME_<id>."""
-    return {"prefix": name, "casadi_int": "int", "casadi_real": "double", "with_header": True}
+def options(name: str, real: str = "double") -> dict:
+    """The CodeGenerator options: internal symbols become NAME_<id>; casadi_real is build.real."""
+    return {"prefix": name, "casadi_int": "int", "casadi_real": real, "with_header": True}
 
 
 _CONFIG_C = re.compile(r"^/\* Configuration this file was compiled with \*/\n"
@@ -51,11 +53,14 @@ _CONFIG_H = re.compile(r"^(void \w+_casadi_version\(|int \w+_casadi_(int|real)_s
                        re.M)
 
 
-def export(name: str, functions: list[ca.Function], roles: bool = False) -> tuple[str, str]:
+def export(name: str, functions: list[ca.Function], roles: bool = False,
+           real: str = "double") -> tuple[str, str]:
     """(C text, header text) of the Functions, post-processed: NAME_casadi.c/.h, or with roles
-    NAME_roles.c/.h (module docstring)."""
+    NAME_roles.c/.h (module docstring; always double: only verify uses them). real = "float"
+    (build.real): casadi_real is float, and every literal and math call a float one
+    (cformat.single_precision)."""
     stem = f"{name}_roles" if roles else f"{name}_casadi"
-    cg = ca.CodeGenerator(stem, options(stem if roles else name))
+    cg = ca.CodeGenerator(stem, options(stem if roles else name, real))
     for f in functions:
         cg.add(f)
     with tempfile.TemporaryDirectory() as tmp:
@@ -70,6 +75,8 @@ def export(name: str, functions: list[ca.Function], roles: bool = False) -> tupl
     old_fn = re.compile(rf"\b{name}_{_VERSION_FN}\(")
     c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
     c = c.replace("#include <math.h>\n", "#include <math.h>\n\n" + _PRAGMA, 1)
+    if real == "float":
+        c = single_precision(c)
     return _tidy(c), _tidy(h)
 
 

@@ -32,6 +32,42 @@ def reals(values, single: bool = False, per_line: int = 6) -> str:
     return ",\n    ".join(rows)
 
 
+# C floating literals (2., 1.5e-03, 1e300; not 3.8.2 in a version), and what is not code
+_FLOAT_LITERAL = re.compile(r"(?<![\w.])(\d+\.\d*(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+_NOT_CODE = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\])*"', re.S)
+FLT_BIG = 3.0e38      # below FLT_MAX (3.40e38): "no limit" (1e300) as a float
+FLT_MIN = 1.17549435e-38     # the smallest normal float
+# C99's double math functions, called as name( (not casadi_sq, not a member)
+_MATH_CALL = re.compile(r"(?<![\w.>])(sin|cos|tan|asin|acos|atan|atan2|sinh|cosh|tanh|exp|log|"
+                        r"log10|sqrt|fabs|pow|floor|ceil|fmod|fmin|fmax|erf|copysign|round|"
+                        r"trunc|hypot|cbrt|expm1|log1p)\(")
+
+
+def single_precision(text: str) -> str:
+    """C text with every floating literal outside comments and strings made a float literal
+    (an f suffix), so that build.real = "float" does no double arithmetic on any compiler, not
+    only under -fsingle-precision-constant; a magnitude beyond FLT_MAX (the envelope's 1e300,
+    "no limit") becomes FLT_BIG, a nonzero one below FLT_MIN (the 1e-300 that guard a division
+    against 0/0) becomes FLT_MIN, which guards the same in float. The math calls become their
+    float versions (sinf, sqrtf, ...; tgmath.h would do it, but newlib's is incomplete)."""
+    def lit(m):
+        x = float(m.group(1))
+        if abs(x) > FLT_BIG:
+            return f"{FLT_BIG:.1e}f"
+        if 0 < abs(x) < FLT_MIN:
+            return "1.17549435e-38f"
+        return m.group(1) + "f"
+    def code(t):
+        return _MATH_CALL.sub(r"\1f(", _FLOAT_LITERAL.sub(lit, t))
+    out, last = [], 0
+    for m in _NOT_CODE.finditer(text):
+        out.append(code(text[last:m.start()]))
+        out.append(m.group(0))
+        last = m.end()
+    out.append(code(text[last:]))
+    return "".join(out)
+
+
 def comment(text) -> str:
     """Text for a C comment: refused if it could end the comment or hold odd characters
     (joint names come from the user's URDF)."""

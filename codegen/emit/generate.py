@@ -20,7 +20,7 @@ from ..laws import Law, build_law, update_tables
 from ..model import Model, build
 from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps re-exported)
 from ..status import DIAGNOSTICS
-from . import casadi_c, manifest, render, trig
+from . import casadi_c, cformat, manifest, render, trig
 from .cformat import comment
 from .table import Desired, TableData, build_table, row_length, segments, stored_count
 
@@ -32,6 +32,9 @@ MAX_TABLE_MB = 8.0
 # The longest C literal of one number with its ", ": repr of a double is at most 24 characters
 # (-1.2345678901234567e-308), a float32 with its f suffix at most 15 (-1.17549435e-38f).
 _DOUBLE_TEXT, _SINGLE_TEXT = 26, 17
+
+
+REAL_BYTES = {"double": 8, "float": 4}       # build.real
 
 
 @dataclass(frozen=True)
@@ -59,7 +62,7 @@ def estimate_sizes(law: Law, steps: int) -> SizeEstimate:
     if sp["controller.scheme"] == "le-desired":
         table = S * row_length(segments(law.table_sparsity), mdl.r, mdl.m)
         single = sp["table.storage"] == "float32"
-    array = 8 * ref + (4 if single else 8) * table
+    array = REAL_BYTES[sp["build.real"]] * ref + (4 if single else 8) * table
     text = _DOUBLE_TEXT * ref + (_SINGLE_TEXT if single else _DOUBLE_TEXT) * table \
         + 16 * S + 4096      # row braces and newlines, banner, headers
     return SizeEstimate(steps, S, ref, table, array, text)
@@ -100,7 +103,8 @@ def _context(law: Law, table: TableData, work: dict) -> dict:
         "joints": [comment(j) for j in rob.joint_names],
         "dep": [comment(rob.joint_names[i]) for i in mdl.part.dep],
         "ind": [comment(rob.joint_names[i]) for i in mdl.part.ind],
-        "layout": layout, "state_bytes": manifest.state_bytes(layout),
+        "layout": layout, "real": sp["build.real"],
+        "state_bytes": manifest.state_bytes(layout, REAL_BYTES[sp["build.real"]]),
         "work": work,
         "status": [(code, f"{name}_{m}", msg) for code, (m, msg) in manifest.STATUS.items()],
         "functions": [(role, fn.name(), fn.n_instructions()) for role, fn in law.functions.items()],
@@ -143,14 +147,19 @@ def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
             desired = desired()      # the caller's checks (the stability gate) run on it too
     table = build_table(law, desired if embed else None)
     name = mdl.spec.name
+    real = mdl.spec["build.real"]
     ban = render.banner("casadi CodeGenerator", name, mdl.spec.hash, "c")
     files = {}
     for roles, stem in ((False, f"{name}_casadi"), (True, f"{name}_roles")):
         fns = [f for role, f in law.functions.items() if manifest.is_role(role) == roles]
-        c, h = casadi_c.export(name, fns, roles)
+        c, h = casadi_c.export(name, fns, roles, "double" if roles else real)
         files[f"{stem}.c"], files[f"{stem}.h"] = ban + c, ban + h
     work = manifest.stage_work(files[f"{name}_casadi.c"], law)
-    files.update(render.render_all(_context(law, table, work)))
+    rendered = render.render_all(_context(law, table, work))
+    if real == "float":
+        rendered = {f: cformat.single_precision(t) if f.endswith((".c", ".h")) else t
+                    for f, t in rendered.items()}
+    files.update(rendered)
     files["manifest.json"] = manifest.dumps(
         manifest.manifest(law, table, work, list(files) + ["manifest.json"]))
     return files

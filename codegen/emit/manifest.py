@@ -180,14 +180,14 @@ def manifest(law: Law, table: TableData, work: dict, files: list[str]) -> dict:
                        "flops": flops(fn)}
                       for role, fn in law.functions.items()],
         "step_flops": step_flops(law, table.y_nnz),
-        "build": {"profile": sp["build.profile"],
+        "build": {"profile": sp["build.profile"], "real": sp["build.real"],
                   "flags": list(BUILD_PROFILES[sp["build.profile"]])},
         "table": {"embedded": table.samples > 0, "samples": table.samples, "steps": table.steps,
                   "decimation": table.decimation,
                   "storage": sp["table.storage"] if table.rows is not None else None,
                   "row_length": 0 if table.rows is None else int(table.rows.shape[1]),
                   "regressor_nnz": table.y_nnz},
-        "bytes": {"state": state_bytes(layout),
+        "bytes": {"state": state_bytes(layout, 4 if sp["build.real"] == "float" else 8),
                   "work": work["w"] * 8 + work["iw"] * 4 + (work["arg"] + work["res"]) * 8,
                   "trajectory": table.ref_bytes, "table": table.table_bytes,
                   "note": "state and work on LP64; work (CasADi's arg, res, iw, w) is inside the state; "

@@ -57,10 +57,11 @@ class TableData:
     segments: list | None       # (row, lo, len, offset) of each run of Yd in a table row
     y_nnz: int                  # numbers of Yd a table row stores (the sum of the lens)
     single: bool
+    ref_real_bytes: int = 8     # the trajectory's numbers: build.real's size
 
     @property
     def ref_bytes(self) -> int:
-        return int(self.ref.size * 8)
+        return int(self.ref.size * self.ref_real_bytes)
 
     @property
     def table_bytes(self) -> int:
@@ -158,4 +159,4 @@ def build_table(law: Law, desired: Desired | None) -> TableData:
         if not np.all(np.isfinite(rows)):
             raise SpecError("trajectory: the regressor table along it is not finite")
     return TableData(S, k, N, _keep_end(ref[keep], N, k), rows, segs, y_nnz,
-                     sp["table.storage"] == "float32")
+                     sp["table.storage"] == "float32", 4 if sp["build.real"] == "float" else 8)

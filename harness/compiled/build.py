@@ -7,8 +7,9 @@ and the worst-case stack of NAME_step (as for a cross build, below): the manifes
 generate time and cannot know them. The generated Makefile and CMakeLists.txt do the same for
 users; this module needs neither make nor cmake.
 
-`ahc build DIR --target cortex-m7`: the library sources only (not the host loop) cross-compiled
-for a Cortex-M7 with its double-precision FPU, warning-free under the same flags; reports the
+`ahc build DIR --target cortex-m7` (or cortex-m4f, for build.real = "float"): the library
+sources only (not the host loop) cross-compiled for a Cortex-M7 with its double-precision FPU
+(a Cortex-M4F with its single-precision one), warning-free under the same flags; reports the
 code size of each object (arm-none-eabi-size) and the worst-case stack of NAME_step (the frame
 sizes of -fstack-usage summed along the call graph of -fcallgraph-info) in
 DIR/build/cortex-m7/report.json."""
@@ -88,6 +89,11 @@ def profile_of(manifest: dict) -> str:
     return manifest.get("build", {}).get("profile", "portable")
 
 
+def real_of(manifest: dict) -> str:
+    """The build.real a generated directory was made with (double before the field)."""
+    return manifest.get("build", {}).get("real", "double")
+
+
 def flags_of(profile: str) -> list[str]:
     """The compiler flags of a build profile (the warnings, then its optimisation flags)."""
     if profile not in BUILD_PROFILES:
@@ -129,11 +135,17 @@ def build(directory: str | Path, build_dir: str | Path | None = None, cc: str = 
 
 # --- cross-compilation ---------------------------------------------------------------------
 
-# target -> (compiler, machine flags). Cortex-M7 with the double-precision FPU (fpv5-d16): the
-# generated code computes in double.
+# target -> (compiler, machine flags, build.real it needs or None). Cortex-M7 with the
+# double-precision FPU (fpv5-d16); Cortex-M4F with the single-precision one (fpv4-sp-d16), for
+# build.real = "float", whose C has float literals only (f suffixes: no
+# -fsingle-precision-constant needed) and -Wdouble-promotion (an error under -Werror) proves
+# that no double arithmetic sneaks in.
 TARGETS = {
     "cortex-m7": ("arm-none-eabi-gcc",
-                  ("-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-d16", "-mfloat-abi=hard")),
+                  ("-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-d16", "-mfloat-abi=hard"), None),
+    "cortex-m4f": ("arm-none-eabi-gcc",
+                   ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard",
+                    "-Wdouble-promotion"), "float"),
 }
 STACK_FLAGS = ("-fstack-usage", "-fcallgraph-info=su")     # GCC >= 10; no effect on the code
 CROSS_FLAGS = ("-ffunction-sections", "-fdata-sections", *STACK_FLAGS)
@@ -204,14 +216,19 @@ def cross_build(directory: str | Path, target: str = "cortex-m7",
     write build_dir/report.json (default DIR/build/<target>): sizes and NAME_step's stack."""
     if target not in TARGETS:
         raise SpecError(f"--target: {target!r} is not one of host, {', '.join(TARGETS)}")
-    cc, machine = TARGETS[target]
+    cc, machine, real = TARGETS[target]
     size_tool = cc.replace("-gcc", "-size")
     for tool in (cc, size_tool):
         if shutil.which(tool) is None:
             raise SpecError(f"--target {target}: {tool} not found (Debian: apt-get install "
                             f"gcc-arm-none-eabi)")
     src = Path(directory).resolve()
-    name = read_manifest(src)["name"]
+    man = read_manifest(src)
+    name = man["name"]
+    if real is not None and real_of(man) != real:
+        raise SpecError(f"--target {target}: {directory} has build.real = "
+                        f"\"{real_of(man)}\"; this FPU computes in {real}: generate it with "
+                        f"--set 'build.real=\"{real}\"'")
     out = Path(build_dir) if build_dir is not None else src / BUILD_SUBDIR / target
     out.mkdir(parents=True, exist_ok=True)
     flags = [*CFLAGS, *machine, *CROSS_FLAGS]
@@ -269,7 +286,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "-ffp-contract=fast); default: the spec's build.profile")
     p.add_argument("--target", default="host", choices=("host", *TARGETS),
                    help="host (default): shared and static library and the loop program; "
-                        "cortex-m7: cross-compile the library sources, report size and stack")
+                        "cortex-m7 (double FPU), cortex-m4f (single FPU, build.real = float): "
+                        "cross-compile the library sources, report size and stack")
 
 
 def command(args) -> int:
