@@ -137,7 +137,25 @@ def test_state_holds_only_the_work_the_exported_c_uses(source):
     struct = h[h.index(f"typedef struct {NAME}_state"):h.index(f"}} {NAME}_state;")]
     assert " w[" not in struct and " iw[" not in struct
     assert not re.search(r"\[\d{2,}\]", struct), "a member sized by a bare number"
-    assert f"theta[{NAME}_NP]" in struct and f"arg[{NAME}_SZ_ARG]" in struct
+    assert f"theta[{NAME}_NP]" in struct and f"arg[{NAME}_WORK_ARG]" in struct
     man = json.loads((source / "manifest.json").read_text())
     assert man["bytes"]["work"] == 8 * max(s["arg"] for s in sizes) \
         + 8 * max(s["res"] for s in sizes)
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                    reason="arm-none-eabi-gcc is not installed (.ci/run installs it)")
+def test_cortex_m4f_cross_build_of_a_float_controller(source, tmp_path):
+    """build.real = "float" for a single-precision FPU: warning-free with -Wdouble-promotion
+    (no double arithmetic), size and stack reported; a double directory is refused."""
+    from codegen.emit import example_spec, generate_c
+    from codegen.model import build as build_model
+    from harness.compiled.generate import sample_desired
+    mdl = build_model(example_spec(NAME).with_overrides(['build.real="float"']))
+    out = generate_c(mdl, tmp_path / "single", sample_desired(mdl))
+    rep = tmp_path / "m4f"
+    assert main(["build", str(out), "--target", "cortex-m4f", "--build-dir", str(rep)]) == 0
+    report = json.loads((rep / "report.json").read_text())
+    assert "-mfpu=fpv4-sp-d16" in report["flags"] and "-Wdouble-promotion" in report["flags"]
+    assert report["total"]["code"] > 1000 and report["stack"]["worst_case_bytes"] > 0
+    assert main(["build", str(source), "--target", "cortex-m4f"]) == 2

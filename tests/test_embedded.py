@@ -57,3 +57,65 @@ def test_without_embedded_trajectory_the_step_needs_ref(dirname, tmp_path):
 def test_le_desired_needs_its_embedded_table():
     with pytest.raises(SpecError, match="^spec field trajectory.embed: le-desired"):
         example_spec("planar3_line_le_desired").with_overrides(["trajectory.embed=false"])
+
+
+# build.real = "float" against the double controller. Each input and theta is rounded to float
+# (relative u = 2^-24) and the step's operations each round at u; a forward-stable evaluation of
+# depth d with cancellation c has a relative error of about d c u. Measured on the states below:
+# tau up to 28 u (planar3 ne 1.7e-6, Panda ne 6.2e-7, le-online 1.3e-6), theta next up to 0.65 u
+# (it is theta, rounded, plus a small update). The tolerances leave an order of magnitude:
+U32 = 2.0 ** -24
+TAU_TOL, THETA_TOL = 256 * U32, 4 * U32       # 1.5e-5, 2.4e-7
+
+
+@pytest.mark.parametrize("dirname", ["planar3_line_ne", "planar3_line_le_online"])
+def test_float_build_against_the_double_one(dirname, tmp_path):
+    from harness.bench import cases
+    double_dir = example_dir(dirname, tmp_path / "gen")
+    sp = renamed(example_spec(dirname).with_overrides(['build.real="float"']), "single")
+    mdl = build_model(sp)
+    out = generate_c(mdl, tmp_path / "single", sample_desired(mdl))
+    assert "double" not in (out / "single_casadi.c").read_text()
+    man = json.loads((out / "manifest.json").read_text())
+    cache = tmp_path / "builds"
+    a = CLibrary(double_dir, cached_build(double_dir, cache).shared).controller()
+    lib = CLibrary(out, cached_build(out, cache).shared)
+    assert lib.api["casadi_real_size"]() == 4 and man["build"]["real"] == "float"
+    b = lib.controller()
+    st = cases.make_states(cases.Case("planar3", dirname, sp, mdl), 100, seed=1)
+    for k in range(100):
+        a.init()
+        b.init()
+        sa, ta = a.step_raw(st["q"][k], st["dq"][k], st["force"][k], st["ref"][k])
+        sb, tb = b.step_raw(st["q"][k], st["dq"][k], st["force"][k], st["ref"][k])
+        assert sa == sb == 0
+        assert np.linalg.norm(tb - ta) <= TAU_TOL * np.linalg.norm(ta), k
+        assert np.linalg.norm(b.theta - a.theta) <= THETA_TOL * np.linalg.norm(a.theta), k
+
+
+def test_float_needs_ne_or_le_online():
+    with pytest.raises(SpecError, match="^spec field build.real"):
+        example_spec("planar3_line_le_desired").with_overrides(['build.real="float"'])
+
+
+def test_float_closed_loop_tracks_as_the_double_one(tmp_path, capsys, monkeypatch):
+    """A 0.3 s sampled run (planar3-line, fixed seed) of the float controller against the double
+    one: the same tracking, q within 1e-5 rad and tau within 1e-3 relative of the double run
+    (Panda-plane, 1 s: q 1.0e-7 rad, tau 2.0e-5 N m of 29.9, RMS errors equal to 4 digits)."""
+    from harness.cli import main
+    monkeypatch.chdir(tmp_path)
+    runs = {}
+    for real in ("double", "float"):
+        assert main(["generate-c", "planar3-line", "-o", real, "--set", f'build.real="{real}"',
+                     "--set", "trajectory.duration=0.3"]) == 0
+        assert main(["simulate", real, "--controller", "c", "--sensor", "sampled", "--quiet",
+                     "--json", f"{real}.json"]) == 0, capsys.readouterr().err
+        runs[real] = json.loads((tmp_path / f"{real}.json").read_text())
+    d, f = runs["double"], runs["float"]
+    assert not f["summary"]["diverged"]
+    q_d, q_f = (np.array(r["series"]["q"]) for r in (d, f))
+    tau_d, tau_f = (np.array(r["series"]["tau"]) for r in (d, f))
+    assert np.abs(q_f - q_d).max() < 1e-5
+    assert np.abs(tau_f - tau_d).max() < 1e-3 * np.abs(tau_d).max()
+    assert abs(f["summary"]["force_error_rms"] - d["summary"]["force_error_rms"]) \
+        < 1e-3 * d["summary"]["force_error_rms"] + 1e-6

@@ -46,7 +46,8 @@ int main(void)
 @pytest.mark.parametrize("profile", list(BUILD_PROFILES))
 def test_sincos_matches_libm(profile, tmp_path):
     src = render.environment().get_template("trig.c.j2").render(name="t", nq=64,
-                                                               trig=trig.context())
+                                                               trig=trig.context(),
+                                                               real="double")
     (tmp_path / "t.c").write_text(MAIN % src)
     subprocess.run(["gcc", *WARNINGS, *BUILD_PROFILES[profile], str(tmp_path / "t.c"), "-o",
                     str(tmp_path / "t"), "-lm"], check=True, capture_output=True, text=True)

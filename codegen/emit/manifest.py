@@ -82,7 +82,7 @@ def state_layout(law: Law, table: TableData, work: dict) -> dict:
     sizes = {"NCOMP": (max(comp, 1), "the composite filters' state (1: unused)"),
              "NMID": (max(mid, 1), "what stage 1 hands to stage 2"),
              "NUPDATED": (max(len(law.stages.updated), 1), "links the parameter update moves")}
-    work_members = {k: m(k, work[k], f"{nm}_SZ_{k.upper()}") for k in work if work[k]}
+    work_members = {k: m(k, work[k], f"{nm}_WORK_{k.upper()}") for k in work if work[k]}
     return {
         "real": [m("theta", mdl.n_estimates, f"{nm}_NP"), m("theta_next", mdl.n_estimates, f"{nm}_NP"),
                  m("z", mdl.r, f"{nm}_NC"), m("z_next", mdl.r, f"{nm}_NC"),

@@ -508,12 +508,12 @@ int panda_plane_le_desired_init(panda_plane_le_desired_state *s, const double *t
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return panda_plane_le_desired_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (panda_plane_le_desired_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_desired_SZ_ARG
-        || n_res > panda_plane_le_desired_SZ_RES || n_iw > panda_plane_le_desired_SZ_IW || n_w > panda_plane_le_desired_SZ_W) {
+    if (panda_plane_le_desired_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_desired_WORK_ARG
+        || n_res > panda_plane_le_desired_WORK_RES || n_iw > panda_plane_le_desired_WORK_IW || n_w > panda_plane_le_desired_WORK_W) {
         return panda_plane_le_desired_ERR_CASADI;
     }
-    if (panda_plane_le_desired_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_desired_SZ_ARG
-        || n_res > panda_plane_le_desired_SZ_RES || n_iw > panda_plane_le_desired_SZ_IW || n_w > panda_plane_le_desired_SZ_W) {
+    if (panda_plane_le_desired_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_desired_WORK_ARG
+        || n_res > panda_plane_le_desired_WORK_RES || n_iw > panda_plane_le_desired_WORK_IW || n_w > panda_plane_le_desired_WORK_W) {
         return panda_plane_le_desired_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_le_desired_theta0;

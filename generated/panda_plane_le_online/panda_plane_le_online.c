@@ -384,12 +384,12 @@ int panda_plane_le_online_init(panda_plane_le_online_state *s, const double *the
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return panda_plane_le_online_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (panda_plane_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_online_SZ_ARG
-        || n_res > panda_plane_le_online_SZ_RES || n_iw > panda_plane_le_online_SZ_IW || n_w > panda_plane_le_online_SZ_W) {
+    if (panda_plane_le_online_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_online_WORK_ARG
+        || n_res > panda_plane_le_online_WORK_RES || n_iw > panda_plane_le_online_WORK_IW || n_w > panda_plane_le_online_WORK_W) {
         return panda_plane_le_online_ERR_CASADI;
     }
-    if (panda_plane_le_online_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_online_SZ_ARG
-        || n_res > panda_plane_le_online_SZ_RES || n_iw > panda_plane_le_online_SZ_IW || n_w > panda_plane_le_online_SZ_W) {
+    if (panda_plane_le_online_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > panda_plane_le_online_WORK_ARG
+        || n_res > panda_plane_le_online_WORK_RES || n_iw > panda_plane_le_online_WORK_IW || n_w > panda_plane_le_online_WORK_W) {
         return panda_plane_le_online_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = panda_plane_le_online_theta0;

@@ -60,16 +60,16 @@ extern "C" {
 #define panda_plane_ne_ERR_IMPLAUSIBLE_FORCE (-12)   /* a measured force is above limits.force_max: sample rejected */
 #define panda_plane_ne_ERR_STALE_SENSOR (-13)   /* q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen */
 
-/* Sizes of the state's members. SZ_*: the CasADi work memory of the two stages, as their *_work
+/* Sizes of the state's members. WORK_*: the CasADi work memory of the two stages, as their *_work
  * in panda_plane_ne_casadi.c report it (checked at init); their intermediates are locals, on the
  * stack (`ahc build` reports panda_plane_ne_step's worst case), and a kind of size 0 has no member. */
 #define panda_plane_ne_NCOMP 76   /* the composite filters' state (1: unused) */
 #define panda_plane_ne_NMID 202   /* what stage 1 hands to stage 2 */
 #define panda_plane_ne_NUPDATED 11   /* links the parameter update moves */
-#define panda_plane_ne_SZ_ARG 8
-#define panda_plane_ne_SZ_RES 7
-#define panda_plane_ne_SZ_IW 0
-#define panda_plane_ne_SZ_W 0
+#define panda_plane_ne_WORK_ARG 8
+#define panda_plane_ne_WORK_RES 7
+#define panda_plane_ne_WORK_IW 0
+#define panda_plane_ne_WORK_W 0
 
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
@@ -91,8 +91,8 @@ typedef struct panda_plane_ne_state {
     double sc[2 * panda_plane_ne_NQ];
     double det[panda_plane_ne_NUPDATED];
     double det_next[panda_plane_ne_NUPDATED];
-    const double *arg[panda_plane_ne_SZ_ARG];
-    double *res[panda_plane_ne_SZ_RES];
+    const double *arg[panda_plane_ne_WORK_ARG];
+    double *res[panda_plane_ne_WORK_RES];
     long sample;
     long stale;
     long no_contact;

@@ -60,16 +60,16 @@ extern "C" {
 #define planar3_line_le_desired_ERR_IMPLAUSIBLE_FORCE (-12)   /* a measured force is above limits.force_max: sample rejected */
 #define planar3_line_le_desired_ERR_STALE_SENSOR (-13)   /* q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen */
 
-/* Sizes of the state's members. SZ_*: the CasADi work memory of the two stages, as their *_work
+/* Sizes of the state's members. WORK_*: the CasADi work memory of the two stages, as their *_work
  * in planar3_line_le_desired_casadi.c report it (checked at init); their intermediates are locals, on the
  * stack (`ahc build` reports planar3_line_le_desired_step's worst case), and a kind of size 0 has no member. */
 #define planar3_line_le_desired_NCOMP 20   /* the composite filters' state (1: unused) */
 #define planar3_line_le_desired_NMID 3   /* what stage 1 hands to stage 2 */
 #define planar3_line_le_desired_NUPDATED 5   /* links the parameter update moves */
-#define planar3_line_le_desired_SZ_ARG 9
-#define planar3_line_le_desired_SZ_RES 8
-#define planar3_line_le_desired_SZ_IW 0
-#define planar3_line_le_desired_SZ_W 0
+#define planar3_line_le_desired_WORK_ARG 9
+#define planar3_line_le_desired_WORK_RES 8
+#define planar3_line_le_desired_WORK_IW 0
+#define planar3_line_le_desired_WORK_W 0
 
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
@@ -94,8 +94,8 @@ typedef struct planar3_line_le_desired_state {
     double ed[1];
     double det[planar3_line_le_desired_NUPDATED];
     double det_next[planar3_line_le_desired_NUPDATED];
-    const double *arg[planar3_line_le_desired_SZ_ARG];
-    double *res[planar3_line_le_desired_SZ_RES];
+    const double *arg[planar3_line_le_desired_WORK_ARG];
+    double *res[planar3_line_le_desired_WORK_RES];
     long sample;
     long stale;
     long no_contact;

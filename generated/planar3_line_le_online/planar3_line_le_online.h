@@ -60,16 +60,16 @@ extern "C" {
 #define planar3_line_le_online_ERR_IMPLAUSIBLE_FORCE (-12)   /* a measured force is above limits.force_max: sample rejected */
 #define planar3_line_le_online_ERR_STALE_SENSOR (-13)   /* q stayed bit-identical for limits.stale_samples samples while the reference moved: the joint sensors are frozen */
 
-/* Sizes of the state's members. SZ_*: the CasADi work memory of the two stages, as their *_work
+/* Sizes of the state's members. WORK_*: the CasADi work memory of the two stages, as their *_work
  * in planar3_line_le_online_casadi.c report it (checked at init); their intermediates are locals, on the
  * stack (`ahc build` reports planar3_line_le_online_step's worst case), and a kind of size 0 has no member. */
 #define planar3_line_le_online_NCOMP 20   /* the composite filters' state (1: unused) */
 #define planar3_line_le_online_NMID 21   /* what stage 1 hands to stage 2 */
 #define planar3_line_le_online_NUPDATED 5   /* links the parameter update moves */
-#define planar3_line_le_online_SZ_ARG 8
-#define planar3_line_le_online_SZ_RES 7
-#define planar3_line_le_online_SZ_IW 0
-#define planar3_line_le_online_SZ_W 0
+#define planar3_line_le_online_WORK_ARG 8
+#define planar3_line_le_online_WORK_RES 7
+#define planar3_line_le_online_WORK_IW 0
+#define planar3_line_le_online_WORK_W 0
 
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
@@ -91,8 +91,8 @@ typedef struct planar3_line_le_online_state {
     double sc[2 * planar3_line_le_online_NQ];
     double det[planar3_line_le_online_NUPDATED];
     double det_next[planar3_line_le_online_NUPDATED];
-    const double *arg[planar3_line_le_online_SZ_ARG];
-    double *res[planar3_line_le_online_SZ_RES];
+    const double *arg[planar3_line_le_online_WORK_ARG];
+    double *res[planar3_line_le_online_WORK_RES];
     long sample;
     long stale;
     long no_contact;

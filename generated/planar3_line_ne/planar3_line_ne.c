@@ -357,12 +357,12 @@ int planar3_line_ne_init(planar3_line_ne_state *s, const double *theta0)
     casadi_int n_arg, n_res, n_iw, n_w;
     if (s == NULL) return planar3_line_ne_ERR_NULL;
     memset(s, 0, sizeof(*s));
-    if (planar3_line_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > planar3_line_ne_SZ_ARG
-        || n_res > planar3_line_ne_SZ_RES || n_iw > planar3_line_ne_SZ_IW || n_w > planar3_line_ne_SZ_W) {
+    if (planar3_line_ne_law_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > planar3_line_ne_WORK_ARG
+        || n_res > planar3_line_ne_WORK_RES || n_iw > planar3_line_ne_WORK_IW || n_w > planar3_line_ne_WORK_W) {
         return planar3_line_ne_ERR_CASADI;
     }
-    if (planar3_line_ne_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > planar3_line_ne_SZ_ARG
-        || n_res > planar3_line_ne_SZ_RES || n_iw > planar3_line_ne_SZ_IW || n_w > planar3_line_ne_SZ_W) {
+    if (planar3_line_ne_law_tau_work(&n_arg, &n_res, &n_iw, &n_w) != 0 || n_arg > planar3_line_ne_WORK_ARG
+        || n_res > planar3_line_ne_WORK_RES || n_iw > planar3_line_ne_WORK_IW || n_w > planar3_line_ne_WORK_W) {
         return planar3_line_ne_ERR_CASADI;
     }
     if (theta0 == NULL) theta0 = planar3_line_ne_theta0;

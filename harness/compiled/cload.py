@@ -1,6 +1,8 @@
 """ctypes loader of a generated, compiled controller (STYLE 7): every signature is declared
-once, in the two tables below; the loader checks that the library's casadi_int and casadi_real
-are int and double and that its versions match the manifest.
+once, in the two tables below (for the library's real type: build.real, double or float); the
+loader checks that the library's casadi_int and casadi_real are int and that real type, and that
+its versions match the manifest. A float library takes and returns float32 arrays inside; the
+Python side keeps float64 (inputs are rounded to float32 on the way in).
 
 - `CLibrary(dir)`: the shared library of a generated directory; `call(role, *inputs)` runs any
   exported CasADi function (standard C interface: arg, res, iw, w, mem) on numpy inputs (the
@@ -22,36 +24,46 @@ from codegen import __version__
 from codegen.errors import SpecError
 from harness.oracle.controllers import ControllerFault
 
-from .build import build, read_manifest, roles_library, shared_library
+from .build import build, read_manifest, real_of, roles_library, shared_library
 
-_D = C.POINTER(C.c_double)
 _I = C.POINTER(C.c_int)
+REALS = {"double": (C.c_double, np.float64), "float": (C.c_float, np.float32)}   # build.real
 
-# NAME_<suffix> of the controller API: (restype, argtypes)
-API = {
-    "state_size": (C.c_size_t, []),
-    "init": (C.c_int, [C.c_void_p, _D]),
-    "step": (C.c_int, [C.c_void_p, _D, _D, _D, _D, _D]),
-    "theta": (None, [C.c_void_p, _D]),
-    "set_theta": (C.c_int, [C.c_void_p, _D]),
-    "seek": (C.c_int, [C.c_void_p, C.c_long]),
-    "reset": (C.c_int, [C.c_void_p]),
-    "status_str": (C.c_char_p, [C.c_int]),
-    "diagnostics": (None, [C.c_void_p, C.POINTER(C.c_long)]),
-    "version": (C.c_char_p, []),
-    "casadi_int_size": (C.c_int, []),
-    "casadi_real_size": (C.c_int, []),
-    "casadi_version_numbers": (None, [_I, _I, _I]),     # codegen.emit.casadi_c.VERSION_FN
-}
-# <symbol>_<suffix> of every exported CasADi function ("" is the function itself)
-CASADI = {
-    "": (C.c_int, [C.POINTER(_D), C.POINTER(_D), _I, _D, C.c_int]),
-    "work": (C.c_int, [_I, _I, _I, _I]),
-    "n_in": (C.c_int, []),
-    "n_out": (C.c_int, []),
-    "sparsity_in": (_I, [C.c_int]),
-    "sparsity_out": (_I, [C.c_int]),
-}
+
+def api_signatures(real=C.c_double) -> dict:
+    """NAME_<suffix> of the controller API: (restype, argtypes), for casadi_real `real`."""
+    d = C.POINTER(real)
+    return {
+        "state_size": (C.c_size_t, []),
+        "init": (C.c_int, [C.c_void_p, d]),
+        "step": (C.c_int, [C.c_void_p, d, d, d, d, d]),
+        "theta": (None, [C.c_void_p, d]),
+        "set_theta": (C.c_int, [C.c_void_p, d]),
+        "seek": (C.c_int, [C.c_void_p, C.c_long]),
+        "reset": (C.c_int, [C.c_void_p]),
+        "status_str": (C.c_char_p, [C.c_int]),
+        "diagnostics": (None, [C.c_void_p, C.POINTER(C.c_long)]),
+        "version": (C.c_char_p, []),
+        "casadi_int_size": (C.c_int, []),
+        "casadi_real_size": (C.c_int, []),
+        "casadi_version_numbers": (None, [_I, _I, _I]),     # codegen.emit.casadi_c.VERSION_FN
+    }
+
+
+def casadi_signatures(real=C.c_double) -> dict:
+    """<symbol>_<suffix> of every exported CasADi function ("" is the function itself)."""
+    d = C.POINTER(real)
+    return {
+        "": (C.c_int, [C.POINTER(d), C.POINTER(d), _I, d, C.c_int]),
+        "work": (C.c_int, [_I, _I, _I, _I]),
+        "n_in": (C.c_int, []),
+        "n_out": (C.c_int, []),
+        "sparsity_in": (_I, [C.c_int]),
+        "sparsity_out": (_I, [C.c_int]),
+    }
+
+
+API, CASADI = api_signatures(), casadi_signatures()      # of a double library
 
 
 class ControllerError(ControllerFault):
@@ -68,7 +80,8 @@ def _bind(lib, symbol: str, sig: tuple):
 
 
 def _ptr(x: np.ndarray):
-    return x.ctypes.data_as(_D)
+    """A pointer to x's numbers, of x's type (float64: double *, float32: float *)."""
+    return x.ctypes.data_as(C.POINTER(np.ctypeslib.as_ctypes_type(x.dtype)))
 
 
 def _sparsity(p) -> ca.Sparsity:
@@ -86,9 +99,11 @@ class CasadiFunction:
     """One exported CasADi function, called on dense numpy inputs (or the nonzeros, for a
     sparse input given as a 1-D array of length nnz); returns dense numpy outputs."""
 
-    def __init__(self, lib, symbol: str):
+    def __init__(self, lib, symbol: str, real: str = "double"):
         self.symbol = symbol
-        f = {k: _bind(lib, symbol + ("_" + k if k else ""), sig) for k, sig in CASADI.items()}
+        ctype, self.dtype = REALS[real]
+        f = {k: _bind(lib, symbol + ("_" + k if k else ""), sig)
+             for k, sig in casadi_signatures(ctype).items()}
         self._f = f[""]
         self.sp_in = [_sparsity(f["sparsity_in"](i)) for i in range(f["n_in"]())]
         self.sp_out = [_sparsity(f["sparsity_out"](i)) for i in range(f["n_out"]())]
@@ -96,8 +111,9 @@ class CasadiFunction:
         if f["work"](*[C.byref(s) for s in sz]) != 0:
             raise RuntimeError(f"{symbol}_work failed")
         n_arg, n_res, n_iw, n_w = (s.value for s in sz)
-        self._arg, self._res = (_D * max(n_arg, 1))(), (_D * max(n_res, 1))()
-        self._iw, self._w = np.zeros(max(n_iw, 1), np.intc), np.zeros(max(n_w, 1))
+        ptr = C.POINTER(ctype)
+        self._arg, self._res = (ptr * max(n_arg, 1))(), (ptr * max(n_res, 1))()
+        self._iw, self._w = np.zeros(max(n_iw, 1), np.intc), np.zeros(max(n_w, 1), self.dtype)
 
     def __call__(self, *inputs) -> list[np.ndarray]:
         if len(inputs) != len(self.sp_in):
@@ -111,15 +127,15 @@ class CasadiFunction:
                 dense = np.broadcast_to(x.reshape(sp.size1(), sp.size2(), order="F")
                                         if x.ndim == 1 else x, (sp.size1(), sp.size2()))
                 nz = np.asarray(dense, float).reshape(-1, order="F")[list(sp.find())]
-            nz = np.ascontiguousarray(nz, float)
+            nz = np.ascontiguousarray(nz, self.dtype)
             keep.append(nz)
             self._arg[i] = _ptr(nz)
-        outs = [np.zeros(sp.nnz()) for sp in self.sp_out]
+        outs = [np.zeros(sp.nnz(), self.dtype) for sp in self.sp_out]
         for i, o in enumerate(outs):
             self._res[i] = _ptr(o)
         if self._f(self._arg, self._res, self._iw.ctypes.data_as(_I), _ptr(self._w), 0) != 0:
             raise RuntimeError(f"{self.symbol} returned an error")
-        return [np.array(ca.DM(sp, o)) for sp, o in zip(self.sp_out, outs)]
+        return [np.array(ca.DM(sp, o.astype(float))) for sp, o in zip(self.sp_out, outs)]
 
 
 class CLibrary:
@@ -134,21 +150,28 @@ class CLibrary:
             raise SpecError(f"{path}: not built; run `ahc build {directory}` first")
         self.shared = path
         self.lib = C.CDLL(str(path))
-        self.api = {k: _bind(self.lib, f"{self.name}_{k}", sig) for k, sig in API.items()}
+        self.real = real_of(self.manifest)
+        if self.real not in REALS:
+            raise RuntimeError(f"{self.name}: build.real {self.real!r} is not one of "
+                               f"{', '.join(REALS)}")
+        self.ctype, self.dtype = REALS[self.real]
+        self.api = {k: _bind(self.lib, f"{self.name}_{k}", sig)
+                    for k, sig in api_signatures(self.ctype).items()}
         self._check()
         dims = self.manifest["dimensions"]
         self.nq, self.nc, self.nm, self.np, self.nref = (dims[k] for k in
                                                          ("nq", "nc", "nm", "np", "nref"))
         self._roles = None
-        self.functions = {f["role"]: CasadiFunction(self.lib, f["symbol"])
+        self.functions = {f["role"]: CasadiFunction(self.lib, f["symbol"], self.real)
                           for f in self.manifest["functions"]
                           if f.get("library", self.name) == self.name}
 
     def _check(self) -> None:
         a = self.api
         if a["casadi_int_size"]() != C.sizeof(C.c_int) or \
-                a["casadi_real_size"]() != C.sizeof(C.c_double):
-            raise RuntimeError(f"{self.name}: casadi_int / casadi_real are not int / double")
+                a["casadi_real_size"]() != C.sizeof(self.ctype):
+            raise RuntimeError(f"{self.name}: casadi_int / casadi_real are not int / "
+                               f"{self.real} (the manifest's build.real)")
         v = [C.c_int() for _ in range(3)]
         a["casadi_version_numbers"](*[C.byref(x) for x in v])
         cv = ".".join(str(x.value) for x in v)
@@ -202,7 +225,8 @@ class CController:
         self.last_status = 0
 
     def init(self, theta0=None) -> None:
-        th = None if theta0 is None else np.ascontiguousarray(theta0, float)
+        dt = self.clib.dtype
+        th = None if theta0 is None else np.ascontiguousarray(theta0, dt)
         if th is not None and th.shape != (self.clib.np,):
             raise ValueError(f"theta0: expected ({self.clib.np},), got {th.shape}")
         st = self.clib.api["init"](self._state, None if th is None else _ptr(th))
@@ -212,14 +236,14 @@ class CController:
 
     @property
     def theta(self) -> np.ndarray:
-        out = np.zeros(self.clib.np)
+        out = np.zeros(self.clib.np, self.clib.dtype)
         self.clib.api["theta"](self._state, _ptr(out))
-        return out
+        return out.astype(float)
 
     @theta.setter
     def theta(self, value) -> None:
         """Replace the estimates (NAME_set_theta: the trajectory clock is kept)."""
-        th = np.ascontiguousarray(value, float).reshape(-1)
+        th = np.ascontiguousarray(value, self.clib.dtype).reshape(-1)
         if th.shape != (self.clib.np,):
             raise ValueError(f"theta: expected ({self.clib.np},), got {th.shape}")
         st = self.clib.api["set_theta"](self._state, _ptr(th))
@@ -234,15 +258,17 @@ class CController:
 
     def step_raw(self, q, dq, f, ref=None) -> tuple[int, np.ndarray]:
         """(status, tau) of NAME_step; ref None: the embedded trajectory."""
-        q, dq, f = (np.ascontiguousarray(x, float).reshape(-1) for x in (q, dq, f))
+        dt = self.clib.dtype
+        q, dq, f = (np.ascontiguousarray(x, dt).reshape(-1) for x in (q, dq, f))
         if q.size != self.clib.nq or dq.size != self.clib.nq or f.size != self.clib.nc:
             raise ValueError("q, dq, f: wrong sizes")
-        r = None if ref is None else np.ascontiguousarray(ref, float).reshape(-1)
+        r = None if ref is None else np.ascontiguousarray(ref, dt).reshape(-1)
         if r is not None and r.size != self.clib.nref:
             raise ValueError(f"ref: expected {self.clib.nref} numbers")
-        tau = np.zeros(self.clib.nq)
+        tau = np.zeros(self.clib.nq, dt)
         st = self.clib.api["step"](self._state, _ptr(q), _ptr(dq), _ptr(f),
                                    None if r is None else _ptr(r), _ptr(tau))
+        tau = tau.astype(float)
         self.last_status = st
         if st >= 0:
             self._next += 1
