@@ -216,6 +216,24 @@ def _frame_id(model: pin.Model, frame: str, path: Path) -> int:
                     f"and not exactly one link: {kinds}; rename one in the URDF")
 
 
+LOCKED_SUFFIX = "__locked"
+
+
+def _rename_shared_joint_frames(model: pin.Model, joint_ids: list[int]) -> None:
+    """Rename each locked joint (and its joint frame) whose name a link also carries: Pinocchio
+    looks the joint's frame up by name alone when it locks it, and a vendor URDF's link and
+    joint often share one ("gripper" in so100.urdf), which it refuses as ambiguous."""
+    for jid in joint_ids:
+        name = model.names[jid]
+        if sum(f.name == name for f in model.frames) < 2:
+            continue
+        model.names[jid] = name + LOCKED_SUFFIX
+        for i, f in enumerate(model.frames):
+            if f.name == name and f.type == pin.FrameType.JOINT:
+                f.name = name + LOCKED_SUFFIX
+                model.frames[i] = f
+
+
 def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
                base_dir: str | None = None) -> Robot:
     path = resolve_urdf(urdf, base_dir)
@@ -242,6 +260,7 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
             raise SpecError(f"spec field robot.locked_joints: joint {jname!r} is not a "
                             f"single-axis joint")
         lock_ids.append(jid)
+    _rename_shared_joint_frames(full, lock_ids)
     model = pin.buildReducedModel(full, sorted(lock_ids), q_ref) if lock_ids else full
     n = model.njoints - 1
     if n < 2:

@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 import pinocchio as pin
 import pytest
 
@@ -163,6 +164,20 @@ def test_frame_named_by_a_link_and_a_fixed_joint(tmp_path):
     ref = load_robot("planar3", {}, "tip", [0.0, 0.0, 0.0])
     assert rob.contact_joint == ref.contact_joint
     assert (rob.contact_p == ref.contact_p).all()
+
+
+def test_locked_joint_named_like_a_link(tmp_path):
+    """so100.urdf's "gripper" is a joint and a link: Pinocchio's lock looked the joint's frame
+    up by name and refused it as ambiguous."""
+    urdf = tmp_path / "dup.urdf"
+    urdf.write_text(PLANAR3_URDF.replace('<joint name="joint3"', '<joint name="link3"'))
+    model = pin.buildModelFromUrdf(str(urdf))
+    with pytest.raises(ValueError, match="Several frames"):   # what the user saw before
+        pin.buildReducedModel(model, [model.getJointId("link3")], pin.neutral(model))
+    rob = load_robot(str(urdf), {"link3": 0.3}, "tip", [0.0, 0.0, 0.0])
+    ref = load_robot("planar3", {"joint3": 0.3}, "tip", [0.0, 0.0, 0.0])
+    assert rob.n == ref.n == 2
+    assert np.allclose(rob.contact_p, ref.contact_p, atol=1e-15)
 
 
 def test_frame_matching_several_non_links_is_one_clear_error():
