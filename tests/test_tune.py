@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import tomllib
 
+import numpy as np
+
 from codegen import spec as specmod
 from codegen import stability
 from codegen.model import build
 from harness.cli import main
 from harness.compiled.generate import sample_desired
+from harness.compiled.tune import choose
 
 
 def test_tune_writes_a_stable_spec_with_reasons(tmp_path, capsys):
@@ -38,3 +41,12 @@ def test_tune_writes_a_stable_spec_with_reasons(tmp_path, capsys):
 def test_tune_refuses_a_bad_output(tmp_path, capsys):
     assert main(["tune", "planar3-line", "-o", str(tmp_path / "x.txt")]) == 2
     assert "toml" in capsys.readouterr().err
+
+
+def test_tune_gives_a_force_integral_where_the_spec_has_none():
+    """K_fi: the spec's, capped at 0.1 / dt; 0.05 / dt where it is 0 (the paper's default)."""
+    base = specmod.load("planar3-line")       # 1 kHz
+    one = np.ones(3)
+    for given, chosen in ((0.0, 50.0), (30.0, 30.0), (500.0, 100.0)):
+        g, why = choose(base.with_overrides([f"gains.K_fi={given}"]), 100.0, 300.0, one, one)
+        assert g["K_fi"] == chosen and why["K_fi"]

@@ -14,7 +14,8 @@ trajectory (diagonal shaping: a light wrist gets a small gain, a heavy shoulder 
 - the composite force learning: gamma_f with dt gamma_f |W1|^2_R = COMPOSITE (0.4; the sampled
   update diverges at 2);
 - the force loop: K_f = 1 (deadbeat in the sampled loop, THEORY 9); K_fi kept from the spec
-  within dt K_fi <= 0.1 (the integral loop is stable below 1 and does not oscillate below 1/4).
+  within dt K_fi <= 0.1 (the integral loop is stable below 1 and does not oscillate below 1/4),
+  or dt K_fi = 0.05 where the spec has none.
 Then the check runs; while its spectral radius is >= 1 - MARGIN for an oscillating mode, or
 >= 1 at all, w_v and w_a shrink by SHRINK and the gains are chosen again.
 """
@@ -40,6 +41,7 @@ V_DT = 0.1             # dt w_v
 A_DT = 0.3             # dt w_a, the adaptation's exchange with s, all links together
 COMPOSITE = 0.4        # dt gamma_f |W1|^2_R
 K_FI_DT = 0.1          # the largest dt K_fi kept
+K_FI_DEFAULT_DT = 0.05  # dt K_fi where the spec has none (the built-in examples' 50 1/s at 1 kHz)
 MARGIN = 0.01          # an oscillating mode must stay below 1 - MARGIN
 SHRINK = 0.7
 TRIES = 6
@@ -90,9 +92,16 @@ def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray) -> tu
                 f"(the adaptation's wrist mode diverged at dt w_a = 0.6 with explicit Euler)")
     g["K_f"] = 1.0
     why["K_f"] = "deadbeat in the sampled force loop (stable for 0 < K_f < 2)"
-    K_fi = spec.vector("gains.K_fi", len(spec.surfaces))
-    g["K_fi"] = _r(float(min(np.max(K_fi), K_FI_DT / dt)))
-    why["K_fi"] = f"the spec's, at most {K_FI_DT:g} / dt (stable below 1 / dt, smooth below 0.25 / dt)"
+    K_fi = float(np.max(spec.vector("gains.K_fi", len(spec.surfaces))))
+    if K_fi > 0:
+        g["K_fi"] = _r(min(K_fi, K_FI_DT / dt))
+        why["K_fi"] = (f"the spec's, at most {K_FI_DT:g} / dt (stable below 1 / dt, smooth "
+                       f"below 0.25 / dt)")
+    else:
+        g["K_fi"] = _r(K_FI_DEFAULT_DT / dt)
+        why["K_fi"] = (f"{K_FI_DEFAULT_DT:g} / dt: the spec has none (the paper's law), and "
+                       f"without it a force sensor's bias and what the model cannot explain stay "
+                       f"as force error; 0 switches it off")
     return g, why
 
 

@@ -49,6 +49,7 @@ import numpy as np
 from codegen import estimates
 from codegen import spec as spec_mod
 from codegen.errors import SpecError
+from codegen.limits import limits
 from codegen.model import build as build_model
 from harness.oracle.adaptation import physical
 from harness.oracle.controllers import ControllerFault, make_controller
@@ -172,6 +173,7 @@ def check_functions(s: Setup, rng, samples: int) -> list[Check]:
 
 OFF_PHI = 0.5        # x controller.phi_tol: how far off the surface an off-constraint state is
 OFF_SPEED = 0.01     # m/s, its velocity along the normals
+PLAUSIBLE_SPEED = 0.9  # x limits' dq_max: the largest joint speed of a random state
 
 
 def random_state(s: Setup, rng, k: int, off: bool = False):
@@ -189,6 +191,10 @@ def random_state(s: Setup, rng, k: int, off: bool = False):
         r = s.model.r
         q = q + P @ (OFF_PHI * s.spec["controller.phi_tol"] * rng.uniform(-1, 1, r))
         dq = dq + P @ (OFF_SPEED * rng.uniform(-1, 1, r))
+    # inside the envelope's velocity bound (a slow-rated arm, kinova's 0.63 rad/s, would see
+    # the noise above rejected as implausible): scaled, so it stays on or off the constraint
+    dq_max = limits(s.spec, s.ref.robot, s.model.r, 1).dq_max
+    dq = dq * min(1.0, PLAUSIBLE_SPEED * float(np.min(dq_max / np.maximum(np.abs(dq), 1e-300))))
     f = d["force"] + 2.0 * rng.standard_normal(s.model.r)
     return t, q, dq, f
 
