@@ -109,19 +109,43 @@ INERTIA_MAX = 1e6
 _INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
 
-def check_inertials(path: Path) -> None:
+def static_links(root: ET.Element, locked) -> set[str]:
+    """The links that never move: every joint between them and the root is fixed or locked
+    (a mobile base's antennas, the wheels once locked). Their inertia is in no dynamics."""
+    parent = {j.find("child").get("link"): (j.find("parent").get("link"), j.get("name"),
+                                            j.get("type"))
+              for j in root.iter("joint")
+              if j.find("child") is not None and j.find("parent") is not None}
+    out = set()
+    for link in root.iter("link"):
+        name, seen = link.get("name"), set()
+        while name in parent and name not in seen:
+            seen.add(name)
+            up, joint, kind = parent[name]
+            if kind != "fixed" and joint not in locked:
+                break
+            name = up
+        else:
+            out.add(link.get("name"))
+    return out
+
+
+def check_inertials(path: Path, locked=()) -> None:
     """SpecError naming the link for a non-physical <inertial> in the URDF's XML: a mass that is
     not a finite number >= 0 (0 is a massless link such as a tool flange), an inertia that is not
     finite, or whose principal moments are negative or break the triangle inequality
     (I1 <= I2 + I3), or a non-finite COM origin. Read from the XML itself: urdfdom drops an
-    inertial with mass="nan" without a word, and Pinocchio takes a negative mass."""
+    inertial with mass="nan" without a word, and Pinocchio takes a negative mass. Links that
+    never move (`static_links`, with the joints `locked`) are not checked: vendor URDFs carry
+    rounding noise there (tiago's base_antenna_left_link: a moment of -3.5e-8 kg m^2)."""
     try:
         root = ET.parse(path).getroot()
     except (ET.ParseError, OSError) as e:
         raise SpecError(f"spec field robot.urdf: {path} could not be parsed: {e}") from None
+    static = static_links(root, set(locked))
     for link in root.iter("link"):
         inertial = link.find("inertial")
-        if inertial is None:
+        if inertial is None or link.get("name") in static:
             continue
         where = f"spec field robot.urdf: link {link.get('name')!r} of {path.name}"
 
@@ -237,7 +261,7 @@ def _rename_shared_joint_frames(model: pin.Model, joint_ids: list[int]) -> None:
 def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
                base_dir: str | None = None) -> Robot:
     path = resolve_urdf(urdf, base_dir)
-    check_inertials(path)
+    check_inertials(path, locked_joints)
     try:
         full = pin.buildModelFromUrdf(str(path))
     except Exception as e:  # Pinocchio raises plain RuntimeError/ValueError on bad XML

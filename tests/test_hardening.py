@@ -211,6 +211,30 @@ def test_non_physical_inertials_are_refused(tmp_path, capsys, old, new, words):
     assert not (tmp_path / "out").exists()
 
 
+BAD_LINK = ('<link name="antenna"><inertial><mass value="0.01"/><inertia ixx="-1e-7" ixy="0" '
+            'ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial></link>'
+            '<joint name="antenna_joint" type="{kind}"><parent link="{parent}"/>'
+            '<child link="antenna"/><axis xyz="0 0 1"/>'
+            '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>')
+
+
+@pytest.mark.parametrize("parent, kind, locked, refused", [
+    ("base", "fixed", {}, False),               # never moves: not in the dynamics
+    ("base", "revolute", {"antenna_joint": 0.0}, False),
+    ("link2", "fixed", {}, True),               # carried by joint 2
+])
+def test_inertials_are_checked_where_they_move(tmp_path, parent, kind, locked, refused):
+    """A mobile base's antenna with rounding noise (tiago) does not refuse the arm's URDF."""
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(PLANAR3_URDF.replace('<link name="tip"/>', '<link name="tip"/>'
+                                         + BAD_LINK.format(parent=parent, kind=kind)))
+    if refused:
+        with pytest.raises(SpecError, match="link 'antenna'.*principal moments"):
+            load_robot(str(urdf), locked, "tip", [0.0, 0.0, 0.0])
+    else:
+        assert load_robot(str(urdf), locked, "tip", [0.0, 0.0, 0.0]).n == 3
+
+
 def test_massless_link_stays_allowed(tmp_path):
     urdf = tmp_path / "flange.urdf"
     flange = ('<link name="tip"><inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" '
