@@ -308,7 +308,9 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
     hi = np.array(model.upperPositionLimit, dtype=float)
     lower, upper = np.full(n, -np.inf), np.full(n, np.inf)
     for i, jm in enumerate(model.joints[1:]):
-        if not cont[i]:
+        # lower = upper (URDF's default 0, 0 when <limit> gives only effort and velocity, as in
+        # double_pendulum.urdf) reads as no position limit, not as a joint that cannot move
+        if not cont[i] and lo[jm.idx_q] < hi[jm.idx_q]:
             lower[i], upper[i] = lo[jm.idx_q], hi[jm.idx_q]
     return Robot(
         urdf=str(path), pin_model=model, joint_names=list(model.names)[1:],

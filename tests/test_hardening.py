@@ -235,6 +235,16 @@ def test_inertials_are_checked_where_they_move(tmp_path, parent, kind, locked, r
         assert load_robot(str(urdf), locked, "tip", [0.0, 0.0, 0.0]).n == 3
 
 
+def test_zero_width_limits_read_as_none(tmp_path):
+    """double_pendulum.urdf gives lower = upper = 0 (URDF's default): no position limit."""
+    urdf = tmp_path / "arm.urdf"
+    text = re.sub(r'lower="[^"]*" upper="[^"]*"', 'lower="0" upper="0"', PLANAR3_URDF)
+    assert text != PLANAR3_URDF
+    urdf.write_text(text)
+    rob = load_robot(str(urdf), {}, "tip", [0.0, 0.0, 0.0])
+    assert np.all(rob.lower == -np.inf) and np.all(rob.upper == np.inf)
+
+
 def test_massless_link_stays_allowed(tmp_path):
     urdf = tmp_path / "flange.urdf"
     flange = ('<link name="tip"><inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" '
