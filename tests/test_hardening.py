@@ -245,6 +245,24 @@ def test_zero_width_limits_read_as_none(tmp_path):
     assert np.all(rob.lower == -np.inf) and np.all(rob.upper == np.inf)
 
 
+def test_generate_refuses_a_trajectory_outside_the_limits(tmp_path, capsys):
+    """As simulate does: joint 2 limited to its nominal -1.0 +- 0.05 rad, amplitude 0.2 rad."""
+    urdf = tmp_path / "arm.urdf"
+    limit = '<limit lower="-3.0" upper="3.0" effort="200" velocity="5"/>'
+    assert PLANAR3_URDF.count(limit) == 3
+    parts = PLANAR3_URDF.split(limit)
+    urdf.write_text(parts[0] + limit + parts[1]
+                    + '<limit lower="-1.05" upper="-0.95" effort="200" velocity="5"/>'
+                    + parts[2] + limit + parts[3])
+    toml = spec.example_text("planar3-line").replace('urdf = "planar3"', 'urdf = "arm.urdf"')
+    (tmp_path / "s.toml").write_text(toml)
+    for cmd in (["generate-c", tmp_path / "s.toml", "-o", tmp_path / "out"],
+                ["simulate", tmp_path / "s.toml"]):
+        code, _, err = run_cli(capsys, *cmd, "--set", "trajectory.duration=2.0")
+        one_line_error(code, err, "trajectory.amplitude", "joint2", "outside its limits")
+    assert not (tmp_path / "out").exists()
+
+
 def test_massless_link_stays_allowed(tmp_path):
     urdf = tmp_path / "flange.urdf"
     flange = ('<link name="tip"><inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" '

@@ -20,7 +20,7 @@ from codegen.emit.generate import MAX_TABLE_MB, desired_steps, renamed, resolve_
 from codegen.errors import SpecError
 from codegen.model import Model, build
 from harness.oracle.reference import OMEGA_TOL, Reference
-from harness.oracle.trajectory import Trajectory
+from harness.oracle.trajectory import Trajectory, check_limits
 
 
 def _checkout_generated() -> Path | None:
@@ -88,6 +88,7 @@ def _sample(model: Model, T: float) -> Desired:
         for tk in t:
             traj.desired(float(tk))
         raise SpecError(f"trajectory: Omega(q2d) did not converge (|phi| = {worst:.2e} m)")
+    check_limits(model.robot, t, q.T)        # as `ahc simulate` refuses it (check_trajectory)
     return Desired(q2d=q2, dq2d=dq2, ddq2d=ddq2, f_d=force, q_d=q.T, dq_d=dq.T, ddq_d=ddq.T)
 
 

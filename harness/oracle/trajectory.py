@@ -241,6 +241,17 @@ class Trajectory:
                     force=self.force_d(t))
 
 
+def check_limits(robot, t: np.ndarray, q: np.ndarray) -> None:
+    """SpecError at the first sample of q (N, n), at times t (N,), outside the joint limits."""
+    lo, hi = robot.lower, robot.upper
+    bad = np.argwhere((q < lo) | (q > hi))
+    if bad.size:
+        k, j = (int(x) for x in bad[0])
+        raise SpecError(f"spec field trajectory.amplitude: at t = {t[k]:.3f} s joint "
+                        f"{robot.joint_names[j]} reaches {q[k, j]:.4f}, outside its limits "
+                        f"[{lo[j]:.4f}, {hi[j]:.4f}]; reduce the amplitude or move the centre")
+
+
 def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | None = None) -> None:
     """SpecError before the run if q_d leaves the joint limits, or sigma_min(Phi1) falls below
     10 x controller.phi1_min_sv, anywhere on [0, duration]. Sampled every dt (default: 1/40 of
@@ -252,7 +263,6 @@ def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | N
             fmax = traj.stroke_frequency
         dt = min(5e-3, 1.0 / (40.0 * max(fmax, 1e-9)))
     sv_min = 10.0 * float(spec["controller.phi1_min_sv"])
-    lo, hi = ref.robot.lower, ref.robot.upper
     guess = traj.q_nominal[ref.dep].copy()
     for t in np.arange(0.0, traj.duration + 0.5 * dt, dt):
         q2 = traj.q2d(t)
@@ -263,12 +273,7 @@ def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | N
                             f"on the surface (Omega fails); reduce trajectory.amplitude") from None
         guess = q1
         q = ref.join(q1, q2)
-        bad = np.nonzero((q < lo) | (q > hi))[0]
-        if bad.size:
-            j = int(bad[0])
-            raise SpecError(f"spec field trajectory.amplitude: at t = {t:.3f} s joint "
-                            f"{ref.robot.joint_names[j]} reaches {q[j]:.4f}, outside its limits "
-                            f"[{lo[j]:.4f}, {hi[j]:.4f}]; reduce the amplitude or move the centre")
+        check_limits(ref.robot, np.array([t]), q[None, :])
         sv = np.linalg.svd(ref.Phi1(q), compute_uv=False)[-1]
         if sv < sv_min:
             raise SpecError(f"spec field trajectory: at t = {t:.3f} s the smallest singular value "
