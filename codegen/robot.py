@@ -109,19 +109,43 @@ INERTIA_MAX = 1e6
 _INERTIA_KEYS = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
 
 
-def check_inertials(path: Path) -> None:
+def static_links(root: ET.Element, locked) -> set[str]:
+    """The links that never move: every joint between them and the root is fixed or locked
+    (a mobile base's antennas, the wheels once locked). Their inertia is in no dynamics."""
+    parent = {j.find("child").get("link"): (j.find("parent").get("link"), j.get("name"),
+                                            j.get("type"))
+              for j in root.iter("joint")
+              if j.find("child") is not None and j.find("parent") is not None}
+    out = set()
+    for link in root.iter("link"):
+        name, seen = link.get("name"), set()
+        while name in parent and name not in seen:
+            seen.add(name)
+            up, joint, kind = parent[name]
+            if kind != "fixed" and joint not in locked:
+                break
+            name = up
+        else:
+            out.add(link.get("name"))
+    return out
+
+
+def check_inertials(path: Path, locked=()) -> None:
     """SpecError naming the link for a non-physical <inertial> in the URDF's XML: a mass that is
     not a finite number >= 0 (0 is a massless link such as a tool flange), an inertia that is not
     finite, or whose principal moments are negative or break the triangle inequality
     (I1 <= I2 + I3), or a non-finite COM origin. Read from the XML itself: urdfdom drops an
-    inertial with mass="nan" without a word, and Pinocchio takes a negative mass."""
+    inertial with mass="nan" without a word, and Pinocchio takes a negative mass. Links that
+    never move (`static_links`, with the joints `locked`) are not checked: vendor URDFs carry
+    rounding noise there (tiago's base_antenna_left_link: a moment of -3.5e-8 kg m^2)."""
     try:
         root = ET.parse(path).getroot()
     except (ET.ParseError, OSError) as e:
         raise SpecError(f"spec field robot.urdf: {path} could not be parsed: {e}") from None
+    static = static_links(root, set(locked))
     for link in root.iter("link"):
         inertial = link.find("inertial")
-        if inertial is None:
+        if inertial is None or link.get("name") in static:
             continue
         where = f"spec field robot.urdf: link {link.get('name')!r} of {path.name}"
 
@@ -216,10 +240,28 @@ def _frame_id(model: pin.Model, frame: str, path: Path) -> int:
                     f"and not exactly one link: {kinds}; rename one in the URDF")
 
 
+LOCKED_SUFFIX = "__locked"
+
+
+def _rename_shared_joint_frames(model: pin.Model, joint_ids: list[int]) -> None:
+    """Rename each locked joint (and its joint frame) whose name a link also carries: Pinocchio
+    looks the joint's frame up by name alone when it locks it, and a vendor URDF's link and
+    joint often share one ("gripper" in so100.urdf), which it refuses as ambiguous."""
+    for jid in joint_ids:
+        name = model.names[jid]
+        if sum(f.name == name for f in model.frames) < 2:
+            continue
+        model.names[jid] = name + LOCKED_SUFFIX
+        for i, f in enumerate(model.frames):
+            if f.name == name and f.type == pin.FrameType.JOINT:
+                f.name = name + LOCKED_SUFFIX
+                model.frames[i] = f
+
+
 def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
                base_dir: str | None = None) -> Robot:
     path = resolve_urdf(urdf, base_dir)
-    check_inertials(path)
+    check_inertials(path, locked_joints)
     try:
         full = pin.buildModelFromUrdf(str(path))
     except Exception as e:  # Pinocchio raises plain RuntimeError/ValueError on bad XML
@@ -242,6 +284,7 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
             raise SpecError(f"spec field robot.locked_joints: joint {jname!r} is not a "
                             f"single-axis joint")
         lock_ids.append(jid)
+    _rename_shared_joint_frames(full, lock_ids)
     model = pin.buildReducedModel(full, sorted(lock_ids), q_ref) if lock_ids else full
     n = model.njoints - 1
     if n < 2:
@@ -265,7 +308,9 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
     hi = np.array(model.upperPositionLimit, dtype=float)
     lower, upper = np.full(n, -np.inf), np.full(n, np.inf)
     for i, jm in enumerate(model.joints[1:]):
-        if not cont[i]:
+        # lower = upper (URDF's default 0, 0 when <limit> gives only effort and velocity, as in
+        # double_pendulum.urdf) reads as no position limit, not as a joint that cannot move
+        if not cont[i] and lo[jm.idx_q] < hi[jm.idx_q]:
             lower[i], upper[i] = lo[jm.idx_q], hi[jm.idx_q]
     return Robot(
         urdf=str(path), pin_model=model, joint_names=list(model.names)[1:],

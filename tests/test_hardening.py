@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 import pinocchio as pin
 import pytest
 
@@ -165,6 +166,20 @@ def test_frame_named_by_a_link_and_a_fixed_joint(tmp_path):
     assert (rob.contact_p == ref.contact_p).all()
 
 
+def test_locked_joint_named_like_a_link(tmp_path):
+    """so100.urdf's "gripper" is a joint and a link: Pinocchio's lock looked the joint's frame
+    up by name and refused it as ambiguous."""
+    urdf = tmp_path / "dup.urdf"
+    urdf.write_text(PLANAR3_URDF.replace('<joint name="joint3"', '<joint name="link3"'))
+    model = pin.buildModelFromUrdf(str(urdf))
+    with pytest.raises(ValueError, match="Several frames"):   # what the user saw before
+        pin.buildReducedModel(model, [model.getJointId("link3")], pin.neutral(model))
+    rob = load_robot(str(urdf), {"link3": 0.3}, "tip", [0.0, 0.0, 0.0])
+    ref = load_robot("planar3", {"joint3": 0.3}, "tip", [0.0, 0.0, 0.0])
+    assert rob.n == ref.n == 2
+    assert np.allclose(rob.contact_p, ref.contact_p, atol=1e-15)
+
+
 def test_frame_matching_several_non_links_is_one_clear_error():
     model = pin.buildModelFromUrdf(str(resolve_urdf("planar3")))
     for kind in (pin.FrameType.OP_FRAME, pin.FrameType.SENSOR):
@@ -193,6 +208,58 @@ def test_non_physical_inertials_are_refused(tmp_path, capsys, old, new, words):
     (tmp_path / "s.toml").write_text(toml)
     code, _, err = run_cli(capsys, "generate-c", tmp_path / "s.toml", "-o", tmp_path / "out")
     one_line_error(code, err, "robot.urdf", *words)
+    assert not (tmp_path / "out").exists()
+
+
+BAD_LINK = ('<link name="antenna"><inertial><mass value="0.01"/><inertia ixx="-1e-7" ixy="0" '
+            'ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial></link>'
+            '<joint name="antenna_joint" type="{kind}"><parent link="{parent}"/>'
+            '<child link="antenna"/><axis xyz="0 0 1"/>'
+            '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>')
+
+
+@pytest.mark.parametrize("parent, kind, locked, refused", [
+    ("base", "fixed", {}, False),               # never moves: not in the dynamics
+    ("base", "revolute", {"antenna_joint": 0.0}, False),
+    ("link2", "fixed", {}, True),               # carried by joint 2
+])
+def test_inertials_are_checked_where_they_move(tmp_path, parent, kind, locked, refused):
+    """A mobile base's antenna with rounding noise (tiago) does not refuse the arm's URDF."""
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(PLANAR3_URDF.replace('<link name="tip"/>', '<link name="tip"/>'
+                                         + BAD_LINK.format(parent=parent, kind=kind)))
+    if refused:
+        with pytest.raises(SpecError, match="link 'antenna'.*principal moments"):
+            load_robot(str(urdf), locked, "tip", [0.0, 0.0, 0.0])
+    else:
+        assert load_robot(str(urdf), locked, "tip", [0.0, 0.0, 0.0]).n == 3
+
+
+def test_zero_width_limits_read_as_none(tmp_path):
+    """double_pendulum.urdf gives lower = upper = 0 (URDF's default): no position limit."""
+    urdf = tmp_path / "arm.urdf"
+    text = re.sub(r'lower="[^"]*" upper="[^"]*"', 'lower="0" upper="0"', PLANAR3_URDF)
+    assert text != PLANAR3_URDF
+    urdf.write_text(text)
+    rob = load_robot(str(urdf), {}, "tip", [0.0, 0.0, 0.0])
+    assert np.all(rob.lower == -np.inf) and np.all(rob.upper == np.inf)
+
+
+def test_generate_refuses_a_trajectory_outside_the_limits(tmp_path, capsys):
+    """As simulate does: joint 2 limited to its nominal -1.0 +- 0.05 rad, amplitude 0.2 rad."""
+    urdf = tmp_path / "arm.urdf"
+    limit = '<limit lower="-3.0" upper="3.0" effort="200" velocity="5"/>'
+    assert PLANAR3_URDF.count(limit) == 3
+    parts = PLANAR3_URDF.split(limit)
+    urdf.write_text(parts[0] + limit + parts[1]
+                    + '<limit lower="-1.05" upper="-0.95" effort="200" velocity="5"/>'
+                    + parts[2] + limit + parts[3])
+    toml = spec.example_text("planar3-line").replace('urdf = "planar3"', 'urdf = "arm.urdf"')
+    (tmp_path / "s.toml").write_text(toml)
+    for cmd in (["generate-c", tmp_path / "s.toml", "-o", tmp_path / "out"],
+                ["simulate", tmp_path / "s.toml"]):
+        code, _, err = run_cli(capsys, *cmd, "--set", "trajectory.duration=2.0")
+        one_line_error(code, err, "trajectory.amplitude", "joint2", "outside its limits")
     assert not (tmp_path / "out").exists()
 
 
