@@ -236,8 +236,7 @@ FIELDS: tuple[Field, ...] = (
     Field("build.real", "choice", "double",
           "the controller's number type: double | float (single precision, for MCUs with a "
           "single-precision FPU such as the Cortex-M4F: ne and le-online; the API takes and "
-          "returns float; tests/test_embedded.py holds it to the double controller at 256 x 2^-24; "
-          "`ahc verify` has only double tolerances)",
+          "returns float; `ahc verify` and tests/test_embedded.py hold its step to 256 x 2^-24)",
           ("double", "float")),
 )
 FIELD_BY_KEY = {f.key: f for f in FIELDS}

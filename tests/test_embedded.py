@@ -13,6 +13,7 @@ from codegen.emit.generate import renamed
 from codegen.errors import SpecError
 from codegen.model import build as build_model
 from harness.compiled.build import cached_build
+from harness.compiled import verify
 from harness.compiled.cload import CLibrary
 from harness.compiled.generate import example_dir, sample_desired
 
@@ -64,8 +65,10 @@ def test_le_desired_needs_its_embedded_table():
 # depth d with cancellation c has a relative error of about d c u. Measured on the states below:
 # tau up to 28 u (planar3 ne 1.7e-6, Panda ne 6.2e-7, le-online 1.3e-6), theta next up to 0.65 u
 # (it is theta, rounded, plus a small update). The tolerances leave an order of magnitude:
-U32 = 2.0 ** -24
-TAU_TOL, THETA_TOL = 256 * U32, 4 * U32       # 1.5e-5, 2.4e-7
+U32 = verify.FLOAT32_ROUNDOFF
+TAU_TOL = verify.step_tolerance(example_spec("planar3_line_ne").with_overrides(
+    ['build.real="float"']))                    # 256 u = 1.5e-5, as `ahc verify` holds it
+THETA_TOL = 4 * U32                             # 2.4e-7
 
 
 @pytest.mark.parametrize("dirname", ["planar3_line_ne", "planar3_line_le_online"])
@@ -110,6 +113,7 @@ def test_float_closed_loop_tracks_as_the_double_one(tmp_path, capsys, monkeypatc
                      "--set", "trajectory.duration=0.3"]) == 0
         assert main(["simulate", real, "--controller", "c", "--sensor", "sampled", "--quiet",
                      "--json", f"{real}.json"]) == 0, capsys.readouterr().err
+        assert main(["verify", real, "--samples", "50"]) == 0, capsys.readouterr().out
         runs[real] = json.loads((tmp_path / f"{real}.json").read_text())
     d, f = runs["double"], runs["float"]
     assert not f["summary"]["diverged"]

@@ -6,7 +6,9 @@
    q1 = Omega(q2));
 2. NAME_step on random states on the constraint and, a quarter of them, off it within phi_tol
    as a compliant contact leaves it (harness.oracle.controllers' step, the same discrete rule),
-   torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see below);
+   torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see below; a
+   build.real = "float" controller: 256 x 2^-24, tests/test_embedded.py's derivation, without
+   the increment check, which a float theta_next's own rounding exceeds);
 3. a short sampled closed loop: the C controller and the Python one each in the reference plant
    from the same start, trajectories (q, dq, tau, theta) to 1000 x the step tolerance (1e-6).
 Prints the max errors; exit status 1 when a check fails. Errors are relative:
@@ -68,6 +70,7 @@ LOOP_GAIN = 1000.0         # closed-loop tolerance / step tolerance (1e-6 for do
 TOL_LOOP = LOOP_GAIN * TOL_STEP
 FLOAT32_ROUNDOFF = 2.0 ** -24      # unit roundoff of IEEE single precision, round to nearest
 FLOAT32_CANCELLATION = 16.0        # allowed cancellation number c (measured <= 3.2)
+FLOAT_BUILD_CANCELLATION = 256.0   # build.real = "float": d c allowed (measured <= 28)
 DIVERGED_TORQUE = 1e6     # N m: a run past this has left any workspace
 
 
@@ -88,8 +91,10 @@ class Check:
 
 
 def step_tolerance(spec) -> float:
-    """Relative tolerance of NAME_step (tau, theta_next) for the spec's scheme and table
-    storage; see the module docstring for the float32 derivation."""
+    """Relative tolerance of NAME_step (tau, theta_next) for the spec's scheme, table storage
+    and build.real; see the module docstring for the float32 derivations."""
+    if spec["build.real"] == "float":
+        return FLOAT_BUILD_CANCELLATION * FLOAT32_ROUNDOFF
     if spec["controller.scheme"] == "le-desired" and spec["table.storage"] == "float32":
         return FLOAT32_CANCELLATION * FLOAT32_ROUNDOFF
     return TOL_STEP
@@ -204,11 +209,14 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
     samples pass ref explicitly, half take the embedded trajectory (when there is one)."""
     py = make_controller(s.spec, s.ref, s.traj)
     c = s.lib.controller(ref=s.ref, traj=s.traj)
+    single = s.spec["build.real"] == "float"
     e_tau = e_theta = e_dtheta = 0.0
     for i in range(samples):
         k = int(rng.integers(0, max(s.steps, 1))) if s.steps else int(rng.integers(0, 1000))
         t, q, dq, f = random_state(s, rng, k, off=i % 4 == 3)    # a quarter off the surface
         theta = np.tile(s.random_theta(rng), py.theta.size // s.model.p)
+        if single:              # the float state holds theta rounded: both start from it
+            theta = theta.astype(np.float32).astype(float)
         py.theta = theta.copy()
         py.seek()           # unrelated random states: no q history for the plausibility checks
         tau_py = py.step(t, q, dq, f)
@@ -225,9 +233,11 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
         e_theta = max(e_theta, rel(c.theta, py.theta))
         e_dtheta = max(e_dtheta, rel(c.theta - theta, py.theta - theta, 1e-12))
     tol = step_tolerance(s.spec)
-    return [Check("step tau", e_tau, tol, samples),
-            Check("step theta_next", e_theta, tol, samples),
-            Check("step theta increment", e_dtheta, TOL_INCREMENT, samples)]
+    checks = [Check("step tau", e_tau, tol, samples),
+              Check("step theta_next", e_theta, tol, samples)]
+    # a float theta_next carries u |theta| of rounding, more than the increment itself
+    return checks if single else checks + [Check("step theta increment", e_dtheta,
+                                                 TOL_INCREMENT, samples)]
 
 
 def closed_loop(s: Setup, controller, steps: int) -> dict:
