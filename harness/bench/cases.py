@@ -183,9 +183,11 @@ def generate_and_build(case: Case, scheme: str, work: Path, settings, config: st
     cli = [sys.executable, "-m", "harness.cli"]
     limit = settings.gen_timeout * (NE_LIMIT_FACTOR if scheme == "ne" else 1)
     rec["time_limit_s"] = limit
-    # the long chains' le-desired tables (tens of MB) are above generate-c's default budget
+    # the long chains' le-desired tables (tens of MB) are above generate-c's default budget;
+    # the step is timed on fixed states, never in a loop, so the design-time check's refusal
+    # (the paper's law on panda le-desired: 1.0004) does not apply
     gen = timed_run([*cli, "generate-c", case.spec_arg, "-o", str(rel), "--name", name,
-                     "--max-table-mb", str(BENCH_TABLE_MB),
+                     "--max-table-mb", str(BENCH_TABLE_MB), "--allow-unstable",
                      *[a for s in sets for a in ("--set", s)]], work, limit)
     rec.update(generate_wall_s=gen["wall_s"], generate_cpu_s=gen["cpu_s"])
     if not gen["ok"]:
