@@ -102,32 +102,6 @@ static const double planar3_line_le_desired_floor[6] = {
     0.04, 0.03, 0.02, 0.04, 0.03, 0.02
 };
 
-/* Whether every link of theta is a physical body above its mass floor: the pseudo-inertia
- * J - floor e4 e4^T = [[tr(I)/2 1 - I, h], [h^T, m - floor]] has positive LDL^T pivots. */
-static int physical(const double *theta)
-{
-    int k, i, j, l;
-    for (k = 0; k < 6; ++k) {
-        const double *t = theta + 10 * k;
-        double a[4][4], d[4];
-        double tr = 0.5 * (t[4] + t[6] + t[9]);
-        a[0][0] = tr - t[4]; a[1][1] = tr - t[6]; a[2][2] = tr - t[9]; a[3][3] = t[0] - planar3_line_le_desired_floor[k];
-        a[0][1] = a[1][0] = -t[5]; a[0][2] = a[2][0] = -t[7]; a[1][2] = a[2][1] = -t[8];
-        a[0][3] = a[3][0] = t[1]; a[1][3] = a[3][1] = t[2]; a[2][3] = a[3][2] = t[3];
-        for (j = 0; j < 4; ++j) {
-            d[j] = a[j][j];
-            for (l = 0; l < j; ++l) d[j] -= a[j][l] * a[j][l] * d[l];
-            if (!(d[j] > 0.0)) return 0;
-            for (i = j + 1; i < 4; ++i) {
-                double v = a[i][j];
-                for (l = 0; l < j; ++l) v -= a[i][l] * a[j][l] * d[l];
-                a[i][j] = v / d[j];
-            }
-        }
-    }
-    return 1;
-}
-
 /* sin and cos of the 3 joint angles at once, for the first stage (which takes them as an
  * input instead of calling libm a joint): x = k pi/2 + r, |r| <= pi/4 (k the nearest integer,
  * r by a three-part Cody-Waite reduction), the Taylor series of sin and cos to x^17 and x^18 on
@@ -350,6 +324,16 @@ static int planar3_line_le_desired_update(const double *restrict theta, const do
         }
     }
     return refused;
+}
+
+/* Whether every link of theta is a physical body above its mass floor (init, set_theta). */
+static int physical(const double *theta)
+{
+    int k;
+    double l[6], d[4];
+    for (k = 0; k < 6; ++k)
+        if (!planar3_line_le_desired_pseudo_ldl(theta + 10 * k, planar3_line_le_desired_floor[k], l, d)) return 0;
+    return 1;
 }
 
 /* le-desired: the table row's products, over the row in place (no copy at decimation 1). Row i
