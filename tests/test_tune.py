@@ -50,3 +50,24 @@ def test_tune_gives_a_force_integral_where_the_spec_has_none():
     for given, chosen in ((0.0, 50.0), (30.0, 30.0), (500.0, 100.0)):
         g, why = choose(base.with_overrides([f"gains.K_fi={given}"]), 100.0, 300.0, one, one)
         assert g["K_fi"] == chosen and why["K_fi"]
+
+
+def test_velocity_gains_bound_the_sampled_motion_loop():
+    """K_v,i = w_v / [Mbar^-1]_ii (the smallest on the trajectory): dt eig(Mbar^-1 K_v) stays
+    within m dt w_v at every point, however coupled the arm (Mbar_ii instead put xarm7's wrist
+    at 6.7, and tune shrank the gains five times)."""
+    from harness.compiled.tune import _scales
+    from harness.oracle.reference import Reference
+    from harness.oracle.trajectory import Trajectory
+    sp = specmod.load("ur5-plane").with_overrides(['controller.scheme="le-online"'])
+    mdl = build(sp)
+    ref = Reference(mdl.robot, mdl.surfaces, mdl.part.dep, mdl.part.ind)
+    traj = Trajectory(sp, ref)
+    mbar, _, kg, _ = _scales(sp, ref, traj)
+    assert np.all(kg >= 0)
+    for t in np.linspace(0.0, traj.duration, 8):
+        q = traj.desired(t)["q"]
+        X = ref.X(q)
+        Mbar = X.T @ ref.M(q) @ X
+        lam = np.linalg.eigvals(np.linalg.solve(Mbar, np.diag(mbar))).real
+        assert lam.min() > 0 and lam.max() <= mdl.m * (1 + 1e-9)

@@ -4,10 +4,15 @@ the spec with its [gains] replaced, each gain with the reason it was chosen.
 
 The rules, at the spec's rate 1/dt and with the URDF's reduced inertia Mbar(q) on the desired
 trajectory (diagonal shaping: a light wrist gets a small gain, a heavy shoulder a large one):
-- the sliding variable's loop: rate w_v = V_DT / dt (dt w_v = 0.1). LE: K_v,i = w_v Mbar_ii
-  (so dt eig(Mbar^-1 K_v) is about 0.1, well below the sampled motion loop's limit of 2); NE:
-  mu = w_v, the NE law's own inertia-shaped damping;
-- the position error: k_r = w_v / 10, K_p,i = k_r^2 Mbar_ii (LE);
+- the sliding variable's loop: rate w_v = V_DT / dt (dt w_v = 0.1). LE: K_v,i proportional to
+  m_i = 1 / [Mbar^-1]_ii, joint i's effective inertia, its smallest on the trajectory, scaled
+  so that the largest dt eig(Mbar^-1 K_v) on the trajectory is EIG_DT (0.2) x w_v / (V_DT /
+  dt), well below the sampled motion loop's limit of 2 (this shape bounds the eigenvalues by
+  m w_v whatever the coupling; Mbar_ii, used before, put them up to 36 w_v on xarm7);
+  NE: mu = w_v, the NE law's own inertia-shaped damping;
+- the position error: k_r = w_v / 10, K_p,i = k_r^2 m_i (LE); le-desired, whose torque takes
+  gravity at q_d, also K_p,i >= GRAVITY_MARGIN x joint i's gravity stiffness (the row sums of
+  |X^T dG/dq X|: the Sadegh-Horowitz condition of THEORY 6);
 - the adaptation: link j's rate such that its exchange with s, the eigenvalues of
   Mbar^-1 X^T Y_j Y_j^T X rate_j, stays at A_DT^2 / (n dt^2) (together dt w_a ~ A_DT): the
   wrist mode of the adaptation issue was this exchange at dt w_a = 0.6;
@@ -38,6 +43,7 @@ from harness.oracle import analysis
 from .generate import sample_desired
 
 V_DT = 0.1             # dt w_v
+EIG_DT = 0.2           # LE: the largest dt eig(Mbar^-1 K_v) on the trajectory
 A_DT = 0.3             # dt w_a, the adaptation's exchange with s, all links together
 COMPOSITE = 0.4        # dt gamma_f |W1|^2_R
 K_FI_DT = 0.1          # the largest dt K_fi kept
@@ -46,29 +52,48 @@ MARGIN = 0.01          # an oscillating mode must stay below 1 - MARGIN
 SHRINK = 0.7
 TRIES = 6
 POINTS = 8             # trajectory points for the inertia and regressor scales
+FD_STEP = 1e-6         # rad, central differences of the gravity torque
+GRAVITY_MARGIN = 2.0   # le-desired: K_p,i >= this x joint i's gravity stiffness
 
 
-def _scales(spec, ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    """(Mbar_ii (m,), per-link exchange lambda_max(Mbar^-1 X^T Y_j Y_j^T X) (n,)), the largest
-    over POINTS samples of the desired trajectory, regressor at the desired motion."""
+def _scales(spec, ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                             float]:
+    """(each joint's effective inertia 1 / [Mbar^-1]_ii (m,), the smallest over POINTS samples
+    of the desired trajectory; per-link exchange lambda_max(Mbar^-1 X^T Y_j Y_j^T X) (n,), the
+    largest, regressor at the desired motion; lam = the largest eig(Mbar^-1 diag(m_i)) there;
+    the gravity stiffness each joint must overcome,
+    the row sums of |X^T dG/dq X| (m,), the largest: le-desired's torque takes gravity at q_d,
+    so K_p has to hold the rest). With K_v,i = w_v / [Mbar^-1]_ii, Mbar^-1 K_v is
+    similar to a symmetric matrix whose diagonal is w_v: its eigenvalues lie in (0, m w_v]
+    whatever the coupling. Mbar_ii (the joint's inertia with the others locked) is larger, and
+    on a coupled arm (xarm7's wrist) K_v = w_v Mbar_ii put dt eig(Mbar^-1 K_v) near 6."""
     n, m = ref.n, ref.m
-    mbar = np.zeros(m)
+    mbar = np.full(m, np.inf)
     ex = np.zeros(n)
+    kg = np.zeros(m)
+    Ms = []
     for t in np.linspace(0.0, traj.duration, POINTS):
         d = traj.desired(t)
         q, dq, ddq = d["q"], d["dq"], d["ddq"]
         X = ref.X(q)
         Mbar = X.T @ ref.M(q) @ X
-        mbar = np.maximum(mbar, np.diag(Mbar))
-        Y = ref.regressor(q, dq, dq, ddq)
+        Ms.append(Mbar)
         Mi = np.linalg.inv(Mbar)
+        mbar = np.minimum(mbar, 1.0 / np.diag(Mi))
+        dG = np.array([(ref.G(q + h) - ref.G(q - h)) / (2 * FD_STEP)
+                       for h in FD_STEP * np.eye(n)]).T          # dG/dq, column by column
+        kg = np.maximum(kg, np.abs(X.T @ dG @ X).sum(axis=1))
+        Y = ref.regressor(q, dq, dq, ddq)
         for j in range(n):
             W = X.T @ Y[:, 10 * j:10 * j + 10]
             ex[j] = max(ex[j], float(np.max(np.abs(np.linalg.eigvals(Mi @ W @ W.T)))))
-    return mbar, ex
+    lam = max(float(np.max(np.linalg.eigvals(np.linalg.solve(M, np.diag(mbar))).real))
+              for M in Ms)
+    return mbar, ex, kg, lam
 
 
-def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray) -> tuple[dict, dict]:
+def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray,
+           kg: np.ndarray | None = None, lam: float = 1.0) -> tuple[dict, dict]:
     """(gains, reasons): the [gains] table for the rates w_v, w_a (module docstring)."""
     dt = 1.0 / spec["controller.rate"]
     n = ex.size
@@ -80,11 +105,16 @@ def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray) -> tu
         g["mu"] = _r(w_v)
         why["mu"] = f"w_v = {w_v / spec['controller.rate']:.3g} / dt: the NE law's damping"
     else:
-        g["K_v"] = [_r(w_v * x) for x in mbar]
-        why["K_v"] = (f"w_v x Mbar_ii (dt eig(Mbar^-1 K_v) about {w_v * dt:.3g}; the sampled "
-                      f"loop diverges at 2)")
+        g["K_v"] = [_r(w_v * (EIG_DT / V_DT) / lam * x) for x in mbar]
+        why["K_v"] = (f"shaped by 1 / [Mbar^-1]_ii, the largest dt eig(Mbar^-1 K_v) on the "
+                      f"trajectory {EIG_DT * w_v * dt / V_DT:.3g} (the sampled loop diverges "
+                      f"at 2)")
         g["K_p"] = [_r(k_r ** 2 * x) for x in mbar]
-        why["K_p"] = "k_r^2 x Mbar_ii"
+        why["K_p"] = "k_r^2 / [Mbar^-1]_ii"
+        if spec["controller.scheme"] == "le-desired" and kg is not None:
+            g["K_p"] = [_r(max(p, GRAVITY_MARGIN * k)) for p, k in zip(g["K_p"], kg)]
+            why["K_p"] += (f", at least {GRAVITY_MARGIN:g} x the gravity stiffness (le-desired "
+                           f"takes gravity at q_d: the Sadegh-Horowitz condition)")
     rates = (w_a ** 2 / n) / np.maximum(ex, 1e-12)
     key = "sigma_j" if spec["controller.scheme"] == "ne" else "Gamma"
     g[key] = [_r(1.0 / x) for x in rates]
@@ -123,11 +153,11 @@ def tune(spec, progress=print) -> tuple[object, dict, stability.Result]:
     model = build(spec)
     ref = Reference(model.robot, model.surfaces, model.part.dep, model.part.ind)
     traj = Trajectory(spec, ref)
-    mbar, ex = _scales(spec, ref, traj)
+    mbar, ex, kg, lam = _scales(spec, ref, traj)
     rate = spec["controller.rate"]
     w_v, w_a = V_DT * rate, A_DT * rate
     for attempt in range(TRIES):
-        gains, why = choose(spec, w_v, w_a, mbar, ex)
+        gains, why = choose(spec, w_v, w_a, mbar, ex, kg, lam)
         # the composite force learning, scaled to these adaptation rates
         b = analysis.composite_number(with_gains(spec, dict(gains, gamma_f=1.0)))
         gains["gamma_f"] = _r(COMPOSITE / b) if b > 0 else 0.0
