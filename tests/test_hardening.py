@@ -245,21 +245,26 @@ def test_zero_width_limits_read_as_none(tmp_path):
     assert np.all(rob.lower == -np.inf) and np.all(rob.upper == np.inf)
 
 
-def test_generate_refuses_a_trajectory_outside_the_limits(tmp_path, capsys):
-    """As simulate does: joint 2 limited to its nominal -1.0 +- 0.05 rad, amplitude 0.2 rad."""
+@pytest.mark.parametrize("joint2, words", [
+    # position: limited to its nominal -1.0 +- 0.05 rad, amplitude 0.2 rad
+    ('<limit lower="-1.05" upper="-0.95" effort="200" velocity="5"/>', "outside its limits"),
+    # velocity: 0.05 rad/s (tiago's torso, 0.07 m/s, was asked for 0.39 m/s)
+    ('<limit lower="-3.0" upper="3.0" effort="200" velocity="0.05"/>',
+     "above its URDF velocity limit"),
+])
+def test_generate_refuses_a_trajectory_outside_the_limits(tmp_path, capsys, joint2, words):
+    """As simulate does: a desired motion that leaves joint 2's limits is refused up front."""
     urdf = tmp_path / "arm.urdf"
     limit = '<limit lower="-3.0" upper="3.0" effort="200" velocity="5"/>'
     assert PLANAR3_URDF.count(limit) == 3
     parts = PLANAR3_URDF.split(limit)
-    urdf.write_text(parts[0] + limit + parts[1]
-                    + '<limit lower="-1.05" upper="-0.95" effort="200" velocity="5"/>'
-                    + parts[2] + limit + parts[3])
+    urdf.write_text(parts[0] + limit + parts[1] + joint2 + parts[2] + limit + parts[3])
     toml = spec.example_text("planar3-line").replace('urdf = "planar3"', 'urdf = "arm.urdf"')
     (tmp_path / "s.toml").write_text(toml)
     for cmd in (["generate-c", tmp_path / "s.toml", "-o", tmp_path / "out"],
                 ["simulate", tmp_path / "s.toml"]):
         code, _, err = run_cli(capsys, *cmd, "--set", "trajectory.duration=2.0")
-        one_line_error(code, err, "trajectory.amplitude", "joint2", "outside its limits")
+        one_line_error(code, err, "trajectory.amplitude", "joint2", words)
     assert not (tmp_path / "out").exists()
 
 

@@ -68,8 +68,10 @@ def _joint_xml(name: str, kind: str, parent: str, child: str, xyz, axis: str | N
     body = (f'  <joint name="{name}" type="{kind}">\n    <parent link="{parent}"/>\n'
             f'    <child link="{child}"/>\n    <origin xyz="{_vec(xyz)}" rpy="0 0 0"/>\n')
     if axis is not None:
+        # velocity 10 rad/s: the desired motion's dependent joints reach 3.003 rad/s on chain32,
+        # and a trajectory above the URDF's limit is refused (trajectory.check_limits)
         body += (f'    <axis xyz="{_UNIT[axis]}"/>\n'
-                 f'    <limit lower="-3.1" upper="3.1" effort="200" velocity="3"/>\n')
+                 f'    <limit lower="-3.1" upper="3.1" effort="200" velocity="10"/>\n')
     return body + "  </joint>\n"
 
 

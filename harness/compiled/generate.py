@@ -88,7 +88,7 @@ def _sample(model: Model, T: float) -> Desired:
         for tk in t:
             traj.desired(float(tk))
         raise SpecError(f"trajectory: Omega(q2d) did not converge (|phi| = {worst:.2e} m)")
-    check_limits(model.robot, t, q.T)        # as `ahc simulate` refuses it (check_trajectory)
+    check_limits(model.robot, t, q.T, dq.T)  # as `ahc simulate` refuses it (check_trajectory)
     return Desired(q2d=q2, dq2d=dq2, ddq2d=ddq2, f_d=force, q_d=q.T, dq_d=dq.T, ddq_d=ddq.T)
 
 

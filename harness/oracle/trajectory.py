@@ -241,8 +241,10 @@ class Trajectory:
                     force=self.force_d(t))
 
 
-def check_limits(robot, t: np.ndarray, q: np.ndarray) -> None:
-    """SpecError at the first sample of q (N, n), at times t (N,), outside the joint limits."""
+def check_limits(robot, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
+    """SpecError at the first sample of q, dq (N, n), at times t (N,), outside the joint limits
+    or faster than the URDF's velocity limits (which the controller's envelope enforces: a
+    desired motion above them would have every sample rejected once it is tracked)."""
     lo, hi = robot.lower, robot.upper
     bad = np.argwhere((q < lo) | (q > hi))
     if bad.size:
@@ -250,6 +252,16 @@ def check_limits(robot, t: np.ndarray, q: np.ndarray) -> None:
         raise SpecError(f"spec field trajectory.amplitude: at t = {t[k]:.3f} s joint "
                         f"{robot.joint_names[j]} reaches {q[k, j]:.4f}, outside its limits "
                         f"[{lo[j]:.4f}, {hi[j]:.4f}]; reduce the amplitude or move the centre")
+    vmax = np.asarray(robot.velocity_limit, float)
+    vmax = np.where(np.isfinite(vmax) & (vmax > 0), vmax, np.inf)     # 0: none given
+    bad = np.argwhere(np.abs(dq) > vmax)
+    if bad.size:
+        k, j = (int(x) for x in bad[0])
+        unit = "m/s" if robot.kinds[j] == "prismatic" else "rad/s"
+        raise SpecError(f"spec field trajectory.amplitude: at t = {t[k]:.3f} s joint "
+                        f"{robot.joint_names[j]} moves at {abs(dq[k, j]):.4g} {unit}, above its "
+                        f"URDF velocity limit {vmax[j]:.4g} {unit}; reduce the amplitude or the "
+                        f"frequency")
 
 
 def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | None = None) -> None:
@@ -273,7 +285,8 @@ def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | N
                             f"on the surface (Omega fails); reduce trajectory.amplitude") from None
         guess = q1
         q = ref.join(q1, q2)
-        check_limits(ref.robot, np.array([t]), q[None, :])
+        dq = ref.X(q) @ traj.dq2d(t)
+        check_limits(ref.robot, np.array([t]), q[None, :], dq[None, :])
         sv = np.linalg.svd(ref.Phi1(q), compute_uv=False)[-1]
         if sv < sv_min:
             raise SpecError(f"spec field trajectory: at t = {t:.3f} s the smallest singular value "
