@@ -61,12 +61,12 @@ def _scales(spec, ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndar
     """(each joint's effective inertia 1 / [Mbar^-1]_ii (m,), the smallest over POINTS samples
     of the desired trajectory; per-link exchange lambda_max(Mbar^-1 X^T Y_j Y_j^T X) (n,), the
     largest, regressor at the desired motion; lam = the largest eig(Mbar^-1 diag(m_i)) there;
-    the gravity stiffness each joint must overcome,
-    the row sums of |X^T dG/dq X| (m,), the largest: le-desired's torque takes gravity at q_d,
-    so K_p has to hold the rest). With K_v,i = w_v / [Mbar^-1]_ii, Mbar^-1 K_v is
-    similar to a symmetric matrix whose diagonal is w_v: its eigenvalues lie in (0, m w_v]
-    whatever the coupling. Mbar_ii (the joint's inertia with the others locked) is larger, and
-    on a coupled arm (xarm7's wrist) K_v = w_v Mbar_ii put dt eig(Mbar^-1 K_v) near 6."""
+    the gravity stiffness each joint must overcome, the row sums of |X^T dG/dq X| (m,), the
+    largest: le-desired's torque takes gravity at q_d, so K_p has to hold the rest). With
+    K_v,i = w_v / [Mbar^-1]_ii, Mbar^-1 K_v is similar to a symmetric matrix whose diagonal is
+    w_v: its eigenvalues lie in (0, m w_v] whatever the coupling. Mbar_ii (the joint's inertia
+    with the others locked) is larger, and on a coupled arm (xarm7) K_v = w_v Mbar_ii put
+    dt eig(Mbar^-1 K_v) at 3.6 for dt w_v = 0.1."""
     n, m = ref.n, ref.m
     mbar = np.full(m, np.inf)
     ex = np.zeros(n)
