@@ -280,7 +280,7 @@ static void planar3_line_le_desired_project(const double gain[10][12], const dou
  * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
  * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
  * pivots, else it keeps theta. Writes theta_next and its dets; returns the number of links
- * refused (a diagnostic: 0 expected). */
+ * refused (a diagnostic; not always 0, codegen/adaptation.py says when). */
 static int planar3_line_le_desired_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
                              double *restrict det_next, int *shortened)
