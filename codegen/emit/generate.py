@@ -22,7 +22,8 @@ from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps
 from ..status import DIAGNOSTICS
 from . import casadi_c, cformat, manifest, render, trig
 from .cformat import comment
-from .table import Desired, TableData, build_table, row_length, segments, stored_count
+from .table import (REAL_BYTES, Desired, TableData, build_table, row_length, segments,
+                    stored_count)
 
 # What generate-c may embed (the desired trajectory, and le-desired's regressor table), in MB of
 # array data (1 MB = 1e6 bytes), checked before the samples are computed. A 5 s Panda le-desired
@@ -34,7 +35,6 @@ MAX_TABLE_MB = 8.0
 _DOUBLE_TEXT, _SINGLE_TEXT = 26, 17
 
 
-REAL_BYTES = {"double": 8, "float": 4}       # build.real
 
 
 @dataclass(frozen=True)

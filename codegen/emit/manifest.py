@@ -14,7 +14,7 @@ from ..laws import REF_PARTS, Law, step_flops
 from ..model import flops
 from ..robot import BUILTIN_MODELS
 from ..status import DIAGNOSTICS, STATUS
-from .table import TableData
+from .table import REAL_BYTES, TableData
 
 # build.profile -> the optimisation flags added to -std=c99 -pedantic -Wall -Wextra. -std=c99
 # turns floating-point contraction off (ISO C), so native asks for it: a * b + c as one fused
@@ -187,8 +187,9 @@ def manifest(law: Law, table: TableData, work: dict, files: list[str]) -> dict:
                   "storage": sp["table.storage"] if table.rows is not None else None,
                   "row_length": 0 if table.rows is None else int(table.rows.shape[1]),
                   "regressor_nnz": table.y_nnz},
-        "bytes": {"state": state_bytes(layout, 4 if sp["build.real"] == "float" else 8),
-                  "work": work["w"] * 8 + work["iw"] * 4 + (work["arg"] + work["res"]) * 8,
+        "bytes": {"state": state_bytes(layout, REAL_BYTES[sp["build.real"]]),
+                  "work": (work["w"] * REAL_BYTES[sp["build.real"]] + work["iw"] * 4
+                           + (work["arg"] + work["res"]) * 8),
                   "trajectory": table.ref_bytes, "table": table.table_bytes,
                   "note": "state and work on LP64; work (CasADi's arg, res, iw, w) is inside the state; "
                           "the stages keep their intermediates on the stack: `ahc build` "

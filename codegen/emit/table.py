@@ -27,6 +27,8 @@ import numpy as np
 from ..errors import SpecError
 from ..laws import Law, table_regressor
 
+REAL_BYTES = {"double": 8, "float": 4}       # build.real
+
 
 @dataclass
 class Desired:
@@ -159,4 +161,4 @@ def build_table(law: Law, desired: Desired | None) -> TableData:
         if not np.all(np.isfinite(rows)):
             raise SpecError("trajectory: the regressor table along it is not finite")
     return TableData(S, k, N, _keep_end(ref[keep], N, k), rows, segs, y_nnz,
-                     sp["table.storage"] == "float32", 4 if sp["build.real"] == "float" else 8)
+                     sp["table.storage"] == "float32", REAL_BYTES[sp["build.real"]])

@@ -64,10 +64,11 @@ _SAMPLES_KEPT = 8
 
 def _robot_hash(model: Model) -> str:
     """The robot's numbers (a URDF file may change under the same spec text)."""
-    import hashlib
     rob = model.robot
     parts = [np.asarray(x, float).ravel() for x in (rob.R, rob.p, rob.axes, rob.theta_vector())]
     return hashlib.sha256(np.concatenate(parts).tobytes()).hexdigest()[:16]
+
+
 NEWTON_STEPS = 6        # at most, per sample from the previous one's q1 (2 or 3 are taken)
 
 
@@ -95,7 +96,6 @@ def _sample(model: Model, T: float) -> Desired:
 def _completion(model: Model, N: int):
     """CasADi mapaccum over N samples: (q1 guess (r,), q2d, dq2d, ddq2d (m, N)) -> (q1 (r, N),
     q_d, dq_d, ddq_d (n, N), phi (r, N)), Newton warm-started along the samples."""
-    import casadi as ca
     from codegen import constraint
     rob, part, m, r = model.robot, model.part, model.m, model.r
     q1, q2, dq2, ddq2 = (ca.SX.sym(k, x) for k, x in (("q1", r), ("q2", m), ("dq2", m),
@@ -182,9 +182,10 @@ def gains_of(mode: str) -> str:
 
 
 def cached_check(model: Model, desired: Desired) -> stability.Result:
-    """stability.check, from the cache when this spec (hash, tool and CasADi versions) was
-    checked before: the check costs seconds for a 7-axis arm."""
-    key = hashlib.sha256(f"{model.spec.hash}|{model.spec.text}|{__version__}|{ca.__version__}"
+    """stability.check, from the cache when this spec (its text, the robot's numbers: a URDF
+    may change under the same text, tool and CasADi versions) was checked before: the check
+    costs seconds for a 7-axis arm."""
+    key = hashlib.sha256(f"{model.spec.text}|{_robot_hash(model)}|{__version__}|{ca.__version__}"
                          .encode()).hexdigest()[:20]
     path = STABILITY_CACHE / f"{key}.pkl"
     if path.is_file():
