@@ -61,10 +61,6 @@ class Law:
     stages: "Step | None" = None
 
     @property
-    def step(self) -> ca.Function:
-        return self.functions["step"]
-
-    @property
     def step_functions(self) -> list:
         """The CasADi stages of the step (NAME_law, NAME_law_tau)."""
         return [self.functions["step"], self.functions["step_tau"]]

@@ -53,7 +53,8 @@ def desired_force_range(spec) -> tuple[float, float]:
     return min(vals), max(vals)
 
 
-def _urdf(values: np.ndarray) -> np.ndarray:
+def urdf_limit(values: np.ndarray) -> np.ndarray:
+    """The URDF's limits, NONE (no limit) where it gives none (0, or not finite)."""
     v = np.asarray(values, float)
     return np.where(np.isfinite(v) & (v > 0), v, NONE)
 
@@ -62,8 +63,8 @@ def limits(spec, robot, r: int, halves: int) -> Limits:
     """The envelope of a spec on its robot (r constraints, `halves` estimate vectors)."""
     n = robot.n
     eff = spec["limits.effort"]
-    effort = _urdf(robot.effort_limit) if eff == "urdf" else spec.vector("limits.effort", n)
-    vmax = _urdf(robot.velocity_limit)
+    effort = urdf_limit(robot.effort_limit) if eff == "urdf" else spec.vector("limits.effort", n)
+    vmax = urdf_limit(robot.velocity_limit)
     dq_max = np.where(vmax < NONE, spec["limits.velocity_factor"] * vmax, NONE)
     lo, hi = desired_force_range(spec)
     fmax = spec["limits.force_max"]

@@ -211,7 +211,7 @@ def generate_and_build(case: Case, scheme: str, work: Path, settings, config: st
     if scheme == "le-desired":
         tb, tab = man["bytes"]["table"], man["table"]
         per = tb / max(tab["samples"], 1)
-        full = 1 + int(round(case.spec["trajectory.duration"] * man["rate"])) - 1
+        full = int(round(case.spec["trajectory.duration"] * man["rate"]))
         rec.update(table_bytes_per_sample=per,
                    table_bytes_full_trajectory=per * (full // tab["decimation"] + 1),
                    full_trajectory_s=case.spec["trajectory.duration"])

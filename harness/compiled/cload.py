@@ -63,14 +63,11 @@ def casadi_signatures(real=C.c_double) -> dict:
     }
 
 
-API, CASADI = api_signatures(), casadi_signatures()      # of a double library
+API = api_signatures()      # of a double library
 
 
 class ControllerError(ControllerFault):
     """A negative status of the compiled step (the C has set tau to zeros, kept its state)."""
-
-    def __init__(self, status: int, message: str):
-        super().__init__(status, message)
 
 
 def _bind(lib, symbol: str, sig: tuple):

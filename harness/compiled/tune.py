@@ -8,7 +8,7 @@ trajectory (diagonal shaping: a light wrist gets a small gain, a heavy shoulder 
   m_i = 1 / [Mbar^-1]_ii, joint i's effective inertia, its smallest on the trajectory, scaled
   so that the largest dt eig(Mbar^-1 K_v) on the trajectory is EIG_DT (0.2) x w_v / (V_DT /
   dt), well below the sampled motion loop's limit of 2 (this shape bounds the eigenvalues by
-  m w_v whatever the coupling; Mbar_ii, used before, put them up to 36 w_v on xarm7);
+  m w_v whatever the coupling; Mbar_ii, used before, put them at 28 w_v on panda-plane);
   NE: mu = w_v, the NE law's own inertia-shaped damping;
 - the position error: k_r = w_v / 10, K_p,i = k_r^2 m_i (LE); le-desired, whose torque takes
   gravity at q_d, also K_p,i >= GRAVITY_MARGIN x joint i's gravity stiffness (the row sums of
@@ -40,7 +40,7 @@ from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
 from harness.oracle import analysis
 
-from .generate import sample_desired
+from .generate import reference_of, sample_desired
 
 V_DT = 0.1             # dt w_v
 EIG_DT = 0.2           # LE: the largest dt eig(Mbar^-1 K_v) on the trajectory
@@ -56,7 +56,7 @@ FD_STEP = 1e-6         # rad, central differences of the gravity torque
 GRAVITY_MARGIN = 2.0   # le-desired: K_p,i >= this x joint i's gravity stiffness
 
 
-def _scales(spec, ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+def _scales(ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                              float]:
     """(each joint's effective inertia 1 / [Mbar^-1]_ii (m,), the smallest over POINTS samples
     of the desired trajectory; per-link exchange lambda_max(Mbar^-1 X^T Y_j Y_j^T X) (n,), the
@@ -64,9 +64,9 @@ def _scales(spec, ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndar
     the gravity stiffness each joint must overcome, the row sums of |X^T dG/dq X| (m,), the
     largest: le-desired's torque takes gravity at q_d, so K_p has to hold the rest). With
     K_v,i = w_v / [Mbar^-1]_ii, Mbar^-1 K_v is similar to a symmetric matrix whose diagonal is
-    w_v: its eigenvalues lie in (0, m w_v] whatever the coupling. Mbar_ii (the joint's inertia
-    with the others locked) is larger, and on a coupled arm (xarm7) K_v = w_v Mbar_ii put
-    dt eig(Mbar^-1 K_v) at 3.6 for dt w_v = 0.1."""
+    w_v: its eigenvalues lie in (0, m w_v] whatever the coupling (tests/test_tune.py). Mbar_ii
+    (the joint's inertia with the others locked) is larger, and on a coupled arm K_v = w_v Mbar_ii
+    put dt eig(Mbar^-1 K_v) far above dt w_v."""
     n, m = ref.n, ref.m
     mbar = np.full(m, np.inf)
     ex = np.zeros(n)
@@ -151,9 +151,9 @@ def with_gains(spec, gains: dict):
 def tune(spec, progress=print) -> tuple[object, dict, stability.Result]:
     """(tuned spec, reasons, the check's result)."""
     model = build(spec)
-    ref = Reference(model.robot, model.surfaces, model.part.dep, model.part.ind)
+    ref = reference_of(model)
     traj = Trajectory(spec, ref)
-    mbar, ex, kg, lam = _scales(spec, ref, traj)
+    mbar, ex, kg, lam = _scales(ref, traj)
     rate = spec["controller.rate"]
     w_v, w_a = V_DT * rate, A_DT * rate
     for attempt in range(TRIES):

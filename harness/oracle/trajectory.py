@@ -36,6 +36,7 @@ import numpy as np
 from numpy.polynomial import chebyshev as cheb
 
 from codegen.errors import SpecError
+from codegen.limits import urdf_limit
 from codegen.spec import Spec
 
 from .reference import Reference, surface_pi
@@ -252,8 +253,7 @@ def check_limits(robot, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
         raise SpecError(f"spec field trajectory.amplitude: at t = {t[k]:.3f} s joint "
                         f"{robot.joint_names[j]} reaches {q[k, j]:.4f}, outside its limits "
                         f"[{lo[j]:.4f}, {hi[j]:.4f}]; reduce the amplitude or move the centre")
-    vmax = np.asarray(robot.velocity_limit, float)
-    vmax = np.where(np.isfinite(vmax) & (vmax > 0), vmax, np.inf)     # 0: none given
+    vmax = urdf_limit(robot.velocity_limit)
     bad = np.argwhere(np.abs(dq) > vmax)
     if bad.size:
         k, j = (int(x) for x in bad[0])

@@ -256,7 +256,6 @@ class MujocoPlant:
         # A^: MuJoCo's constant approximation of the inverse inertia at a tip-world contact
         # (the tip body's translational invweight0; the world's is 0): what efc_diagA holds.
         self.A_hat = float(m.body_invweight0[m.geom_bodyid[self._tip], 0])
-        self.B = np.zeros(self.r)
         self.m_virtual = self.d_imp / ((1 - self.d_imp) * self.A_hat)
         self.last_contact: Contact | None = None
         self._res6 = np.zeros(6)
@@ -419,10 +418,6 @@ class MujocoPlant:
                                    f'solreffriction="{_f(m.pair_solreffriction[i])}" '
                                    f'solimp="{_f(m.pair_solimp[i])}"', 1)
         return out
-
-    def constraint_residual(self, x: np.ndarray) -> float:
-        """max |phi(q)|, metres: the penetration or the gap."""
-        return float(np.max(np.abs(self.ref_true.phi(x[:self.n]))))
 
 
 def contact_summary(res) -> dict:

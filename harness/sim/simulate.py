@@ -327,15 +327,14 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
             _run_sampled(spec, ctrl, diag, plant, sens, x0, T, record, bar, limits, warned)
     except Diverged as e:
         div = e
-    except (np.linalg.LinAlgError, SpecError) as e:
-        # A singular Phi1 / Mbar or Omega failing mid-run is a divergence of the state too.
+    except (np.linalg.LinAlgError, SpecError, ControllerFault) as e:
+        # A singular Phi1 / Mbar or Omega failing mid-run is a divergence of the state too; a
+        # controller's error status (C or reference), e.g. |phi| above controller.phi_tol when a
+        # one-sided contact lets go, or a rejected sample, stops the run there
         t_last = float(rec.rows["t"][-1]) if rec.rows.get("t") else 0.0
-        div = Diverged(t_last, f"state ({str(e).splitlines()[0][:80]})", float("nan"))
-    except ControllerFault as e:
-        # the controller's error status (C or reference), e.g. |phi| above controller.phi_tol
-        # when a one-sided contact lets go, or a rejected sample: the run stops there
-        t_last = float(rec.rows["t"][-1]) if rec.rows.get("t") else 0.0
-        div = Diverged(t_last, f"controller {e}", float("nan"))
+        what = (f"controller {e}" if isinstance(e, ControllerFault)
+                else f"state ({str(e).splitlines()[0][:80]})")
+        div = Diverged(t_last, what, float("nan"))
     bar.close()
 
     n, m, r = ref.n, ref.m, ref.r

@@ -48,8 +48,10 @@ PHI_TOL_COMPLIANT = 0.02        # m, controller.phi_tol for the compliant runs (
 FRICTION_FORCE = 40.0           # N, desired force of the friction remedies
 SLOW_ADAPTATION = 100.0         # sigma_j x this: the NE adaptation 100 times slower
 FROZEN = 1e12                   # sigma_j: adaptation rate 1e-12, the estimates frozen
-# frozen at the true link parameters: theta0 = 1.2 x URDF = plant.mass_scale, payload removed
-FROZEN_TRUE = [f"gains.sigma_j={FROZEN}", "controller.theta0=1.2", "plant.payload_mass=0.0"]
+# frozen at the true link parameters: theta0 = plant.mass_scale x URDF, payload removed
+FROZEN_TRUE = [f"gains.sigma_j={FROZEN}",
+               f"controller.theta0={specmod.load(PANDA)['plant.mass_scale']!r}",
+               "plant.payload_mass=0.0"]
 # Friction: the spec's friction_softening (a Coulomb contact) against MuJoCo's own friction rows
 SOFTENING = float(specmod.FIELD_BY_KEY["mujoco.friction_softening"].default)
 MUJOCO_CONE = "mujoco.friction_softening=1"
@@ -255,7 +257,7 @@ def row(case: Case, res) -> dict:
                 refused=s.get("controller_diagnostics", {}).get("refused"))
 
 
-def main_cases(phi_tol: bool = True) -> list[Case]:
+def main_cases() -> list[Case]:
     cases = [Case("reference plant (rigid, bilateral)", "reference", [], "reference")]
     for K, kname in ((STIFF, "stiff"), (COMPLIANT, "compliant")):
         for mu in FRICTIONS:
@@ -1132,11 +1134,7 @@ def write_doc(conv, law, agree, agree_png, main_rows, pngs, force_png, m_n, loop
         "t_hat = v_t / sqrt(|v_t|^2 + (5 mm/s)^2), with mu_hat known or adapted from s like "
         "the inertial estimates, would take out the disturbance the regressor cannot "
         "represent (the position error friction leaves in the tables above). Not built: work "
-        "for codegen/laws.py. A prototype outside the product (a script wrapping the Python "
-        "reference controller, panda-plane, friction 0.5 and mu_hat = 0.5 known, 10 N, "
-        "friction_softening 1000, 5 s; these two numbers are not from this study's run) "
-        "measured the position RMS over the last second at 0.0375 rad without the term and "
-        "0.0105 rad with it.")
+        "for codegen/laws.py.")
     warned = [(robot, r) for robot, rows in ((PANDA, main_rows), (SECOND, second_rows))
               for r in rows if r["warned"] is not None]
     add("- **The contact-loss status.** The C step returns CONTACT_LOST (status 1, a "
