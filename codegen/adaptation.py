@@ -35,10 +35,10 @@ mass floor, J' = J - floor e4 e4^T must be. Three things keep the estimate there
    if J'(theta_{k+1}) has positive LDL^T pivots, else that link keeps theta_k. Every committed
    estimate is physical by construction, not by luck; `refused` counts the links refused at
    a step. It is not 0: inside the layer's start (det J' down 10^3-fold, its smallest
-   eigenvalue 1e-7 to 1e-10 on so100 and Panda links) one step of the frozen gain can cross
-   it, and the link waits (3 s sampled: panda-plane 1165 of 42,000 link updates, so100 5877;
-   position RMS the same to 3 digits with a step halved until accepted instead, and within
-   3 % with a layer 10-fold tighter, which refuses 696 and 0).
+   eigenvalue down to 1e-7 or less) one step of the frozen gain can cross it, and the link
+   waits (`ahc simulate panda-plane --sensor sampled --duration 3` prints refused=1165 of
+   42,000 link updates). Tried outside the product, a step halved until accepted and a layer
+   10-fold tighter changed the position RMS by under 3 %.
 
 In both modes a link's step dt y is shortened to the envelope's bound (limits.theta_step x
 |theta0_j|, codegen.limits) before the certificate, so that one bad sample cannot move an

@@ -63,8 +63,8 @@ def test_le_desired_needs_its_embedded_table():
 # build.real = "float" against the double controller. Each input and theta is rounded to float
 # (relative u = 2^-24) and the step's operations each round at u; a forward-stable evaluation of
 # depth d with cancellation c has a relative error of about d c u. Measured on the states below:
-# tau up to 28 u (planar3 ne 1.7e-6, Panda ne 6.2e-7, le-online 1.3e-6), theta next up to 0.65 u
-# (it is theta, rounded, plus a small update). The tolerances leave an order of magnitude:
+# tau up to 28 u (planar3 ne 1.7e-6, le-online 1.3e-6), theta next up to 0.65 u (it is theta,
+# rounded, plus a small update). The tolerances leave 9x (tau) and 6x (theta):
 U32 = verify.FLOAT32_ROUNDOFF
 TAU_TOL = verify.step_tolerance(example_spec("planar3_line_ne").with_overrides(
     ['build.real="float"']))                    # 256 u = 1.5e-5, as `ahc verify` holds it
@@ -103,8 +103,8 @@ def test_float_needs_ne_or_le_online():
 
 def test_float_closed_loop_tracks_as_the_double_one(tmp_path, capsys, monkeypatch):
     """A 0.3 s sampled run (planar3-line, fixed seed) of the float controller against the double
-    one: the same tracking, q within 1e-5 rad and tau within 1e-3 relative of the double run
-    (Panda-plane, 1 s: q 1.0e-7 rad, tau 2.0e-5 N m of 29.9, RMS errors equal to 4 digits)."""
+    one: measured q 1.6e-7 rad apart, tau 7.2e-7 of its peak, force RMS 2.8e-7 relative; the
+    bounds leave 12x, 14x and 35x."""
     from harness.cli import main
     monkeypatch.chdir(tmp_path)
     runs = {}
@@ -119,7 +119,7 @@ def test_float_closed_loop_tracks_as_the_double_one(tmp_path, capsys, monkeypatc
     assert not f["summary"]["diverged"]
     q_d, q_f = (np.array(r["series"]["q"]) for r in (d, f))
     tau_d, tau_f = (np.array(r["series"]["tau"]) for r in (d, f))
-    assert np.abs(q_f - q_d).max() < 1e-5
-    assert np.abs(tau_f - tau_d).max() < 1e-3 * np.abs(tau_d).max()
+    assert np.abs(q_f - q_d).max() < 2e-6
+    assert np.abs(tau_f - tau_d).max() < 1e-5 * np.abs(tau_d).max()
     assert abs(f["summary"]["force_error_rms"] - d["summary"]["force_error_rms"]) \
-        < 1e-3 * d["summary"]["force_error_rms"] + 1e-6
+        < 1e-5 * d["summary"]["force_error_rms"] + 1e-9

@@ -92,7 +92,8 @@ def test_a_glitch_is_rejected_and_forgotten(lib, record, glitch, code):
     for which in ("python", "c"):
         hit = pair(lib)[0 if which == "python" else 1]
         replay(hit, record, K)
-        th, z = hit.theta.copy(), np.array(hit.z if which == "python" else 0.0)
+        th = hit.theta.copy()
+        z = hit.z.copy() if which == "python" else None
         bad_q, bad_dq, bad_f = q[K].copy(), dq[K].copy(), f[K].copy()
         bad_q[0] += glitch.get("q", 0.0)
         bad_dq[0] += glitch.get("dq", 0.0)

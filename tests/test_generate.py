@@ -83,7 +83,8 @@ def test_every_file_has_the_banner_and_the_manifest_is_complete(regenerated):
     assert man["spec"]["name"] == "panda_plane_le_desired"
     assert man["table"]["samples"] == 251 and man["bytes"]["table"] < 2_000_000
     # a dense row: Yd (7 x 70) and Ed (1 x 6), padded to a multiple of 8 numbers
-    assert man["bytes"]["table"] == 251 * 496 * 8
+    row = -(-(7 * 70 + 6) // table.ROW_ALIGN) * table.ROW_ALIGN
+    assert man["bytes"]["table"] == 251 * row * 8
     assert set(man["status"]) == {str(c) for c in STATUS}
 
 

@@ -1,8 +1,8 @@
 """The design-time stability check (codegen.stability) against what is known of the sampled loop:
 the force loop's boundary K_f = 2 (harness.oracle.analysis: radius |1 - K_f| without the integral),
 the refusal and the report of `ahc generate-c` / `ahc model`, and the explicit Euler rule's
-unstable wrist mode that update-then-use removes (panda-plane: measured 1.09-1.23 against 0.995;
-the Panda case is in docs/paper-claims.md, it takes seconds)."""
+unstable mode that update-then-use removes (planar3-line, the paper's law: 1.017 against 0.995
+measured; the Panda case, 1.09-1.23 against 0.995, is in docs/paper-claims.md)."""
 from __future__ import annotations
 
 import numpy as np
@@ -54,3 +54,8 @@ def test_refusal_is_one_line_and_writes_nothing(tmp_path, capsys):
 def test_model_prints_the_radius(capsys):
     assert main(["model", "planar3-line", "--set", "trajectory.duration=1.0"]) == 0
     assert "sampled closed loop: spectral radius 0.99" in capsys.readouterr().out
+
+
+def test_update_then_use_removes_the_explicit_rules_unstable_mode():
+    paper = ('controller.adaptation="gradient"', "gains.gamma_f=0.0")
+    assert radius(*paper, explicit=True).radius > 1.0 > radius(*paper).radius

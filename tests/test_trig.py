@@ -1,5 +1,5 @@
 """The generated C's sin and cos of the joint angles (templates/trig.c.j2, constants from
-codegen.emit.trig) against libm, at both build profiles: within 2 ulp of 1 (2.2e-16) on angles
+codegen.emit.trig) against libm, at both build profiles: within 2.3e-16 (about 1 ulp of 1) on angles
 from multiples of pi/2 up to 2e6 rad (past LIMIT, where libm's are used), and the constants'
 derivation (P1 + P2 + P3 = pi/2, P1 and P2 short enough that k P1 and k P2 are exact)."""
 from __future__ import annotations

@@ -54,16 +54,16 @@ def test_tune_gives_a_force_integral_where_the_spec_has_none():
 
 def test_velocity_gains_bound_the_sampled_motion_loop():
     """K_v,i = w_v / [Mbar^-1]_ii (the smallest on the trajectory): dt eig(Mbar^-1 K_v) stays
-    within m dt w_v at every point, however coupled the arm (Mbar_ii instead put xarm7's wrist
-    at 6.7, and tune shrank the gains five times)."""
+    within m dt w_v at every point, however coupled the arm. On panda-plane the shape used
+    before (the largest Mbar_ii) reaches 28 w_v at these points, against the bound m = 6."""
     from harness.compiled.tune import _scales
     from harness.oracle.reference import Reference
     from harness.oracle.trajectory import Trajectory
-    sp = specmod.load("ur5-plane").with_overrides(['controller.scheme="le-online"'])
+    sp = specmod.load("panda-plane").with_overrides(['controller.scheme="le-online"'])
     mdl = build(sp)
     ref = Reference(mdl.robot, mdl.surfaces, mdl.part.dep, mdl.part.ind)
     traj = Trajectory(sp, ref)
-    mbar, _, kg, _ = _scales(sp, ref, traj)
+    mbar, _, kg, _ = _scales(ref, traj)
     assert np.all(kg >= 0)
     for t in np.linspace(0.0, traj.duration, 8):
         q = traj.desired(t)["q"]
