@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import ctypes
 import json
-import re
 import shutil
 import subprocess
 import time
@@ -26,6 +25,7 @@ from harness.compiled.generate import reference_of
 from harness.oracle.controllers import make_controller
 from harness.oracle.trajectory import Trajectory
 
+from .peer_build import callgrind
 from .records import Timer
 
 DRIVER = Path(__file__).with_name("driver.c")
@@ -70,14 +70,9 @@ def count_instructions(ctrl, states_file: Path) -> float | None:
     """Instructions a NAME_step call (callgrind over the driver's `check`), or None."""
     if ctrl.counter is None:
         return None
-    out = ctrl.directory / "build" / "callgrind.out"
-    res = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
-                          f"--toggle-collect={ctrl.name}_step", str(ctrl.counter), "check",
-                          str(states_file)], capture_output=True, text=True)
-    m = re.search(r"Collected : (\d+)", res.stderr)
-    if res.returncode != 0 or m is None:
-        raise RuntimeError(f"callgrind of {ctrl.name} failed: {res.stderr[-800:]}")
-    return int(m.group(1)) / json.loads(res.stdout)["steps"]
+    total, stdout = callgrind(ctrl.directory / "build" / "callgrind.out", f"{ctrl.name}_step",
+                              [str(ctrl.counter), "check", str(states_file)], ctrl.name)
+    return total / json.loads(stdout)["steps"]
 
 
 def c_job(ctrl, states_file: Path, settings, timer: Timer):

@@ -201,16 +201,21 @@ def count_peer(binary: str | Path, urdf: str | Path, locked: dict,
         model, locks = _model_args(binary, urdf, locked, work)
         write_states(work / "states.bin", states)
         for impl in impls:
-            res = subprocess.run(["valgrind", "--tool=callgrind",
-                                  f"--callgrind-out-file={work / 'cg.out'}",
-                                  "--toggle-collect=ahc_count_pass", str(binary), "count",
-                                  *model, str(work / "states.bin"), impl, *locks],
-                                 capture_output=True, text=True)
-            m = re.search(r"Collected : (\d+)", res.stderr)
-            if res.returncode != 0 or m is None:
-                raise RuntimeError(f"callgrind of the peer ({impl}) failed: {res.stderr[-800:]}")
-            out[impl] = int(m.group(1)) / len(states["q"])
+            total, _ = callgrind(work / "cg.out", "ahc_count_pass",
+                                 [str(binary), "count", *model, str(work / "states.bin"), impl,
+                                  *locks], f"the peer ({impl})")
+            out[impl] = total / len(states["q"])
     return out
+
+
+def callgrind(out: Path, function: str, cmd: list[str], what: str) -> tuple[int, str]:
+    """(instructions executed inside `function`, the program's stdout): cmd under callgrind."""
+    res = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
+                          f"--toggle-collect={function}", *cmd], capture_output=True, text=True)
+    m = re.search(r"Collected : (\d+)", res.stderr)
+    if res.returncode != 0 or m is None:
+        raise RuntimeError(f"callgrind of {what} failed: {res.stderr[-800:]}")
+    return int(m.group(1)), res.stdout
 
 
 def check_peer(binary: str | Path, urdf: str | Path, locked: dict,
