@@ -16,7 +16,8 @@ The step runs, in the C wrapper (templates/controller.c.j2):
 3. theta_next = update(theta, g), in C (codegen.adaptation: gradient or physical);
 4. `NAME_law_tau` (`Step.torque`): tau (n) from theta_next and mid (le-desired: from the table
    product tau_y = Yd theta_next, row by row with the estimate half of that row, and mid).
-The C wrapper checks phi and sigma_min before it commits the state. Splitting the step there
+The C wrapper checks phi and sigma_min, then that tau is finite, saturates it at limits.effort
+and commits the state. Splitting the step there
 lets the update branch (the physical projection and certificate act on a few steps only) and
 lets the table products run over the table row in place.
 
@@ -373,13 +374,12 @@ def step_function(model: Model, name: str) -> Step:
         theta_next = SX.sym("theta_next", P)
         tau, msym, mval = _recursive_torque(model, rec, theta_next)
         tau_in, tau_name = theta_next, "theta_next"
-    # the envelope: the force integral clamped (anti-windup), the torque saturated at
-    # limits.effort (what the HAL applies, so the composite filters pair it with the next force)
+    # the envelope's force integral, clamped (anti-windup); the torque's saturation at
+    # limits.effort is the C wrapper's, after its finite check (an fmin/fmax here would turn a
+    # NaN torque into a saturated finite one)
     env = limits.limits(spec, rob, r, P // p)
     z_raw, z_max = z + dt * sig["dz"], ca.DM(env.z_max)
     z_next = ca.fmin(ca.fmax(z_raw, -z_max), z_max)
-    effort = ca.DM(env.effort)
-    tau_sat = ca.fmin(ca.fmax(tau, -effort), effort)
     # dense outputs: the C reads them as full arrays (a structural zero would not be written)
     outs = ca.cse([ca.densify(x) for x in
                    [g, mval, sig["phi"], sig["sv"], z_next, ca.sum1(ca.fabs(z_raw) > z_max)]
@@ -387,9 +387,8 @@ def step_function(model: Model, name: str) -> Step:
     main = trig_as_input(ca.Function(name, ins, outs, names,
                                      ["g", "mid", "phi", "phi1_sv", "z_next", "z_clamped"]
                                      + names_extra))
-    torque = ca.Function(name + "_tau", [tau_in, msym],
-                         ca.cse([ca.densify(tau_sat), ca.sum1(ca.fabs(tau) > effort)]),
-                         [tau_name, "mid"], ["tau", "saturated"])
+    torque = ca.Function(name + "_tau", [tau_in, msym], [ca.cse(ca.densify(tau))],
+                         [tau_name, "mid"], ["tau"])
     return Step(main, torque, updated, table_sp, row_half)
 
 
@@ -420,7 +419,8 @@ def composed_step(model: Model, explicit: bool = False) -> tuple[ca.Function, ca
     used = theta if explicit else theta_next
     tau_in = used if st.table_sparsity is None else ca.vertcat(
         *[Ydd[i, :] @ used[h * p:(h + 1) * p] for i, h in enumerate(st.row_half)])
-    tau = st.torque(tau_in, out["mid"])[0]
+    effort = ca.DM(limits.limits(model.spec, model.robot, model.r, theta.shape[0] // p).effort)
+    tau = ca.fmin(ca.fmax(st.torque(tau_in, out["mid"]), -effort), effort)
     res = [tau, theta_next, out["phi"], out["phi1_sv"], out["z_next"]]
     if "comp_next" in out:
         r = model.r

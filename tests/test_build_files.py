@@ -137,7 +137,7 @@ def test_state_holds_only_the_work_the_exported_c_uses(source):
     struct = h[h.index(f"typedef struct {NAME}_state"):h.index(f"}} {NAME}_state;")]
     assert " w[" not in struct and " iw[" not in struct
     assert not re.search(r"\[\d{2,}\]", struct), "a member sized by a bare number"
-    assert f"theta[{NAME}_NP]" in struct and f"arg[{NAME}_WORK_ARG]" in struct
+    assert f"theta[2 * {NAME}_NP]" in struct and f"arg[{NAME}_WORK_ARG]" in struct
     man = json.loads((source / "manifest.json").read_text())
     assert man["bytes"]["work"] == 8 * max(s["arg"] for s in sizes) \
         + 8 * max(s["res"] for s in sizes)

@@ -76,6 +76,27 @@ def test_saturation_is_counted_not_an_error(lib, record):
     assert py.diag["steps"] == len(t) and py.last_status == c.last_status == 0
 
 
+def test_an_overflowing_torque_is_an_error_not_a_saturation(tmp_path, record):
+    """Estimates near the largest double (the paper's law: set_theta checks finiteness only)
+    make the torque overflow. The C step returns ERR_NONFINITE_OUTPUT with tau zeroed, and the
+    reference controller raises it; saturating first (fmin/fmax) turned the overflow into a
+    finite torque at limits.effort and reported success."""
+    sp = spec('controller.adaptation="gradient"', "gains.gamma_f=0.0", 'name="ovf"')
+    d = generate_c(build_model(sp), tmp_path / "ovf", sample_desired(build_model(sp)))
+    ref = Reference.from_spec(sp)
+    traj = Trajectory(sp, ref)
+    c = CLibrary(d, build(d).shared).controller(ref=ref, traj=traj)
+    py = make_controller(sp, ref, traj)
+    t, q, dq, f = record
+    c.theta = py.theta = c.theta * (1e308 / np.abs(c.theta).max())
+    st, tau = c.step_raw(q[0], dq[0], f[0], c.reference(t[0]))
+    assert st == CODE["ERR_NONFINITE_OUTPUT"]
+    np.testing.assert_array_equal(tau, 0.0)
+    with pytest.raises(ControllerFault) as err, np.errstate(invalid="ignore", over="ignore"):
+        py.step(t[0], q[0], dq[0], f[0])
+    assert err.value.status == CODE["ERR_NONFINITE_OUTPUT"]
+
+
 @pytest.mark.parametrize("glitch, code", [
     ({"dq": 10.0}, "ERR_IMPLAUSIBLE_VELOCITY"),
     ({"dq": 1e3}, "ERR_IMPLAUSIBLE_VELOCITY"),

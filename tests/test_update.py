@@ -94,3 +94,28 @@ def test_refused_candidate_keeps_theta(setup):
         assert verify.rel(th_c, th_py) < 1e-9 and verify.rel(tau_c, tau_py) < 1e-9, i
         refused += py.update.refused
     assert refused >= 1, refused
+
+
+def test_refusals_in_a_sequence_keep_the_current_theta(setup):
+    """Stepping one controller on, nearer the edge (log det J' 1.2 C_OUT below theta0's: about
+    half the link updates are refused, many right after the link moved): the C step writes
+    theta_next into the other half of its double buffer, which holds the estimates of two steps
+    ago, so a refused link must be copied there."""
+    s = setup
+    py = make_controller(s.spec, s.ref, s.traj)
+    c = s.lib.controller(ref=s.ref, traj=s.traj)
+    py.theta = _shrunk(s, np.exp(-0.3 * C_OUT))
+    c.theta = py.theta
+    rng = np.random.default_rng(SEED + 2)
+    refused = 0
+    for i in range(40):
+        k = int(rng.integers(0, s.steps))
+        t, q, dq, f = verify.random_state(s, rng, k)
+        py.seek()
+        tau_py = py.step(t, q, dq, f)
+        refused += py.update.refused                 # this step's
+        c.seek(k)
+        st, tau_c = c.step_raw(q, dq, f, c.reference(t))
+        assert st == 0
+        assert verify.rel(c.theta, py.theta) < 1e-9 and verify.rel(tau_c, tau_py) < 1e-9, i
+    assert 20 <= refused <= 180, refused

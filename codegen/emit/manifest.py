@@ -74,17 +74,18 @@ def state_layout(law: Law, table: TableData, work: dict) -> dict:
     if row:
         extra.append(m("row", row, f"{nm}_TABLE_ROW"))
     if sp["controller.adaptation"] == "physical":
-        # det J' of each updated link at theta (and at theta_next): the physical update's
-        # projection reads it, its certificate keeps it up to date (templates/update.c.j2)
+        # det J' of each updated link at theta and at theta_next (double-buffered like them):
+        # the physical update's projection reads it, its certificate keeps it up to date
         nl = len(law.stages.updated)
-        extra += [m("det", max(nl, 1), f"{nm}_NUPDATED"),
-                  m("det_next", max(nl, 1), f"{nm}_NUPDATED")]
+        extra.append(m("det", 2 * max(nl, 1), f"2 * {nm}_NUPDATED"))
     sizes = {"NCOMP": (max(comp, 1), "the composite filters' state (1: unused)"),
              "NMID": (max(mid, 1), "what stage 1 hands to stage 2"),
              "NUPDATED": (max(len(law.stages.updated), 1), "links the parameter update moves")}
     work_members = {k: m(k, work[k], f"{nm}_WORK_{k.upper()}") for k in work if work[k]}
     return {
-        "real": [m("theta", mdl.n_estimates, f"{nm}_NP"), m("theta_next", mdl.n_estimates, f"{nm}_NP"),
+        # theta and theta_next in one array, `cur` says which half is theta: a committed step
+        # flips it instead of copying
+        "real": [m("theta", 2 * mdl.n_estimates, f"2 * {nm}_NP"),
                  m("z", mdl.r, f"{nm}_NC"), m("z_next", mdl.r, f"{nm}_NC"),
                  m("comp", max(comp, 1), f"{nm}_NCOMP"), m("comp_next", max(comp, 1), f"{nm}_NCOMP"),
                  m("tau", mdl.n, f"{nm}_NQ"), m("phi", mdl.r, f"{nm}_NC"), m("sv", 1),
@@ -96,14 +97,14 @@ def state_layout(law: Law, table: TableData, work: dict) -> dict:
         "long": [m("sample", 1), m("stale", 1), m("no_contact", 1),
                  m("diag", len(DIAGNOSTICS), f"{nm}_NDIAG")],
         "int": [*[work_members[k] for k in ("iw",) if k in work_members],
-                m("initialised", 1), m("have_last", 1)],
+                m("initialised", 1), m("have_last", 1), m("cur", 1)],
         "sizes": sizes,
     }
 
 
 # Members of NAME_state that are scalars (the others are arrays, whatever their count)
-SCALARS = ("sample", "stale", "no_contact", "initialised", "have_last")
-STEP_DIAG = 2       # the stages' diag outputs: integrals clamped (NAME_law), joints saturated (_tau)
+SCALARS = ("sample", "stale", "no_contact", "initialised", "have_last", "cur")
+STEP_DIAG = 1       # the stage's diag output: whether the integral was clamped (NAME_law)
 
 
 def stage_work(c: str, law: Law) -> dict:

@@ -74,8 +74,7 @@ extern "C" {
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
 typedef struct panda_plane_le_desired_state {
-    double theta[panda_plane_le_desired_NP];
-    double theta_next[panda_plane_le_desired_NP];
+    double theta[2 * panda_plane_le_desired_NP];
     double z[panda_plane_le_desired_NC];
     double z_next[panda_plane_le_desired_NC];
     double comp[panda_plane_le_desired_NCOMP];
@@ -83,7 +82,7 @@ typedef struct panda_plane_le_desired_state {
     double tau[panda_plane_le_desired_NQ];
     double phi[panda_plane_le_desired_NC];
     double sv[1];
-    double diag_step[2];
+    double diag_step[1];
     double q_last[panda_plane_le_desired_NQ];
     double ref[panda_plane_le_desired_NREF];
     double g[panda_plane_le_desired_NP];
@@ -92,8 +91,7 @@ typedef struct panda_plane_le_desired_state {
     double e[panda_plane_le_desired_NQ];
     double tau_y[panda_plane_le_desired_NQ];
     double ed[1];
-    double det[panda_plane_le_desired_NUPDATED];
-    double det_next[panda_plane_le_desired_NUPDATED];
+    double det[2 * panda_plane_le_desired_NUPDATED];
     const double *arg[panda_plane_le_desired_WORK_ARG];
     double *res[panda_plane_le_desired_WORK_RES];
     long sample;
@@ -102,6 +100,7 @@ typedef struct panda_plane_le_desired_state {
     long diag[panda_plane_le_desired_NDIAG];
     int initialised;
     int have_last;
+    int cur;
 } panda_plane_le_desired_state;
 
 /* sizeof(panda_plane_le_desired_state): 5576 bytes on LP64. */

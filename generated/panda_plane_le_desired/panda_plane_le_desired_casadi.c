@@ -1918,76 +1918,37 @@ CASADI_SYMBOL_EXPORT int panda_plane_le_desired_law_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* panda_plane_le_desired_law_tau:(tau_y[7],mid[7])->(tau[7],saturated) */
+/* panda_plane_le_desired_law_tau:(tau_y[7],mid[7])->(tau[7]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
-  a00=arg[0]? arg[0][0] : 0;
-  a01=arg[1]? arg[1][0] : 0;
-  a00=(a00-a01);
-  a01=-87.;
-  a02=casadi_fmax(a00,a01);
-  a03=87.;
-  a02=casadi_fmin(a02,a03);
-  if (res[0]!=0) res[0][0]=a02;
-  a02=arg[0]? arg[0][1] : 0;
-  a04=arg[1]? arg[1][1] : 0;
-  a02=(a02+a04);
-  a04=casadi_fmax(a02,a01);
-  a04=casadi_fmin(a04,a03);
-  if (res[0]!=0) res[0][1]=a04;
-  a04=arg[0]? arg[0][2] : 0;
-  a05=arg[1]? arg[1][2] : 0;
-  a04=(a04+a05);
-  a05=casadi_fmax(a04,a01);
-  a05=casadi_fmin(a05,a03);
-  if (res[0]!=0) res[0][2]=a05;
-  a05=arg[0]? arg[0][3] : 0;
-  a06=arg[1]? arg[1][3] : 0;
-  a05=(a05+a06);
-  a01=casadi_fmax(a05,a01);
-  a01=casadi_fmin(a01,a03);
-  if (res[0]!=0) res[0][3]=a01;
-  a01=arg[0]? arg[0][4] : 0;
-  a06=arg[1]? arg[1][4] : 0;
-  a01=(a01+a06);
-  a06=-12.;
-  a07=casadi_fmax(a01,a06);
-  a08=12.;
-  a07=casadi_fmin(a07,a08);
-  if (res[0]!=0) res[0][4]=a07;
-  a07=arg[0]? arg[0][5] : 0;
-  a09=arg[1]? arg[1][5] : 0;
-  a07=(a07+a09);
-  a09=casadi_fmax(a07,a06);
-  a09=casadi_fmin(a09,a08);
-  if (res[0]!=0) res[0][5]=a09;
-  a09=arg[0]? arg[0][6] : 0;
-  a10=arg[1]? arg[1][6] : 0;
-  a09=(a09-a10);
-  a06=casadi_fmax(a09,a06);
-  a06=casadi_fmin(a06,a08);
-  if (res[0]!=0) res[0][6]=a06;
-  a00=casadi_fabs(a00);
-  a00=(a03<a00);
-  a02=casadi_fabs(a02);
-  a02=(a03<a02);
-  a00=(a00+a02);
-  a04=casadi_fabs(a04);
-  a04=(a03<a04);
-  a00=(a00+a04);
-  a05=casadi_fabs(a05);
-  a03=(a03<a05);
-  a00=(a00+a03);
-  a01=casadi_fabs(a01);
-  a01=(a08<a01);
-  a00=(a00+a01);
-  a07=casadi_fabs(a07);
-  a07=(a08<a07);
-  a00=(a00+a07);
-  a09=casadi_fabs(a09);
-  a08=(a08<a09);
-  a00=(a00+a08);
-  if (res[1]!=0) res[1][0]=a00;
+  casadi_real a0, a1;
+  a0=arg[0]? arg[0][0] : 0;
+  a1=arg[1]? arg[1][0] : 0;
+  a0=(a0-a1);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[0]? arg[0][1] : 0;
+  a1=arg[1]? arg[1][1] : 0;
+  a0=(a0+a1);
+  if (res[0]!=0) res[0][1]=a0;
+  a0=arg[0]? arg[0][2] : 0;
+  a1=arg[1]? arg[1][2] : 0;
+  a0=(a0+a1);
+  if (res[0]!=0) res[0][2]=a0;
+  a0=arg[0]? arg[0][3] : 0;
+  a1=arg[1]? arg[1][3] : 0;
+  a0=(a0+a1);
+  if (res[0]!=0) res[0][3]=a0;
+  a0=arg[0]? arg[0][4] : 0;
+  a1=arg[1]? arg[1][4] : 0;
+  a0=(a0+a1);
+  if (res[0]!=0) res[0][4]=a0;
+  a0=arg[0]? arg[0][5] : 0;
+  a1=arg[1]? arg[1][5] : 0;
+  a0=(a0+a1);
+  if (res[0]!=0) res[0][5]=a0;
+  a0=arg[0]? arg[0][6] : 0;
+  a1=arg[1]? arg[1][6] : 0;
+  a0=(a0-a1);
+  if (res[0]!=0) res[0][6]=a0;
   return 0;
 }
 
@@ -2010,7 +1971,7 @@ CASADI_SYMBOL_EXPORT void panda_plane_le_desired_law_tau_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_desired_law_tau_n_in(void) { return 2;}
 
-CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_desired_law_tau_n_out(void) { return 2;}
+CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_desired_law_tau_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real panda_plane_le_desired_law_tau_default_in(casadi_int i) {
   switch (i) {
@@ -2029,7 +1990,6 @@ CASADI_SYMBOL_EXPORT const char* panda_plane_le_desired_law_tau_name_in(casadi_i
 CASADI_SYMBOL_EXPORT const char* panda_plane_le_desired_law_tau_name_out(casadi_int i) {
   switch (i) {
     case 0: return "tau";
-    case 1: return "saturated";
     default: return 0;
   }
 }
@@ -2045,14 +2005,13 @@ CASADI_SYMBOL_EXPORT const casadi_int* panda_plane_le_desired_law_tau_sparsity_i
 CASADI_SYMBOL_EXPORT const casadi_int* panda_plane_le_desired_law_tau_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
-    case 1: return casadi_s1;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int panda_plane_le_desired_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2;
-  if (sz_res) *sz_res = 2;
+  if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -2060,7 +2019,7 @@ CASADI_SYMBOL_EXPORT int panda_plane_le_desired_law_tau_work(casadi_int *sz_arg,
 
 CASADI_SYMBOL_EXPORT int panda_plane_le_desired_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -74,8 +74,7 @@ extern "C" {
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
 typedef struct panda_plane_le_online_state {
-    double theta[panda_plane_le_online_NP];
-    double theta_next[panda_plane_le_online_NP];
+    double theta[2 * panda_plane_le_online_NP];
     double z[panda_plane_le_online_NC];
     double z_next[panda_plane_le_online_NC];
     double comp[panda_plane_le_online_NCOMP];
@@ -83,14 +82,13 @@ typedef struct panda_plane_le_online_state {
     double tau[panda_plane_le_online_NQ];
     double phi[panda_plane_le_online_NC];
     double sv[1];
-    double diag_step[2];
+    double diag_step[1];
     double q_last[panda_plane_le_online_NQ];
     double ref[panda_plane_le_online_NREF];
     double g[panda_plane_le_online_NP];
     double mid[panda_plane_le_online_NMID];
     double sc[2 * panda_plane_le_online_NQ];
-    double det[panda_plane_le_online_NUPDATED];
-    double det_next[panda_plane_le_online_NUPDATED];
+    double det[2 * panda_plane_le_online_NUPDATED];
     const double *arg[panda_plane_le_online_WORK_ARG];
     double *res[panda_plane_le_online_WORK_RES];
     long sample;
@@ -99,6 +97,7 @@ typedef struct panda_plane_le_online_state {
     long diag[panda_plane_le_online_NDIAG];
     int initialised;
     int have_last;
+    int cur;
 } panda_plane_le_online_state;
 
 /* sizeof(panda_plane_le_online_state): 7016 bytes on LP64. */

@@ -52,7 +52,7 @@ const casadi_int* panda_plane_le_online_law_tau_sparsity_out(casadi_int i);
 int panda_plane_le_online_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int panda_plane_le_online_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define panda_plane_le_online_law_tau_SZ_ARG 2
-#define panda_plane_le_online_law_tau_SZ_RES 2
+#define panda_plane_le_online_law_tau_SZ_RES 1
 #define panda_plane_le_online_law_tau_SZ_IW 0
 #define panda_plane_le_online_law_tau_SZ_W 0
 void panda_plane_le_online_casadi_version_numbers(int* major, int* minor, int* patch);

@@ -3,7 +3,7 @@
 /* panda_plane_ne: the checked control step around the CasADi function panda_plane_ne_law.
  * Functions exported by panda_plane_ne_casadi.c (role, symbol, instructions):
  *   step        panda_plane_ne_law (3138)
- *   step_tau    panda_plane_ne_law_tau (906)
+ *   step_tau    panda_plane_ne_law_tau (867)
  *   regressor   panda_plane_ne_regressor (2182)
  *   constraint  panda_plane_ne_constraint (67)
  *   E           panda_plane_ne_E (119)
@@ -51,11 +51,16 @@ static const double panda_plane_ne_theta0[140] = {
     -0.0006277682991364491, 0.003342075983680473
 };
 
-/* The envelope ([limits]; codegen/limits.py): the torque saturation and the integral's clamp are in
- * the CasADi stages, the estimate step bound in panda_plane_ne_update; these bound the inputs. 1e300 stands for "no limit" (the URDF gives none). */
+/* The envelope ([limits]; codegen/limits.py): the integral's clamp is in the CasADi stage, the
+ * estimate step bound in panda_plane_ne_update; these bound the inputs and the torque. 1e300 stands
+ * for "no limit" (the URDF gives none). */
 static const double panda_plane_ne_dq_max[7] = {
     3.2624999999999997, 3.2624999999999997, 3.2624999999999997, 3.2624999999999997, 3.915, 3.915,
     3.915
+};
+static const double panda_plane_ne_effort[7] = {
+    87.0, 87.0, 87.0, 87.0, 12.0, 12.0,
+    12.0
 };
 #define panda_plane_ne_Q_JUMP 0.001
 #define panda_plane_ne_FORCE_MAX 200.0
@@ -306,14 +311,14 @@ static void panda_plane_ne_project(const double gain[10][12], const double *t, d
 /* The physical update of every listed link: y = -dt R g, projected in the boundary layer of the
  * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
  * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
- * pivots, else it keeps theta. Writes theta_next and its dets; returns the number of links
+ * pivots, else it keeps theta. Writes theta_next and its dets on the listed links only (the
+ * others are already equal there: the controller's double buffer); returns the number of links
  * refused (a diagnostic; not always 0, codegen/adaptation.py says when). */
 static int panda_plane_ne_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
                              double *restrict det_next, int *shortened)
 {
     int k, i, j, refused = 0;
-    memcpy(theta_next, theta, sizeof(double) * panda_plane_ne_NP);
     for (k = 0; k < panda_plane_ne_UPD_LINKS; ++k) {
         const double *t = theta + 10 * panda_plane_ne_upd_link[k], *gk = g + 10 * panda_plane_ne_upd_link[k];
         double *out = theta_next + 10 * panda_plane_ne_upd_link[k];
@@ -346,6 +351,7 @@ static int panda_plane_ne_update(const double *restrict theta, const double *res
             memcpy(out, cand, sizeof(cand));
             det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
+            memcpy(out, t, sizeof(cand));
             det_next[k] = det[k];
             refused += 1;
         }
@@ -361,6 +367,18 @@ static int physical(const double *theta)
     for (k = 0; k < 14; ++k)
         if (!panda_plane_ne_pseudo_ldl(theta + 10 * k, panda_plane_ne_floor[k], l, d)) return 0;
     return 1;
+}
+
+/* The estimates (and the physical update's det cache) are double-buffered: s->theta holds
+ * theta and theta_next, s->cur says which half is theta, and a committed step flips it instead
+ * of copying. Both halves start equal, so the links the update never moves stay equal. */
+static void put_theta(panda_plane_ne_state *s, const double *theta)
+{
+    memcpy(s->theta, theta, sizeof(double) * panda_plane_ne_NP);
+    memcpy(s->theta + panda_plane_ne_NP, theta, sizeof(double) * panda_plane_ne_NP);
+    panda_plane_ne_dets(theta, s->det);
+    memcpy(s->det + panda_plane_ne_NUPDATED, s->det, sizeof(double) * panda_plane_ne_NUPDATED);
+    s->cur = 0;
 }
 
 int panda_plane_ne_init(panda_plane_ne_state *s, const double *theta0)
@@ -379,8 +397,7 @@ int panda_plane_ne_init(panda_plane_ne_state *s, const double *theta0)
     if (theta0 == NULL) theta0 = panda_plane_ne_theta0;
     if (!all_finite(theta0, 140)) return panda_plane_ne_ERR_NONFINITE_INPUT;
     if (!physical(theta0)) return panda_plane_ne_ERR_NONPHYSICAL;
-    memcpy(s->theta, theta0, sizeof(s->theta));
-    panda_plane_ne_dets(s->theta, s->det);
+    put_theta(s, theta0);
     s->sample = 0;
     s->initialised = panda_plane_ne_INIT_MAGIC;
     return panda_plane_ne_OK;
@@ -389,7 +406,7 @@ int panda_plane_ne_init(panda_plane_ne_state *s, const double *theta0)
 void panda_plane_ne_theta(const panda_plane_ne_state *s, double theta[panda_plane_ne_NP])
 {
     if (s == NULL || theta == NULL) return;
-    memcpy(theta, s->theta, sizeof(s->theta));
+    memcpy(theta, s->theta + s->cur * panda_plane_ne_NP, sizeof(double) * panda_plane_ne_NP);
 }
 
 int panda_plane_ne_set_theta(panda_plane_ne_state *s, const double theta[panda_plane_ne_NP])
@@ -398,8 +415,7 @@ int panda_plane_ne_set_theta(panda_plane_ne_state *s, const double theta[panda_p
     if (s->initialised != panda_plane_ne_INIT_MAGIC) return panda_plane_ne_ERR_NOT_INIT;
     if (!all_finite(theta, panda_plane_ne_NP)) return panda_plane_ne_ERR_NONFINITE_INPUT;
     if (!physical(theta)) return panda_plane_ne_ERR_NONPHYSICAL;
-    memcpy(s->theta, theta, sizeof(s->theta));
-    panda_plane_ne_dets(s->theta, s->det);
+    put_theta(s, theta);
     return panda_plane_ne_OK;
 }
 
@@ -465,11 +481,17 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
                         const double force[panda_plane_ne_NC], const double *ref, double tau[panda_plane_ne_NQ])
 {
     const double *r = ref;
-    int i, moving, contact = 0, shortened = 0, refused, status = panda_plane_ne_OK;
+    double *theta, *theta_next;
+    double *det, *det_next;
+    int i, moving, contact = 0, shortened = 0, refused, saturated, status = panda_plane_ne_OK;
     if (tau == NULL) return panda_plane_ne_ERR_NULL;
     zero(tau, panda_plane_ne_NQ);
     if (s == NULL || q == NULL || dq == NULL || force == NULL) return panda_plane_ne_ERR_NULL;
     if (s->initialised != panda_plane_ne_INIT_MAGIC) return panda_plane_ne_ERR_NOT_INIT;
+    theta = s->theta + s->cur * panda_plane_ne_NP;
+    theta_next = s->theta + (1 - s->cur) * panda_plane_ne_NP;
+    det = s->det + s->cur * panda_plane_ne_NUPDATED;
+    det_next = s->det + (1 - s->cur) * panda_plane_ne_NUPDATED;
     if (r == NULL) {
         if (s->sample < 0 || s->sample >= panda_plane_ne_TRAJ_STEPS) return panda_plane_ne_ERR_END_OF_TABLE;
         r = panda_plane_ne_ref_at(s, s->sample);
@@ -497,7 +519,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     s->arg[1] = dq;
     s->arg[2] = force;
     s->arg[3] = r;
-    s->arg[4] = s->theta;
+    s->arg[4] = theta;
     s->arg[5] = s->z;                          /* integral of lambda - lambda_d (K_fi) */
     s->arg[6] = s->comp;                       /* composite filters (gamma_f) */
     s->arg[7] = s->sc;                         /* sin q, cos q */
@@ -515,19 +537,29 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     if (status == panda_plane_ne_OK && !(s->sv[0] >= panda_plane_ne_PHI1_MIN_SV)) status = panda_plane_ne_ERR_PHI1_SINGULAR;
     if (status != panda_plane_ne_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    refused = panda_plane_ne_update(s->theta, s->g, s->det, s->theta_next, s->det_next, &shortened);
+    refused = panda_plane_ne_update(theta, s->g, det, theta_next, det_next, &shortened);
     /* stage 2: the torque */
-    s->arg[0] = s->theta_next;
+    s->arg[0] = theta_next;
     s->arg[1] = s->mid;
-    s->res[0] = s->tau;                        /* saturated at limits.effort */
-    s->res[1] = s->diag_step + 1;              /* the joints that were */
+    s->res[0] = s->tau;
     if (panda_plane_ne_law_tau(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_ne_ERR_CASADI;
-    if (!all_finite(s->tau, panda_plane_ne_NQ) || !all_finite(s->theta_next, panda_plane_ne_NP)
+    if (!all_finite(s->tau, panda_plane_ne_NQ) || !all_finite(theta_next, panda_plane_ne_NP)
         || !all_finite(s->z_next, panda_plane_ne_NC)) {
         return panda_plane_ne_ERR_NONFINITE_OUTPUT;
     }
-    memcpy(s->theta, s->theta_next, sizeof(s->theta));
-    memcpy(s->det, s->det_next, sizeof(s->det));
+    /* saturated at limits.effort (what the HAL applies, so the composite filters pair it with
+     * the next force), after the finite check: a saturation never hides a NaN */
+    saturated = 0;
+    for (i = 0; i < panda_plane_ne_NQ; ++i) {
+        if (s->tau[i] > panda_plane_ne_effort[i]) {
+            s->tau[i] = panda_plane_ne_effort[i];
+            saturated = 1;
+        } else if (s->tau[i] < -panda_plane_ne_effort[i]) {
+            s->tau[i] = -panda_plane_ne_effort[i];
+            saturated = 1;
+        }
+    }
+    s->cur = 1 - s->cur;                       /* theta_next (and its dets) become theta */
     memcpy(s->z, s->z_next, sizeof(s->z));
     /* the torque of the dependent rows, held until the next sample */
     s->comp_next[1] = s->tau[3];
@@ -538,7 +570,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     for (i = 0; i < panda_plane_ne_NC; ++i) contact |= force[i] >= panda_plane_ne_CONTACT_MIN;
     s->no_contact = contact ? 0 : s->no_contact + 1;
     s->diag[0] += 1;
-    s->diag[1] += s->diag_step[1] > 0.0;
+    s->diag[1] += saturated;
     s->diag[3] += shortened;
     s->diag[4] += refused;
     s->diag[5] += s->diag_step[0] > 0.0;

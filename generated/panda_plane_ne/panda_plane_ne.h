@@ -74,8 +74,7 @@ extern "C" {
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
 typedef struct panda_plane_ne_state {
-    double theta[panda_plane_ne_NP];
-    double theta_next[panda_plane_ne_NP];
+    double theta[2 * panda_plane_ne_NP];
     double z[panda_plane_ne_NC];
     double z_next[panda_plane_ne_NC];
     double comp[panda_plane_ne_NCOMP];
@@ -83,14 +82,13 @@ typedef struct panda_plane_ne_state {
     double tau[panda_plane_ne_NQ];
     double phi[panda_plane_ne_NC];
     double sv[1];
-    double diag_step[2];
+    double diag_step[1];
     double q_last[panda_plane_ne_NQ];
     double ref[panda_plane_ne_NREF];
     double g[panda_plane_ne_NP];
     double mid[panda_plane_ne_NMID];
     double sc[2 * panda_plane_ne_NQ];
-    double det[panda_plane_ne_NUPDATED];
-    double det_next[panda_plane_ne_NUPDATED];
+    double det[2 * panda_plane_ne_NUPDATED];
     const double *arg[panda_plane_ne_WORK_ARG];
     double *res[panda_plane_ne_WORK_RES];
     long sample;
@@ -99,6 +97,7 @@ typedef struct panda_plane_ne_state {
     long diag[panda_plane_ne_NDIAG];
     int initialised;
     int have_last;
+    int cur;
 } panda_plane_ne_state;
 
 /* sizeof(panda_plane_ne_state): 7000 bytes on LP64. */

@@ -3383,7 +3383,7 @@ CASADI_SYMBOL_EXPORT int panda_plane_ne_law_work_bytes(casadi_int *sz_arg, casad
   return 0;
 }
 
-/* panda_plane_ne_law_tau:(theta_next[140],mid[202])->(tau[7],saturated) */
+/* panda_plane_ne_law_tau:(theta_next[140],mid[202])->(tau[7]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -4069,15 +4069,11 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a04=(a04*a64);
   a01=(a01+a04);
   a00=(a00-a01);
-  a01=-87.;
-  a04=casadi_fmax(a00,a01);
-  a64=87.;
-  a04=casadi_fmin(a04,a64);
-  if (res[0]!=0) res[0][0]=a04;
-  a04=arg[0]? arg[0][82] : 0;
-  a17=(a17*a04);
-  a04=arg[0]? arg[0][81] : 0;
-  a02=(a02*a04);
+  if (res[0]!=0) res[0][0]=a00;
+  a00=arg[0]? arg[0][82] : 0;
+  a17=(a17*a00);
+  a00=arg[0]? arg[0][81] : 0;
+  a02=(a02*a00);
   a17=(a17-a02);
   a02=arg[1]? arg[1][5] : 0;
   a06=(a02*a06);
@@ -4107,18 +4103,14 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a17=(a17+a14);
   a14=arg[1]? arg[1][167] : 0;
   a17=(a17+a14);
-  a14=casadi_fmax(a17,a01);
-  a14=casadi_fmin(a14,a64);
-  if (res[0]!=0) res[0][1]=a14;
-  a14=arg[1]? arg[1][168] : 0;
-  a15=(a15+a14);
-  a14=casadi_fmax(a15,a01);
-  a14=casadi_fmin(a14,a64);
-  if (res[0]!=0) res[0][2]=a14;
-  a14=arg[0]? arg[0][31] : 0;
-  a27=(a27*a14);
-  a14=arg[0]? arg[0][32] : 0;
-  a71=(a71*a14);
+  if (res[0]!=0) res[0][1]=a17;
+  a17=arg[1]? arg[1][168] : 0;
+  a15=(a15+a17);
+  if (res[0]!=0) res[0][2]=a15;
+  a15=arg[0]? arg[0][31] : 0;
+  a27=(a27*a15);
+  a15=arg[0]? arg[0][32] : 0;
+  a71=(a71*a15);
   a27=(a27-a71);
   a71=arg[0]? arg[0][34] : 0;
   a71=(a44*a71);
@@ -4260,45 +4252,14 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a27=(a27+a35);
   a35=arg[1]? arg[1][169] : 0;
   a27=(a27+a35);
-  a01=casadi_fmax(a27,a01);
-  a01=casadi_fmin(a01,a64);
-  if (res[0]!=0) res[0][3]=a01;
-  a01=arg[1]? arg[1][170] : 0;
-  a39=(a39+a01);
-  a01=-12.;
-  a35=casadi_fmax(a39,a01);
-  a34=12.;
-  a35=casadi_fmin(a35,a34);
-  if (res[0]!=0) res[0][4]=a35;
-  a35=arg[1]? arg[1][171] : 0;
-  a83=(a83+a35);
-  a35=casadi_fmax(a83,a01);
-  a35=casadi_fmin(a35,a34);
-  if (res[0]!=0) res[0][5]=a35;
-  a01=casadi_fmax(a80,a01);
-  a01=casadi_fmin(a01,a34);
-  if (res[0]!=0) res[0][6]=a01;
-  a00=casadi_fabs(a00);
-  a00=(a64<a00);
-  a17=casadi_fabs(a17);
-  a17=(a64<a17);
-  a00=(a00+a17);
-  a15=casadi_fabs(a15);
-  a15=(a64<a15);
-  a00=(a00+a15);
-  a27=casadi_fabs(a27);
-  a64=(a64<a27);
-  a00=(a00+a64);
-  a39=casadi_fabs(a39);
-  a39=(a34<a39);
-  a00=(a00+a39);
-  a83=casadi_fabs(a83);
-  a83=(a34<a83);
-  a00=(a00+a83);
-  a80=casadi_fabs(a80);
-  a34=(a34<a80);
-  a00=(a00+a34);
-  if (res[1]!=0) res[1][0]=a00;
+  if (res[0]!=0) res[0][3]=a27;
+  a27=arg[1]? arg[1][170] : 0;
+  a39=(a39+a27);
+  if (res[0]!=0) res[0][4]=a39;
+  a39=arg[1]? arg[1][171] : 0;
+  a83=(a83+a39);
+  if (res[0]!=0) res[0][5]=a83;
+  if (res[0]!=0) res[0][6]=a80;
   return 0;
 }
 
@@ -4321,7 +4282,7 @@ CASADI_SYMBOL_EXPORT void panda_plane_ne_law_tau_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int panda_plane_ne_law_tau_n_in(void) { return 2;}
 
-CASADI_SYMBOL_EXPORT casadi_int panda_plane_ne_law_tau_n_out(void) { return 2;}
+CASADI_SYMBOL_EXPORT casadi_int panda_plane_ne_law_tau_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real panda_plane_ne_law_tau_default_in(casadi_int i) {
   switch (i) {
@@ -4340,7 +4301,6 @@ CASADI_SYMBOL_EXPORT const char* panda_plane_ne_law_tau_name_in(casadi_int i) {
 CASADI_SYMBOL_EXPORT const char* panda_plane_ne_law_tau_name_out(casadi_int i) {
   switch (i) {
     case 0: return "tau";
-    case 1: return "saturated";
     default: return 0;
   }
 }
@@ -4356,14 +4316,13 @@ CASADI_SYMBOL_EXPORT const casadi_int* panda_plane_ne_law_tau_sparsity_in(casadi
 CASADI_SYMBOL_EXPORT const casadi_int* panda_plane_ne_law_tau_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
-    case 1: return casadi_s1;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int panda_plane_ne_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2;
-  if (sz_res) *sz_res = 2;
+  if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -4371,7 +4330,7 @@ CASADI_SYMBOL_EXPORT int panda_plane_ne_law_tau_work(casadi_int *sz_arg, casadi_
 
 CASADI_SYMBOL_EXPORT int panda_plane_ne_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -74,8 +74,7 @@ extern "C" {
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
 typedef struct planar3_line_le_desired_state {
-    double theta[planar3_line_le_desired_NP];
-    double theta_next[planar3_line_le_desired_NP];
+    double theta[2 * planar3_line_le_desired_NP];
     double z[planar3_line_le_desired_NC];
     double z_next[planar3_line_le_desired_NC];
     double comp[planar3_line_le_desired_NCOMP];
@@ -83,7 +82,7 @@ typedef struct planar3_line_le_desired_state {
     double tau[planar3_line_le_desired_NQ];
     double phi[planar3_line_le_desired_NC];
     double sv[1];
-    double diag_step[2];
+    double diag_step[1];
     double q_last[planar3_line_le_desired_NQ];
     double ref[planar3_line_le_desired_NREF];
     double g[planar3_line_le_desired_NP];
@@ -92,8 +91,7 @@ typedef struct planar3_line_le_desired_state {
     double e[planar3_line_le_desired_NQ];
     double tau_y[planar3_line_le_desired_NQ];
     double ed[1];
-    double det[planar3_line_le_desired_NUPDATED];
-    double det_next[planar3_line_le_desired_NUPDATED];
+    double det[2 * planar3_line_le_desired_NUPDATED];
     const double *arg[planar3_line_le_desired_WORK_ARG];
     double *res[planar3_line_le_desired_WORK_RES];
     long sample;
@@ -102,6 +100,7 @@ typedef struct planar3_line_le_desired_state {
     long diag[planar3_line_le_desired_NDIAG];
     int initialised;
     int have_last;
+    int cur;
 } planar3_line_le_desired_state;
 
 /* sizeof(planar3_line_le_desired_state): 2344 bytes on LP64. */

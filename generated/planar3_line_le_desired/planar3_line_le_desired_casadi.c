@@ -685,38 +685,21 @@ CASADI_SYMBOL_EXPORT int planar3_line_le_desired_law_work_bytes(casadi_int *sz_a
   return 0;
 }
 
-/* planar3_line_le_desired_law_tau:(tau_y[3],mid[3])->(tau[3],saturated) */
+/* planar3_line_le_desired_law_tau:(tau_y[3],mid[3])->(tau[3]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  casadi_real a0, a1, a2, a3, a4, a5;
+  casadi_real a0, a1;
   a0=arg[0]? arg[0][0] : 0;
   a1=arg[1]? arg[1][0] : 0;
   a0=(a0+a1);
-  a1=-200.;
-  a2=casadi_fmax(a0,a1);
-  a3=200.;
-  a2=casadi_fmin(a2,a3);
-  if (res[0]!=0) res[0][0]=a2;
-  a2=arg[0]? arg[0][1] : 0;
-  a4=arg[1]? arg[1][1] : 0;
-  a2=(a2+a4);
-  a4=casadi_fmax(a2,a1);
-  a4=casadi_fmin(a4,a3);
-  if (res[0]!=0) res[0][1]=a4;
-  a4=arg[0]? arg[0][2] : 0;
-  a5=arg[1]? arg[1][2] : 0;
-  a4=(a4+a5);
-  a1=casadi_fmax(a4,a1);
-  a1=casadi_fmin(a1,a3);
-  if (res[0]!=0) res[0][2]=a1;
-  a0=casadi_fabs(a0);
-  a0=(a3<a0);
-  a2=casadi_fabs(a2);
-  a2=(a3<a2);
-  a0=(a0+a2);
-  a4=casadi_fabs(a4);
-  a3=(a3<a4);
-  a0=(a0+a3);
-  if (res[1]!=0) res[1][0]=a0;
+  if (res[0]!=0) res[0][0]=a0;
+  a0=arg[0]? arg[0][1] : 0;
+  a1=arg[1]? arg[1][1] : 0;
+  a0=(a0+a1);
+  if (res[0]!=0) res[0][1]=a0;
+  a0=arg[0]? arg[0][2] : 0;
+  a1=arg[1]? arg[1][2] : 0;
+  a0=(a0+a1);
+  if (res[0]!=0) res[0][2]=a0;
   return 0;
 }
 
@@ -739,7 +722,7 @@ CASADI_SYMBOL_EXPORT void planar3_line_le_desired_law_tau_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_desired_law_tau_n_in(void) { return 2;}
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_desired_law_tau_n_out(void) { return 2;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_desired_law_tau_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar3_line_le_desired_law_tau_default_in(casadi_int i) {
   switch (i) {
@@ -758,7 +741,6 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_le_desired_law_tau_name_in(casadi_
 CASADI_SYMBOL_EXPORT const char* planar3_line_le_desired_law_tau_name_out(casadi_int i) {
   switch (i) {
     case 0: return "tau";
-    case 1: return "saturated";
     default: return 0;
   }
 }
@@ -774,14 +756,13 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_desired_law_tau_sparsity_
 CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_desired_law_tau_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
-    case 1: return casadi_s1;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_desired_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2;
-  if (sz_res) *sz_res = 2;
+  if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -789,7 +770,7 @@ CASADI_SYMBOL_EXPORT int planar3_line_le_desired_law_tau_work(casadi_int *sz_arg
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_desired_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

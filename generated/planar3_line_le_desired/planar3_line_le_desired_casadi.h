@@ -52,7 +52,7 @@ const casadi_int* planar3_line_le_desired_law_tau_sparsity_out(casadi_int i);
 int planar3_line_le_desired_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int planar3_line_le_desired_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define planar3_line_le_desired_law_tau_SZ_ARG 2
-#define planar3_line_le_desired_law_tau_SZ_RES 2
+#define planar3_line_le_desired_law_tau_SZ_RES 1
 #define planar3_line_le_desired_law_tau_SZ_IW 0
 #define planar3_line_le_desired_law_tau_SZ_W 0
 void planar3_line_le_desired_casadi_version_numbers(int* major, int* minor, int* patch);

@@ -900,10 +900,9 @@ CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_work_bytes(casadi_int *sz_ar
   return 0;
 }
 
-/* planar3_line_le_online_law_tau:(theta_next[60],mid[21])->(tau[3],saturated) */
+/* planar3_line_le_online_law_tau:(theta_next[60],mid[21])->(tau[3]) */
 static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
-  casadi_real a12, a13, a14;
   a00=arg[1]? arg[1][15] : 0;
   a01=arg[0]? arg[0][10] : 0;
   a00=(a00*a01);
@@ -949,71 +948,54 @@ static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a00=(a00+a03);
   a03=arg[1]? arg[1][12] : 0;
   a00=(a00+a03);
-  a03=-200.;
-  a04=casadi_fmax(a00,a03);
-  a05=200.;
-  a04=casadi_fmin(a04,a05);
-  if (res[0]!=0) res[0][0]=a04;
-  a04=arg[1]? arg[1][3] : 0;
-  a06=arg[0]? arg[0][43] : 0;
-  a04=(a04*a06);
-  a06=arg[1]? arg[1][4] : 0;
-  a07=arg[0]? arg[0][41] : 0;
-  a06=(a06*a07);
-  a04=(a04-a06);
-  a06=arg[0]? arg[0][46] : 0;
-  a01=(a01*a06);
-  a04=(a04+a01);
+  if (res[0]!=0) res[0][0]=a00;
+  a00=arg[1]? arg[1][3] : 0;
+  a03=arg[0]? arg[0][43] : 0;
+  a00=(a00*a03);
+  a03=arg[1]? arg[1][4] : 0;
+  a04=arg[0]? arg[0][41] : 0;
+  a03=(a03*a04);
+  a00=(a00-a03);
+  a03=arg[0]? arg[0][46] : 0;
+  a01=(a01*a03);
+  a00=(a00+a01);
   a01=arg[1]? arg[1][6] : 0;
-  a06=arg[0]? arg[0][53] : 0;
-  a07=(a01*a06);
-  a08=arg[1]? arg[1][7] : 0;
-  a09=arg[0]? arg[0][51] : 0;
-  a10=(a08*a09);
-  a07=(a07-a10);
-  a10=arg[0]? arg[0][56] : 0;
-  a10=(a02*a10);
-  a07=(a07+a10);
-  a10=4.0000000000000002e-01;
-  a11=arg[1]? arg[1][11] : 0;
-  a12=arg[0]? arg[0][50] : 0;
-  a08=(a08*a12);
-  a13=(a02*a09);
-  a08=(a08-a13);
-  a13=arg[1]? arg[1][8] : 0;
-  a14=(a13*a06);
-  a08=(a08-a14);
-  a11=(a11*a08);
-  a08=arg[1]? arg[1][10] : 0;
-  a01=(a01*a12);
-  a13=(a13*a09);
-  a01=(a01-a13);
-  a02=(a02*a06);
+  a03=arg[0]? arg[0][53] : 0;
+  a04=(a01*a03);
+  a05=arg[1]? arg[1][7] : 0;
+  a06=arg[0]? arg[0][51] : 0;
+  a07=(a05*a06);
+  a04=(a04-a07);
+  a07=arg[0]? arg[0][56] : 0;
+  a07=(a02*a07);
+  a04=(a04+a07);
+  a07=4.0000000000000002e-01;
+  a08=arg[1]? arg[1][11] : 0;
+  a09=arg[0]? arg[0][50] : 0;
+  a05=(a05*a09);
+  a10=(a02*a06);
+  a05=(a05-a10);
+  a10=arg[1]? arg[1][8] : 0;
+  a11=(a10*a03);
+  a05=(a05-a11);
+  a08=(a08*a05);
+  a05=arg[1]? arg[1][10] : 0;
+  a01=(a01*a09);
+  a10=(a10*a06);
+  a01=(a01-a10);
+  a02=(a02*a03);
   a01=(a01+a02);
-  a08=(a08*a01);
-  a11=(a11-a08);
-  a10=(a10*a11);
-  a10=(a07-a10);
-  a04=(a04+a10);
-  a10=arg[1]? arg[1][13] : 0;
-  a04=(a04+a10);
-  a10=casadi_fmax(a04,a03);
-  a10=casadi_fmin(a10,a05);
-  if (res[0]!=0) res[0][1]=a10;
-  a10=arg[1]? arg[1][14] : 0;
-  a07=(a07+a10);
-  a03=casadi_fmax(a07,a03);
-  a03=casadi_fmin(a03,a05);
-  if (res[0]!=0) res[0][2]=a03;
-  a00=casadi_fabs(a00);
-  a00=(a05<a00);
-  a04=casadi_fabs(a04);
-  a04=(a05<a04);
-  a00=(a00+a04);
-  a07=casadi_fabs(a07);
-  a05=(a05<a07);
-  a00=(a00+a05);
-  if (res[1]!=0) res[1][0]=a00;
+  a05=(a05*a01);
+  a08=(a08-a05);
+  a07=(a07*a08);
+  a07=(a04-a07);
+  a00=(a00+a07);
+  a07=arg[1]? arg[1][13] : 0;
+  a00=(a00+a07);
+  if (res[0]!=0) res[0][1]=a00;
+  a00=arg[1]? arg[1][14] : 0;
+  a04=(a04+a00);
+  if (res[0]!=0) res[0][2]=a04;
   return 0;
 }
 
@@ -1036,7 +1018,7 @@ CASADI_SYMBOL_EXPORT void planar3_line_le_online_law_tau_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_tau_n_in(void) { return 2;}
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_tau_n_out(void) { return 2;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_tau_n_out(void) { return 1;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar3_line_le_online_law_tau_default_in(casadi_int i) {
   switch (i) {
@@ -1055,7 +1037,6 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_le_online_law_tau_name_in(casadi_i
 CASADI_SYMBOL_EXPORT const char* planar3_line_le_online_law_tau_name_out(casadi_int i) {
   switch (i) {
     case 0: return "tau";
-    case 1: return "saturated";
     default: return 0;
   }
 }
@@ -1071,14 +1052,13 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_online_law_tau_sparsity_i
 CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_online_law_tau_sparsity_out(casadi_int i) {
   switch (i) {
     case 0: return casadi_s0;
-    case 1: return casadi_s1;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_tau_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2;
-  if (sz_res) *sz_res = 2;
+  if (sz_res) *sz_res = 1;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -1086,7 +1066,7 @@ CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_tau_work(casadi_int *sz_arg,
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_tau_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 2*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

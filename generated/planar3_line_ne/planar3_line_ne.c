@@ -3,7 +3,7 @@
 /* planar3_line_ne: the checked control step around the CasADi function planar3_line_ne_law.
  * Functions exported by planar3_line_ne_casadi.c (role, symbol, instructions):
  *   step        planar3_line_ne_law (677)
- *   step_tau    planar3_line_ne_law_tau (110)
+ *   step_tau    planar3_line_ne_law_tau (93)
  *   regressor   planar3_line_ne_regressor (157)
  *   constraint  planar3_line_ne_constraint (38)
  *   E           planar3_line_ne_E (65)
@@ -37,10 +37,14 @@ static const double planar3_line_ne_theta0[60] = {
     0.0005, 0.0, 0.015, 0.0, 0.0, 0.015
 };
 
-/* The envelope ([limits]; codegen/limits.py): the torque saturation and the integral's clamp are in
- * the CasADi stages, the estimate step bound in planar3_line_ne_update; these bound the inputs. 1e300 stands for "no limit" (the URDF gives none). */
+/* The envelope ([limits]; codegen/limits.py): the integral's clamp is in the CasADi stage, the
+ * estimate step bound in planar3_line_ne_update; these bound the inputs and the torque. 1e300 stands
+ * for "no limit" (the URDF gives none). */
 static const double planar3_line_ne_dq_max[3] = {
     7.5, 7.5, 7.5
+};
+static const double planar3_line_ne_effort[3] = {
+    200.0, 200.0, 200.0
 };
 #define planar3_line_ne_Q_JUMP 0.001
 #define planar3_line_ne_FORCE_MAX 200.0
@@ -279,14 +283,14 @@ static void planar3_line_ne_project(const double gain[10][12], const double *t, 
 /* The physical update of every listed link: y = -dt R g, projected in the boundary layer of the
  * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
  * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
- * pivots, else it keeps theta. Writes theta_next and its dets; returns the number of links
+ * pivots, else it keeps theta. Writes theta_next and its dets on the listed links only (the
+ * others are already equal there: the controller's double buffer); returns the number of links
  * refused (a diagnostic; not always 0, codegen/adaptation.py says when). */
 static int planar3_line_ne_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
                              double *restrict det_next, int *shortened)
 {
     int k, i, j, refused = 0;
-    memcpy(theta_next, theta, sizeof(double) * planar3_line_ne_NP);
     for (k = 0; k < planar3_line_ne_UPD_LINKS; ++k) {
         const double *t = theta + 10 * planar3_line_ne_upd_link[k], *gk = g + 10 * planar3_line_ne_upd_link[k];
         double *out = theta_next + 10 * planar3_line_ne_upd_link[k];
@@ -319,6 +323,7 @@ static int planar3_line_ne_update(const double *restrict theta, const double *re
             memcpy(out, cand, sizeof(cand));
             det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
+            memcpy(out, t, sizeof(cand));
             det_next[k] = det[k];
             refused += 1;
         }
@@ -334,6 +339,18 @@ static int physical(const double *theta)
     for (k = 0; k < 6; ++k)
         if (!planar3_line_ne_pseudo_ldl(theta + 10 * k, planar3_line_ne_floor[k], l, d)) return 0;
     return 1;
+}
+
+/* The estimates (and the physical update's det cache) are double-buffered: s->theta holds
+ * theta and theta_next, s->cur says which half is theta, and a committed step flips it instead
+ * of copying. Both halves start equal, so the links the update never moves stay equal. */
+static void put_theta(planar3_line_ne_state *s, const double *theta)
+{
+    memcpy(s->theta, theta, sizeof(double) * planar3_line_ne_NP);
+    memcpy(s->theta + planar3_line_ne_NP, theta, sizeof(double) * planar3_line_ne_NP);
+    planar3_line_ne_dets(theta, s->det);
+    memcpy(s->det + planar3_line_ne_NUPDATED, s->det, sizeof(double) * planar3_line_ne_NUPDATED);
+    s->cur = 0;
 }
 
 int planar3_line_ne_init(planar3_line_ne_state *s, const double *theta0)
@@ -352,8 +369,7 @@ int planar3_line_ne_init(planar3_line_ne_state *s, const double *theta0)
     if (theta0 == NULL) theta0 = planar3_line_ne_theta0;
     if (!all_finite(theta0, 60)) return planar3_line_ne_ERR_NONFINITE_INPUT;
     if (!physical(theta0)) return planar3_line_ne_ERR_NONPHYSICAL;
-    memcpy(s->theta, theta0, sizeof(s->theta));
-    planar3_line_ne_dets(s->theta, s->det);
+    put_theta(s, theta0);
     s->sample = 0;
     s->initialised = planar3_line_ne_INIT_MAGIC;
     return planar3_line_ne_OK;
@@ -362,7 +378,7 @@ int planar3_line_ne_init(planar3_line_ne_state *s, const double *theta0)
 void planar3_line_ne_theta(const planar3_line_ne_state *s, double theta[planar3_line_ne_NP])
 {
     if (s == NULL || theta == NULL) return;
-    memcpy(theta, s->theta, sizeof(s->theta));
+    memcpy(theta, s->theta + s->cur * planar3_line_ne_NP, sizeof(double) * planar3_line_ne_NP);
 }
 
 int planar3_line_ne_set_theta(planar3_line_ne_state *s, const double theta[planar3_line_ne_NP])
@@ -371,8 +387,7 @@ int planar3_line_ne_set_theta(planar3_line_ne_state *s, const double theta[plana
     if (s->initialised != planar3_line_ne_INIT_MAGIC) return planar3_line_ne_ERR_NOT_INIT;
     if (!all_finite(theta, planar3_line_ne_NP)) return planar3_line_ne_ERR_NONFINITE_INPUT;
     if (!physical(theta)) return planar3_line_ne_ERR_NONPHYSICAL;
-    memcpy(s->theta, theta, sizeof(s->theta));
-    planar3_line_ne_dets(s->theta, s->det);
+    put_theta(s, theta);
     return planar3_line_ne_OK;
 }
 
@@ -438,11 +453,17 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
                         const double force[planar3_line_ne_NC], const double *ref, double tau[planar3_line_ne_NQ])
 {
     const double *r = ref;
-    int i, moving, contact = 0, shortened = 0, refused, status = planar3_line_ne_OK;
+    double *theta, *theta_next;
+    double *det, *det_next;
+    int i, moving, contact = 0, shortened = 0, refused, saturated, status = planar3_line_ne_OK;
     if (tau == NULL) return planar3_line_ne_ERR_NULL;
     zero(tau, planar3_line_ne_NQ);
     if (s == NULL || q == NULL || dq == NULL || force == NULL) return planar3_line_ne_ERR_NULL;
     if (s->initialised != planar3_line_ne_INIT_MAGIC) return planar3_line_ne_ERR_NOT_INIT;
+    theta = s->theta + s->cur * planar3_line_ne_NP;
+    theta_next = s->theta + (1 - s->cur) * planar3_line_ne_NP;
+    det = s->det + s->cur * planar3_line_ne_NUPDATED;
+    det_next = s->det + (1 - s->cur) * planar3_line_ne_NUPDATED;
     if (r == NULL) {
         if (s->sample < 0 || s->sample >= planar3_line_ne_TRAJ_STEPS) return planar3_line_ne_ERR_END_OF_TABLE;
         r = planar3_line_ne_ref_at(s, s->sample);
@@ -470,7 +491,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     s->arg[1] = dq;
     s->arg[2] = force;
     s->arg[3] = r;
-    s->arg[4] = s->theta;
+    s->arg[4] = theta;
     s->arg[5] = s->z;                          /* integral of lambda - lambda_d (K_fi) */
     s->arg[6] = s->comp;                       /* composite filters (gamma_f) */
     s->arg[7] = s->sc;                         /* sin q, cos q */
@@ -488,19 +509,29 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     if (status == planar3_line_ne_OK && !(s->sv[0] >= planar3_line_ne_PHI1_MIN_SV)) status = planar3_line_ne_ERR_PHI1_SINGULAR;
     if (status != planar3_line_ne_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    refused = planar3_line_ne_update(s->theta, s->g, s->det, s->theta_next, s->det_next, &shortened);
+    refused = planar3_line_ne_update(theta, s->g, det, theta_next, det_next, &shortened);
     /* stage 2: the torque */
-    s->arg[0] = s->theta_next;
+    s->arg[0] = theta_next;
     s->arg[1] = s->mid;
-    s->res[0] = s->tau;                        /* saturated at limits.effort */
-    s->res[1] = s->diag_step + 1;              /* the joints that were */
+    s->res[0] = s->tau;
     if (planar3_line_ne_law_tau(s->arg, s->res, 0, 0, 0) != 0) return planar3_line_ne_ERR_CASADI;
-    if (!all_finite(s->tau, planar3_line_ne_NQ) || !all_finite(s->theta_next, planar3_line_ne_NP)
+    if (!all_finite(s->tau, planar3_line_ne_NQ) || !all_finite(theta_next, planar3_line_ne_NP)
         || !all_finite(s->z_next, planar3_line_ne_NC)) {
         return planar3_line_ne_ERR_NONFINITE_OUTPUT;
     }
-    memcpy(s->theta, s->theta_next, sizeof(s->theta));
-    memcpy(s->det, s->det_next, sizeof(s->det));
+    /* saturated at limits.effort (what the HAL applies, so the composite filters pair it with
+     * the next force), after the finite check: a saturation never hides a NaN */
+    saturated = 0;
+    for (i = 0; i < planar3_line_ne_NQ; ++i) {
+        if (s->tau[i] > planar3_line_ne_effort[i]) {
+            s->tau[i] = planar3_line_ne_effort[i];
+            saturated = 1;
+        } else if (s->tau[i] < -planar3_line_ne_effort[i]) {
+            s->tau[i] = -planar3_line_ne_effort[i];
+            saturated = 1;
+        }
+    }
+    s->cur = 1 - s->cur;                       /* theta_next (and its dets) become theta */
     memcpy(s->z, s->z_next, sizeof(s->z));
     /* the torque of the dependent rows, held until the next sample */
     s->comp_next[1] = s->tau[0];
@@ -511,7 +542,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     for (i = 0; i < planar3_line_ne_NC; ++i) contact |= force[i] >= planar3_line_ne_CONTACT_MIN;
     s->no_contact = contact ? 0 : s->no_contact + 1;
     s->diag[0] += 1;
-    s->diag[1] += s->diag_step[1] > 0.0;
+    s->diag[1] += saturated;
     s->diag[3] += shortened;
     s->diag[4] += refused;
     s->diag[5] += s->diag_step[0] > 0.0;

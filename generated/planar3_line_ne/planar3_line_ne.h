@@ -74,8 +74,7 @@ extern "C" {
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
  * the state can be placed statically; treat them as read-only and use the functions below. */
 typedef struct planar3_line_ne_state {
-    double theta[planar3_line_ne_NP];
-    double theta_next[planar3_line_ne_NP];
+    double theta[2 * planar3_line_ne_NP];
     double z[planar3_line_ne_NC];
     double z_next[planar3_line_ne_NC];
     double comp[planar3_line_ne_NCOMP];
@@ -83,14 +82,13 @@ typedef struct planar3_line_ne_state {
     double tau[planar3_line_ne_NQ];
     double phi[planar3_line_ne_NC];
     double sv[1];
-    double diag_step[2];
+    double diag_step[1];
     double q_last[planar3_line_ne_NQ];
     double ref[planar3_line_ne_NREF];
     double g[planar3_line_ne_NP];
     double mid[planar3_line_ne_NMID];
     double sc[2 * planar3_line_ne_NQ];
-    double det[planar3_line_ne_NUPDATED];
-    double det_next[planar3_line_ne_NUPDATED];
+    double det[2 * planar3_line_ne_NUPDATED];
     const double *arg[planar3_line_ne_WORK_ARG];
     double *res[planar3_line_ne_WORK_RES];
     long sample;
@@ -99,6 +97,7 @@ typedef struct planar3_line_ne_state {
     long diag[planar3_line_ne_NDIAG];
     int initialised;
     int have_last;
+    int cur;
 } planar3_line_ne_state;
 
 /* sizeof(planar3_line_ne_state): 2416 bytes on LP64. */

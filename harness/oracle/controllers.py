@@ -346,8 +346,10 @@ class Controller:
         theta = self.update.step(self.theta, grad, self.dt)
         tau0, B = torque(self.theta if self.explicit else theta, self.z)
         tau_raw = tau0 + B @ f
-        tau = np.clip(tau_raw, -self.limits.effort, self.limits.effort)
         z_raw = self.z + self.dt * (sig.Phi1.T @ (f - sig.f_d))
+        if not all(np.all(np.isfinite(x)) for x in (tau_raw, theta, z_raw)):
+            raise ControllerFault(-7)    # checked before the saturation, which would hide it
+        tau = np.clip(tau_raw, -self.limits.effort, self.limits.effort)
         self.theta, self.comp = theta, comp
         self.z = np.clip(z_raw, -self.limits.z_max, self.limits.z_max)
         self.tau1_prev = tau[self.ref.dep].copy()
