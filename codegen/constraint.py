@@ -35,7 +35,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import SpecError
-from .kinematics import contact_point, contact_point_numeric
+from .kinematics import contact_point, contact_point_numeric, joint_transforms
 from .robot import Robot
 from .spec import Surface
 
@@ -187,15 +187,63 @@ def _det(A: SX) -> SX:
 
 # --- the constraint quantities ---------------------------------------------------------------
 
+def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
+    """(phi (r,), Phi (r, n), dPhi) with dPhi(dq) -> (r, n) = dPhi/dt along dq, from the joint
+    frames in the base frame (the geometric Jacobian) instead of differentiating phi through the
+    chain. With z_i joint i's axis, o_i its origin, w_i, do_i their rates and p the contact point:
+    the Jacobian's column i is z_i x (p - o_i) (revolute) or z_i (prismatic), its rate
+    (w_i x z_i) x (p - o_i) + z_i x (dp - do_i) or w_i x z_i; Phi = G^T J with G^T = dpi/dp at p,
+    whose rate is (H_s dp)^T a surface (H_s its Hessian; 0 for a plane). O(n), and on chains
+    whose joint frames fold few zeros about half the operations of the derivatives of phi
+    (laws picks the smaller form)."""
+    n, k = robot.n, robot.contact_joint
+    R0, o = ca.DM.eye(3), SX.zeros(3)
+    axes = []                                     # (revolute, z_i, o_i) of joints 0..k
+    for i, (R, p, _) in enumerate(joint_transforms(robot, q)[:k + 1]):
+        o = o + R0 @ p
+        R0 = R0 @ R
+        axes.append((robot.kinds[i] == "revolute", R0 @ ca.DM(robot.axes[i]), o))
+    pc = o + R0 @ ca.DM(robot.contact_p)
+    ps = SX.sym("p", 3)
+    pis = ca.vertcat(*[surface_pi(s, ps) for s in surfaces])
+    Gt = ca.substitute(ca.jacobian(pis, ps), ps, pc)
+    Hs = [ca.substitute(ca.hessian(pis[j], ps)[0], ps, pc) for j in range(len(surfaces))]
+    cols = [_cross(z, pc - oi) if rev else z for rev, z, oi in axes] + [SX.zeros(3)] * (n - k - 1)
+    J = ca.horzcat(*cols)
+
+    def dPhi(dq: SX) -> SX:
+        w, do, o_prev, rates = SX.zeros(3), SX.zeros(3), SX.zeros(3), []
+        for i, (rev, z, oi) in enumerate(axes):
+            do = do + _cross(w, oi - o_prev)      # w: the parent's rate here
+            if rev:
+                w = w + dq[i] * z
+            else:
+                do = do + dq[i] * z
+            rates.append((rev, z, oi, w, do))
+            o_prev = oi
+        dpc = do + _cross(w, pc - o_prev)
+        dJ = ca.horzcat(*[_cross(_cross(wi, z), pc - oi) + _cross(z, dpc - doi) if rev
+                          else _cross(wi, z) for rev, z, oi, wi, doi in rates],
+                        SX.zeros(3, n - k - 1))
+        dGt = ca.vertcat(*[(H @ dpc).T for H in Hs])
+        return Gt @ dJ + dGt @ J
+
+    return ca.substitute(pis, ps, pc), Gt @ J, dPhi
+
+
 def constraint_quantities(robot: Robot, surfaces: list, part: Partition, q: SX,
-                          dq2: SX) -> dict:
+                          dq2: SX, geometric: bool = False) -> dict:
     """SX expressions at (q (n,), dq2 (m,)), with r = len(surfaces), m = n - r:
     'phi' (r,), 'Phi' (r, n), 'Phi1' (r, r), 'Phi2' (r, m), 'Phi1_inv' (r, r),
     'E' (r, m) = -Phi1^{-1} Phi2, 'F' (r, m) = dE/dt along dq = X dq2,
     'A' (r, n) = Phi1^{-1} Phi, 'X' (n, m), 'dX' (n, m) = dX/dt, 'dq' (n,) = X dq2.
-    Full-length ones are in URDF order (module docstring)."""
-    ph = phi(robot, surfaces, q)
-    Phi = ca.jacobian(ph, q)
+    Full-length ones are in URDF order (module docstring). geometric: phi and Phi from
+    `contact_rates`, and 'dPhi' (r, n) = dPhi/dt along dq too."""
+    if geometric:
+        ph, Phi, rate = contact_rates(robot, surfaces, q)
+    else:
+        ph = phi(robot, surfaces, q)
+        Phi = ca.jacobian(ph, q)
     Phi1, Phi2 = Phi[:, part.dep], Phi[:, part.ind]
     Phi1_inv = inv_small(Phi1)
     E = -Phi1_inv @ Phi2
@@ -204,9 +252,12 @@ def constraint_quantities(robot: Robot, surfaces: list, part: Partition, q: SX,
     dq = X @ dq2
     # F = dE/dt: the directional derivative of E along dq (exact, not a numeric difference).
     F = ca.reshape(ca.jtimes(ca.vec(E), q, dq), r, m)
-    return {"phi": ph, "Phi": Phi, "Phi1": Phi1, "Phi2": Phi2, "Phi1_inv": Phi1_inv,
-            "E": E, "F": F, "A": Phi1_inv @ Phi, "X": X,
-            "dX": scatter_rows(part, F, SX.zeros(m, m)), "dq": dq}
+    out = {"phi": ph, "Phi": Phi, "Phi1": Phi1, "Phi2": Phi2, "Phi1_inv": Phi1_inv,
+           "E": E, "F": F, "A": Phi1_inv @ Phi, "X": X,
+           "dX": scatter_rows(part, F, SX.zeros(m, m)), "dq": dq}
+    if geometric:
+        out["dPhi"] = rate(dq)
+    return out
 
 
 def phi1_min_sv(Phi1: SX) -> SX:

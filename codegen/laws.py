@@ -71,6 +71,29 @@ def _diag(model: Model, key: str) -> ca.DM:
     return ca.diag(ca.DM(model.gain(key)))
 
 
+def _dPhi_v(q: SX, cq: dict, v: SX) -> SX:
+    """(dPhi/dt) v along cq's dq, v held fixed: the directional derivative of Phi v."""
+    vs = SX.sym("v", q.shape[0])
+    return ca.substitute(ca.jtimes(cq["Phi"] @ vs, q, cq["dq"]), vs, v)
+
+
+def _geometric(model: Model) -> bool:
+    """Whether phi, Phi and dPhi/dt come from the geometric Jacobian (constraint.contact_rates)
+    rather than from the derivatives of phi through the chain: the form with fewer operations.
+    Derivatives fold a joint frame's zeros that the geometric products keep (Panda on a plane:
+    259 against 336 operations); on dense frames the geometric form takes about half (a random
+    16-joint chain: 1,752 against 3,266; xarm7 on a sphere 783 against 1,851)."""
+    n, m = model.n, model.m
+    q, dq2, v = SX.sym("q", n), SX.sym("dq2", m), SX.sym("v", n)
+    cost = []
+    for geo in (False, True):
+        cq = constraint.constraint_quantities(model.robot, model.surfaces, model.part, q, dq2, geo)
+        rate = cq["dPhi"] @ v if geo else _dPhi_v(q, cq, v)
+        cost.append(flops(ca.Function("c", [q, dq2, v], [ca.cse(ca.vertcat(
+            cq["phi"], ca.vec(cq["Phi"]), rate))])))
+    return cost[1] < cost[0]
+
+
 def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     """Everything the three laws share: THEORY 4 signals, constraint quantities, kappa."""
     spec, part = model.spec, model.part
@@ -83,13 +106,13 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     ddq2r = ddq2d - k_r * (dq2 - dq2d)
     s = dq2 - dq2r
     # F = dE/dt along the actual motion X dq2 (the measured dq2; dq1 is implied by it).
-    cq = constraint.constraint_quantities(model.robot, model.surfaces, part, q, dq2)
+    geometric = _geometric(model)
+    cq = constraint.constraint_quantities(model.robot, model.surfaces, part, q, dq2, geometric)
     E = cq["E"]
     dqr = cq["X"] @ dq2r
     # F dq2r = -Phi1^{-1} (dPhi/dt) X dq2r: one directional derivative of Phi v (v = dqr held
     # fixed), not the m of E that F itself would take
-    v = SX.sym("v", model.n)
-    dPhi_v = ca.substitute(ca.jtimes(cq["Phi"] @ v, q, cq["dq"]), v, dqr)
+    dPhi_v = cq["dPhi"] @ dqr if geometric else _dPhi_v(q, cq, dqr)
     ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, -cq["Phi1_inv"] @ dPhi_v,
                                                      SX.zeros(m, 1))
     lam, lam_d = cq["Phi1"].T @ f, cq["Phi1"].T @ f_d

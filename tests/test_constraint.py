@@ -171,6 +171,39 @@ def test_phi_and_jacobian_match_pinocchio(name):
         np.testing.assert_allclose(Q["Phi"], Phi, rtol=0, atol=1e-12)
 
 
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory):
+    """test_dynamics' chain with a continuous, a prismatic and an unaligned revolute joint, and a
+    sphere around its nominal contact point."""
+    from test_dynamics import LINK, MIXED_URDF
+    links = "\n".join(LINK.format(name=f"l{i}", c="0.05 0.02 0.1", m=1.0) for i in (1, 2, 3))
+    path = tmp_path_factory.mktemp("urdf") / "mixed.urdf"
+    path.write_text(MIXED_URDF.format(links=links))
+    R = load_robot(str(path), {}, "tip", [0.0, 0.0, 0.0])
+    q0 = np.array([0.3, 0.2, 0.4])
+    p0 = contact_point_numeric(R, q0)
+    return R, [Surface("sphere", tuple(p0 - np.array([0.0, 0.0, 0.3])), None, 0.3)], q0
+
+
+@pytest.mark.parametrize("name", CASES + ("mixed",))
+def test_geometric_rates_match_the_derivatives_of_phi(name, request):
+    """contact_rates (the geometric Jacobian and its rate) against phi, its CasADi Jacobian and
+    the directional derivative of Phi v along dq: the same numbers to 1e-12 relative."""
+    R, surfaces, q0 = request.getfixturevalue("mixed") if name == "mixed" else case(name)
+    q, dq, v = SX.sym("q", R.n), SX.sym("dq", R.n), SX.sym("v", R.n)
+    ph, Phi, rate = cn.contact_rates(R, surfaces, q)
+    ph_ad = cn.phi(R, surfaces, q)
+    Phi_ad = ca.jacobian(ph_ad, q)
+    f = ca.Function("f", [q, dq, v], [ph, Phi, rate(dq) @ v])
+    f_ad = ca.Function("f_ad", [q, dq, v], [ph_ad, Phi_ad, ca.jtimes(Phi_ad @ v, q, dq)])
+    rng = np.random.default_rng(13)
+    for _ in range(5):
+        x = (q0 + rng.uniform(-0.3, 0.3, R.n), rng.normal(size=R.n), rng.normal(size=R.n))
+        for a, b in zip(f(*x), f_ad(*x)):
+            a, b = np.array(a), np.array(b)
+            assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max()), name
+
+
 # --- Omega, E, F, A, X -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", CASES)

@@ -2,7 +2,7 @@
  * for spec planar3_line_le_desired (sha256 716fd497b7b68212). Do not edit: regenerate instead. */
 /* planar3_line_le_desired: the checked control step around the CasADi function planar3_line_le_desired_law.
  * Functions exported by planar3_line_le_desired_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_desired_law (461)
+ *   step        planar3_line_le_desired_law (440)
  *   step_tau    planar3_line_le_desired_law_tau (12)
  *   regressor   planar3_line_le_desired_regressor (157)
  *   constraint  planar3_line_le_desired_constraint (38)

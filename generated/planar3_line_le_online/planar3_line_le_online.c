@@ -2,7 +2,7 @@
  * for spec planar3_line_le_online (sha256 14470fa4724dd0d6). Do not edit: regenerate instead. */
 /* planar3_line_le_online: the checked control step around the CasADi function planar3_line_le_online_law.
  * Functions exported by planar3_line_le_online_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_online_law (680)
+ *   step        planar3_line_le_online_law (596)
  *   step_tau    planar3_line_le_online_law_tau (93)
  *   regressor   planar3_line_le_online_regressor (157)
  *   constraint  planar3_line_le_online_constraint (38)

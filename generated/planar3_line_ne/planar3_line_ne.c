@@ -2,7 +2,7 @@
  * for spec planar3_line_ne (sha256 c0b0870f1c82ecc7). Do not edit: regenerate instead. */
 /* planar3_line_ne: the checked control step around the CasADi function planar3_line_ne_law.
  * Functions exported by planar3_line_ne_casadi.c (role, symbol, instructions):
- *   step        planar3_line_ne_law (677)
+ *   step        planar3_line_ne_law (593)
  *   step_tau    planar3_line_ne_law_tau (93)
  *   regressor   planar3_line_ne_regressor (157)
  *   constraint  planar3_line_ne_constraint (38)
