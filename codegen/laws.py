@@ -10,7 +10,8 @@ The step runs, in the C wrapper (templates/controller.c.j2):
    gains.gamma_f > 0 the composite state comp (codegen.composite). Outputs: g (P, the
    adaptation vector), mid (what the torque needs besides the estimates: each link's W, its
    transform, the terms of tau that do not depend on theta), phi(q) (r), sigma_min(Phi1) (1),
-   z_next (r)[, comp_next (its tau1 entries are the wrapper's to fill)][, e (n): le-desired's
+   z_next (r, before the wrapper's clamp)[, comp_next (its tau1 entries are the wrapper's to
+   fill)][, e (n): le-desired's
    table products g += Yd^T e];
 2. le-desired only: g += Yd^T e over the table row, in C (templates/update.c.j2);
 3. theta_next = update(theta, g), in C (codegen.adaptation: gradient or physical);
@@ -397,19 +398,14 @@ def step_function(model: Model, name: str) -> Step:
         theta_next = SX.sym("theta_next", P)
         tau, msym, mval = _recursive_torque(model, rec, theta_next)
         tau_in, tau_name = theta_next, "theta_next"
-    # the envelope's force integral, clamped (anti-windup); the torque's saturation at
-    # limits.effort is the C wrapper's, after its finite check (an fmin/fmax here would turn a
-    # NaN torque into a saturated finite one)
-    env = limits.limits(spec, rob, r, P // p)
-    z_raw, z_max = z + dt * sig["dz"], ca.DM(env.z_max)
-    z_next = ca.fmin(ca.fmax(z_raw, -z_max), z_max)
+    # the force integral; its clamp at limits.integral_max (anti-windup) and the torque's
+    # saturation at limits.effort are the C wrapper's, after its finite checks (an fmin/fmax
+    # here would turn a NaN into a finite bound)
+    z_next = z + dt * sig["dz"]
     # dense outputs: the C reads them as full arrays (a structural zero would not be written)
-    outs = ca.cse([ca.densify(x) for x in
-                   [g, mval, sig["phi"], sig["sv"], z_next, ca.sum1(ca.fabs(z_raw) > z_max)]
-                   + outs_extra])
+    outs = ca.cse([ca.densify(x) for x in [g, mval, sig["phi"], sig["sv"], z_next] + outs_extra])
     main = trig_as_input(ca.Function(name, ins, outs, names,
-                                     ["g", "mid", "phi", "phi1_sv", "z_next", "z_clamped"]
-                                     + names_extra))
+                                     ["g", "mid", "phi", "phi1_sv", "z_next"] + names_extra))
     torque = ca.Function(name + "_tau", [tau_in, msym], [ca.cse(ca.densify(tau))],
                          [tau_name, "mid"], ["tau"])
     return Step(main, torque, updated, table_sp, row_half)
@@ -442,9 +438,11 @@ def composed_step(model: Model, explicit: bool = False) -> tuple[ca.Function, ca
     used = theta if explicit else theta_next
     tau_in = used if st.table_sparsity is None else ca.vertcat(
         *[Ydd[i, :] @ used[h * p:(h + 1) * p] for i, h in enumerate(st.row_half)])
-    effort = ca.DM(limits.limits(model.spec, model.robot, model.r, theta.shape[0] // p).effort)
+    env = limits.limits(model.spec, model.robot, model.r, theta.shape[0] // p)
+    effort, z_max = ca.DM(env.effort), ca.DM(env.z_max)
     tau = ca.fmin(ca.fmax(st.torque(tau_in, out["mid"]), -effort), effort)
-    res = [tau, theta_next, out["phi"], out["phi1_sv"], out["z_next"]]
+    z_next = ca.fmin(ca.fmax(out["z_next"], -z_max), z_max)
+    res = [tau, theta_next, out["phi"], out["phi1_sv"], z_next]
     if "comp_next" in out:
         r = model.r
         c = out["comp_next"]

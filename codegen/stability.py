@@ -95,7 +95,7 @@ class Check:
         self.step, self.table_sp = laws.composed_step(model, explicit)
         self.dt = 1.0 / spec["controller.rate"]
         self.plant = _plant(model)
-        m, n, r, p, P = model.m, model.n, model.r, model.p, model.n_estimates
+        m, n, r, P = model.m, model.n, model.r, model.n_estimates
         self.comp_n = (composite.state_size(model.robot, model.part.dep)
                        if spec["gains.gamma_f"] > 0 else 0)
         self.sizes = dict(q2=m, dq2=m, tau_prev=n, theta=P, z=r, comp=self.comp_n)

@@ -76,6 +76,24 @@ def test_saturation_is_counted_not_an_error(lib, record):
     assert py.diag["steps"] == len(t) and py.last_status == c.last_status == 0
 
 
+def test_the_integral_clamp_is_counted_and_the_same(tmp_path, record):
+    """K_fi z bounded at limits.integral_max (anti-windup, in the C wrapper after its finite
+    check): the integral is clamped on the replayed run, in C as in the reference, with the same
+    torques and counts."""
+    sp = spec("gains.K_fi=50.0", "limits.integral_max=0.5", 'name="win"')
+    d = generate_c(build_model(sp), tmp_path / "win", sample_desired(build_model(sp)))
+    ref = Reference.from_spec(sp)
+    traj = Trajectory(sp, ref)
+    py = make_controller(sp, ref, traj)
+    c = CLibrary(d, build(d).shared).controller(ref=ref, traj=traj)
+    t, q, dq, f = record
+    for k in range(len(t)):
+        np.testing.assert_allclose(c.step(t[k], q[k], dq[k], f[k]), py.step(t[k], q[k], dq[k], f[k]),
+                                   rtol=1e-9, atol=1e-9)
+    assert py.diag["z_clamped"] > 10 and py.diag == c.diag
+    assert np.all(np.abs(py.z) <= 0.5 / 50.0 + 1e-15)
+
+
 def test_an_overflowing_torque_is_an_error_not_a_saturation(tmp_path, record):
     """Estimates near the largest double (the paper's law: set_theta checks finiteness only)
     make the torque overflow. The C step returns ERR_NONFINITE_OUTPUT with tau zeroed, and the

@@ -89,7 +89,7 @@ def state_layout(law: Law, table: TableData, work: dict) -> dict:
                  m("z", mdl.r, f"{nm}_NC"), m("z_next", mdl.r, f"{nm}_NC"),
                  m("comp", max(comp, 1), f"{nm}_NCOMP"), m("comp_next", max(comp, 1), f"{nm}_NCOMP"),
                  m("tau", mdl.n, f"{nm}_NQ"), m("phi", mdl.r, f"{nm}_NC"), m("sv", 1),
-                 m("diag_step", STEP_DIAG), m("q_last", mdl.n, f"{nm}_NQ"),
+                 m("q_last", mdl.n, f"{nm}_NQ"),
                  m("ref", 3 * mdl.m + mdl.r, f"{nm}_NREF"), m("g", mdl.n_estimates, f"{nm}_NP"),
                  m("mid", max(mid, 1), f"{nm}_NMID"), m("sc", 2 * mdl.n, f"2 * {nm}_NQ"),
                  *extra, *[work_members[k] for k in ("w",) if k in work_members]],
@@ -104,7 +104,6 @@ def state_layout(law: Law, table: TableData, work: dict) -> dict:
 
 # Members of NAME_state that are scalars (the others are arrays, whatever their count)
 SCALARS = ("sample", "stale", "no_contact", "initialised", "have_last", "cur")
-STEP_DIAG = 1       # the stage's diag output: whether the integral was clamped (NAME_law)
 
 
 def stage_work(c: str, law: Law) -> dict:

@@ -39,8 +39,6 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_fabs CASADI_PREFIX(fabs)
-#define casadi_fmax CASADI_PREFIX(fmax)
-#define casadi_fmin CASADI_PREFIX(fmin)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -76,24 +74,6 @@ static casadi_real casadi_fabs(casadi_real x) {
 #endif
 }
 
-static casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x>y ? x : y;
-#else
-  return fmax(x, y);
-#endif
-}
-
-static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x<y ? x : y;
-#else
-  return fmin(x, y);
-#endif
-}
-
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void panda_plane_le_desired_casadi_version_numbers(int* major, int* minor, int* patch) {
   *major = 3;
@@ -111,7 +91,7 @@ static const casadi_int casadi_s4[3] = {1, 6, 1};
 static const casadi_int casadi_s5[3] = {76, 1, 1};
 static const casadi_int casadi_s6[3] = {14, 1, 1};
 
-/* panda_plane_le_desired_law:(q[7],dq[7],f,ref[19],theta[140],z,Ed[1x6],comp[76],sc[14])->(g[140],mid[7],phi,phi1_sv,z_next,z_clamped,comp_next[76],e[7]) */
+/* panda_plane_le_desired_law:(q[7],dq[7],f,ref[19],theta[140],z,Ed[1x6],comp[76],sc[14])->(g[140],mid[7],phi,phi1_sv,z_next,comp_next[76],e[7]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -1523,16 +1503,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a260=1.0000000000000000e-03;
   a260=(a260*a262);
   a259=(a259+a260);
-  a260=-4.;
-  a260=casadi_fmax(a259,a260);
-  a262=4.;
-  a260=casadi_fmin(a260,a262);
-  if (res[4]!=0) res[4][0]=a260;
-  a259=casadi_fabs(a259);
-  a262=(a262<a259);
-  if (res[5]!=0) res[5][0]=a262;
-  if (res[6]!=0) res[6][0]=a005;
-  if (res[6]!=0) res[6][1]=a000;
+  if (res[4]!=0) res[4][0]=a259;
+  if (res[5]!=0) res[5][0]=a005;
+  if (res[5]!=0) res[5][1]=a000;
   a254=(a001?a254:0);
   a001=(!a001);
   a053=(a053*a054);
@@ -1614,185 +1587,185 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a053=(a053-a171);
   a001=(a001?a053:0);
   a254=(a254+a001);
-  if (res[6]!=0) res[6][2]=a254;
+  if (res[5]!=0) res[5][2]=a254;
   a030=(a030-a026);
   a030=(a002*a030);
   a026=(a026+a030);
-  if (res[6]!=0) res[6][3]=a026;
+  if (res[5]!=0) res[5][3]=a026;
   a017=(a017-a019);
   a017=(a002*a017);
   a019=(a019+a017);
-  if (res[6]!=0) res[6][4]=a019;
+  if (res[5]!=0) res[5][4]=a019;
   a064=(a064-a043);
   a064=(a002*a064);
   a043=(a043+a064);
-  if (res[6]!=0) res[6][5]=a043;
+  if (res[5]!=0) res[5][5]=a043;
   a069=(a069-a052);
   a069=(a002*a069);
   a052=(a052+a069);
-  if (res[6]!=0) res[6][6]=a052;
+  if (res[5]!=0) res[5][6]=a052;
   a074=(a074-a040);
   a074=(a002*a074);
   a040=(a040+a074);
-  if (res[6]!=0) res[6][7]=a040;
+  if (res[5]!=0) res[5][7]=a040;
   a088=(a088-a087);
   a088=(a002*a088);
   a087=(a087+a088);
-  if (res[6]!=0) res[6][8]=a087;
+  if (res[5]!=0) res[5][8]=a087;
   a100=(a100-a098);
   a100=(a002*a100);
   a098=(a098+a100);
-  if (res[6]!=0) res[6][9]=a098;
+  if (res[5]!=0) res[5][9]=a098;
   a109=(a109-a108);
   a109=(a002*a109);
   a108=(a108+a109);
-  if (res[6]!=0) res[6][10]=a108;
+  if (res[5]!=0) res[5][10]=a108;
   a117=(a117+a116);
   a117=(a002*a117);
   a117=(a117-a116);
-  if (res[6]!=0) res[6][11]=a117;
+  if (res[5]!=0) res[5][11]=a117;
   a123=(a123+a121);
   a123=(a002*a123);
   a123=(a123-a121);
-  if (res[6]!=0) res[6][12]=a123;
+  if (res[5]!=0) res[5][12]=a123;
   a129=(a129+a128);
   a129=(a002*a129);
   a129=(a129-a128);
-  if (res[6]!=0) res[6][13]=a129;
+  if (res[5]!=0) res[5][13]=a129;
   a134=(a134-a133);
   a134=(a002*a134);
   a133=(a133+a134);
-  if (res[6]!=0) res[6][14]=a133;
+  if (res[5]!=0) res[5][14]=a133;
   a141=(a141+a140);
   a141=(a002*a141);
   a141=(a141-a140);
-  if (res[6]!=0) res[6][15]=a141;
+  if (res[5]!=0) res[5][15]=a141;
   a147=(a147+a146);
   a147=(a002*a147);
   a147=(a147-a146);
-  if (res[6]!=0) res[6][16]=a147;
+  if (res[5]!=0) res[5][16]=a147;
   a085=(a085-a159);
   a085=(a002*a085);
   a159=(a159+a085);
-  if (res[6]!=0) res[6][17]=a159;
+  if (res[5]!=0) res[5][17]=a159;
   a163=(a163-a012);
   a163=(a002*a163);
   a012=(a012+a163);
-  if (res[6]!=0) res[6][18]=a012;
+  if (res[5]!=0) res[5][18]=a012;
   a172=(a172+a042);
   a172=(a002*a172);
   a172=(a172-a042);
-  if (res[6]!=0) res[6][19]=a172;
+  if (res[5]!=0) res[5][19]=a172;
   a176=(a176-a175);
   a176=(a002*a176);
   a175=(a175+a176);
-  if (res[6]!=0) res[6][20]=a175;
+  if (res[5]!=0) res[5][20]=a175;
   a183=(a183+a181);
   a183=(a002*a183);
   a183=(a183-a181);
-  if (res[6]!=0) res[6][21]=a183;
+  if (res[5]!=0) res[5][21]=a183;
   a187=(a187-a186);
   a187=(a002*a187);
   a186=(a186+a187);
-  if (res[6]!=0) res[6][22]=a186;
+  if (res[5]!=0) res[5][22]=a186;
   a194=(a194-a193);
   a194=(a002*a194);
   a193=(a193+a194);
-  if (res[6]!=0) res[6][23]=a193;
+  if (res[5]!=0) res[5][23]=a193;
   a199=(a199-a198);
   a199=(a002*a199);
   a198=(a198+a199);
-  if (res[6]!=0) res[6][24]=a198;
+  if (res[5]!=0) res[5][24]=a198;
   a205=(a205-a204);
   a205=(a002*a205);
   a204=(a204+a205);
-  if (res[6]!=0) res[6][25]=a204;
+  if (res[5]!=0) res[5][25]=a204;
   a212=(a212-a211);
   a212=(a002*a212);
   a211=(a211+a212);
-  if (res[6]!=0) res[6][26]=a211;
+  if (res[5]!=0) res[5][26]=a211;
   a223=(a223-a222);
   a223=(a002*a223);
   a222=(a222+a223);
-  if (res[6]!=0) res[6][27]=a222;
+  if (res[5]!=0) res[5][27]=a222;
   a228=(a228-a079);
   a228=(a002*a228);
   a079=(a079+a228);
-  if (res[6]!=0) res[6][28]=a079;
+  if (res[5]!=0) res[5][28]=a079;
   a089=(a089+a160);
   a089=(a002*a089);
   a089=(a089-a160);
-  if (res[6]!=0) res[6][29]=a089;
+  if (res[5]!=0) res[5][29]=a089;
   a158=(a158-a221);
   a158=(a002*a158);
   a221=(a221+a158);
-  if (res[6]!=0) res[6][30]=a221;
+  if (res[5]!=0) res[5][30]=a221;
   a099=(a099-a217);
   a099=(a002*a099);
   a217=(a217+a099);
-  if (res[6]!=0) res[6][31]=a217;
+  if (res[5]!=0) res[5][31]=a217;
   a236=(a236-a235);
   a236=(a002*a236);
   a235=(a235+a236);
-  if (res[6]!=0) res[6][32]=a235;
+  if (res[5]!=0) res[5][32]=a235;
   a243=(a243-a242);
   a243=(a002*a243);
   a242=(a242+a243);
-  if (res[6]!=0) res[6][33]=a242;
+  if (res[5]!=0) res[5][33]=a242;
   a247=(a247-a218);
   a247=(a002*a247);
   a218=(a218+a247);
-  if (res[6]!=0) res[6][34]=a218;
+  if (res[5]!=0) res[5][34]=a218;
   a250=(a250-a094);
   a250=(a002*a250);
   a094=(a094+a250);
-  if (res[6]!=0) res[6][35]=a094;
+  if (res[5]!=0) res[5][35]=a094;
   a095=(a095+a004);
   a002=(a002*a095);
   a002=(a002-a004);
-  if (res[6]!=0) res[6][36]=a002;
-  if (res[6]!=0) res[6][37]=a003;
-  if (res[6]!=0) res[6][38]=a032;
-  if (res[6]!=0) res[6][39]=a045;
-  if (res[6]!=0) res[6][40]=a018;
-  if (res[6]!=0) res[6][41]=a055;
-  if (res[6]!=0) res[6][42]=a058;
-  if (res[6]!=0) res[6][43]=a062;
-  if (res[6]!=0) res[6][44]=a066;
-  if (res[6]!=0) res[6][45]=a072;
-  if (res[6]!=0) res[6][46]=a091;
-  if (res[6]!=0) res[6][47]=a102;
-  if (res[6]!=0) res[6][48]=a111;
-  if (res[6]!=0) res[6][49]=a048;
-  if (res[6]!=0) res[6][50]=a120;
-  if (res[6]!=0) res[6][51]=a127;
-  if (res[6]!=0) res[6][52]=a136;
-  if (res[6]!=0) res[6][53]=a138;
-  if (res[6]!=0) res[6][54]=a145;
-  if (res[6]!=0) res[6][55]=a151;
-  if (res[6]!=0) res[6][56]=a161;
-  if (res[6]!=0) res[6][57]=a166;
-  if (res[6]!=0) res[6][58]=a103;
-  if (res[6]!=0) res[6][59]=a178;
-  if (res[6]!=0) res[6][60]=a180;
-  if (res[6]!=0) res[6][61]=a189;
-  if (res[6]!=0) res[6][62]=a196;
-  if (res[6]!=0) res[6][63]=a201;
-  if (res[6]!=0) res[6][64]=a207;
-  if (res[6]!=0) res[6][65]=a214;
-  if (res[6]!=0) res[6][66]=a225;
-  if (res[6]!=0) res[6][67]=a230;
-  if (res[6]!=0) res[6][68]=a013;
-  if (res[6]!=0) res[6][69]=a226;
-  if (res[6]!=0) res[6][70]=a036;
-  if (res[6]!=0) res[6][71]=a238;
-  if (res[6]!=0) res[6][72]=a245;
-  if (res[6]!=0) res[6][73]=a249;
-  if (res[6]!=0) res[6][74]=a252;
-  if (res[6]!=0) res[6][75]=a253;
-  if (res[7]!=0) res[7][0]=a016;
-  if (res[7]!=0) res[7][1]=a011;
-  if (res[7]!=0) res[7][2]=a041;
+  if (res[5]!=0) res[5][36]=a002;
+  if (res[5]!=0) res[5][37]=a003;
+  if (res[5]!=0) res[5][38]=a032;
+  if (res[5]!=0) res[5][39]=a045;
+  if (res[5]!=0) res[5][40]=a018;
+  if (res[5]!=0) res[5][41]=a055;
+  if (res[5]!=0) res[5][42]=a058;
+  if (res[5]!=0) res[5][43]=a062;
+  if (res[5]!=0) res[5][44]=a066;
+  if (res[5]!=0) res[5][45]=a072;
+  if (res[5]!=0) res[5][46]=a091;
+  if (res[5]!=0) res[5][47]=a102;
+  if (res[5]!=0) res[5][48]=a111;
+  if (res[5]!=0) res[5][49]=a048;
+  if (res[5]!=0) res[5][50]=a120;
+  if (res[5]!=0) res[5][51]=a127;
+  if (res[5]!=0) res[5][52]=a136;
+  if (res[5]!=0) res[5][53]=a138;
+  if (res[5]!=0) res[5][54]=a145;
+  if (res[5]!=0) res[5][55]=a151;
+  if (res[5]!=0) res[5][56]=a161;
+  if (res[5]!=0) res[5][57]=a166;
+  if (res[5]!=0) res[5][58]=a103;
+  if (res[5]!=0) res[5][59]=a178;
+  if (res[5]!=0) res[5][60]=a180;
+  if (res[5]!=0) res[5][61]=a189;
+  if (res[5]!=0) res[5][62]=a196;
+  if (res[5]!=0) res[5][63]=a201;
+  if (res[5]!=0) res[5][64]=a207;
+  if (res[5]!=0) res[5][65]=a214;
+  if (res[5]!=0) res[5][66]=a225;
+  if (res[5]!=0) res[5][67]=a230;
+  if (res[5]!=0) res[5][68]=a013;
+  if (res[5]!=0) res[5][69]=a226;
+  if (res[5]!=0) res[5][70]=a036;
+  if (res[5]!=0) res[5][71]=a238;
+  if (res[5]!=0) res[5][72]=a245;
+  if (res[5]!=0) res[5][73]=a249;
+  if (res[5]!=0) res[5][74]=a252;
+  if (res[5]!=0) res[5][75]=a253;
+  if (res[6]!=0) res[6][0]=a016;
+  if (res[6]!=0) res[6][1]=a011;
+  if (res[6]!=0) res[6][2]=a041;
   a253=arg[6]? arg[6][0] : 0;
   a253=(a253*a016);
   a016=arg[6]? arg[6][1] : 0;
@@ -1810,10 +1783,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a016=arg[6]? arg[6][5] : 0;
   a016=(a016*a227);
   a253=(a253+a016);
-  if (res[7]!=0) res[7][3]=a253;
-  if (res[7]!=0) res[7][4]=a096;
-  if (res[7]!=0) res[7][5]=a083;
-  if (res[7]!=0) res[7][6]=a227;
+  if (res[6]!=0) res[6][3]=a253;
+  if (res[6]!=0) res[6][4]=a096;
+  if (res[6]!=0) res[6][5]=a083;
+  if (res[6]!=0) res[6][6]=a227;
   return 0;
 }
 
@@ -1836,7 +1809,7 @@ CASADI_SYMBOL_EXPORT void panda_plane_le_desired_law_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_desired_law_n_in(void) { return 9;}
 
-CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_desired_law_n_out(void) { return 8;}
+CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_desired_law_n_out(void) { return 7;}
 
 CASADI_SYMBOL_EXPORT casadi_real panda_plane_le_desired_law_default_in(casadi_int i) {
   switch (i) {
@@ -1866,9 +1839,8 @@ CASADI_SYMBOL_EXPORT const char* panda_plane_le_desired_law_name_out(casadi_int 
     case 2: return "phi";
     case 3: return "phi1_sv";
     case 4: return "z_next";
-    case 5: return "z_clamped";
-    case 6: return "comp_next";
-    case 7: return "e";
+    case 5: return "comp_next";
+    case 6: return "e";
     default: return 0;
   }
 }
@@ -1895,16 +1867,15 @@ CASADI_SYMBOL_EXPORT const casadi_int* panda_plane_le_desired_law_sparsity_out(c
     case 2: return casadi_s1;
     case 3: return casadi_s1;
     case 4: return casadi_s1;
-    case 5: return casadi_s1;
-    case 6: return casadi_s5;
-    case 7: return casadi_s0;
+    case 5: return casadi_s5;
+    case 6: return casadi_s0;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int panda_plane_le_desired_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 9;
-  if (sz_res) *sz_res = 8;
+  if (sz_res) *sz_res = 7;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -1912,7 +1883,7 @@ CASADI_SYMBOL_EXPORT int panda_plane_le_desired_law_work(casadi_int *sz_arg, cas
 
 CASADI_SYMBOL_EXPORT int panda_plane_le_desired_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 9*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 8*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 7*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -34,7 +34,7 @@ const casadi_int* panda_plane_le_desired_law_sparsity_out(casadi_int i);
 int panda_plane_le_desired_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 int panda_plane_le_desired_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 #define panda_plane_le_desired_law_SZ_ARG 9
-#define panda_plane_le_desired_law_SZ_RES 8
+#define panda_plane_le_desired_law_SZ_RES 7
 #define panda_plane_le_desired_law_SZ_IW 0
 #define panda_plane_le_desired_law_SZ_W 0
 int panda_plane_le_desired_law_tau(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);

@@ -67,12 +67,13 @@ extern "C" {
 #define panda_plane_le_online_NMID 204   /* what stage 1 hands to stage 2 */
 #define panda_plane_le_online_NUPDATED 11   /* links the parameter update moves */
 #define panda_plane_le_online_WORK_ARG 8
-#define panda_plane_le_online_WORK_RES 7
+#define panda_plane_le_online_WORK_RES 6
 #define panda_plane_le_online_WORK_IW 0
 #define panda_plane_le_online_WORK_W 0
 
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
- * the state can be placed statically; treat them as read-only and use the functions below. */
+ * the state can be placed statically; treat them as read-only and use the functions below
+ * (theta holds two copies, the current one and the next: panda_plane_le_online_theta reads the estimates). */
 typedef struct panda_plane_le_online_state {
     double theta[2 * panda_plane_le_online_NP];
     double z[panda_plane_le_online_NC];
@@ -82,7 +83,6 @@ typedef struct panda_plane_le_online_state {
     double tau[panda_plane_le_online_NQ];
     double phi[panda_plane_le_online_NC];
     double sv[1];
-    double diag_step[1];
     double q_last[panda_plane_le_online_NQ];
     double ref[panda_plane_le_online_NREF];
     double g[panda_plane_le_online_NP];
@@ -100,7 +100,7 @@ typedef struct panda_plane_le_online_state {
     int cur;
 } panda_plane_le_online_state;
 
-/* sizeof(panda_plane_le_online_state): 7016 bytes on LP64. */
+/* sizeof(panda_plane_le_online_state): 7000 bytes on LP64. */
 size_t panda_plane_le_online_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

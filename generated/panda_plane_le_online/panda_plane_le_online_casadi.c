@@ -39,8 +39,6 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_fabs CASADI_PREFIX(fabs)
-#define casadi_fmax CASADI_PREFIX(fmax)
-#define casadi_fmin CASADI_PREFIX(fmin)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -73,24 +71,6 @@ static casadi_real casadi_fabs(casadi_real x) {
 #endif
 }
 
-static casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x>y ? x : y;
-#else
-  return fmax(x, y);
-#endif
-}
-
-static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x<y ? x : y;
-#else
-  return fmin(x, y);
-#endif
-}
-
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void panda_plane_le_online_casadi_version_numbers(int* major, int* minor, int* patch) {
   *major = 3;
@@ -108,7 +88,7 @@ static const casadi_int casadi_s4[3] = {76, 1, 1};
 static const casadi_int casadi_s5[3] = {14, 1, 1};
 static const casadi_int casadi_s6[3] = {204, 1, 1};
 
-/* panda_plane_le_online_law:(q[7],dq[7],f,ref[19],theta[140],z,comp[76],sc[14])->(g[140],mid[204],phi,phi1_sv,z_next,z_clamped,comp_next[76]) */
+/* panda_plane_le_online_law:(q[7],dq[7],f,ref[19],theta[140],z,comp[76],sc[14])->(g[140],mid[204],phi,phi1_sv,z_next,comp_next[76]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a000, a001, a002, a003, a004, a005, a006, a007, a008, a009, a010, a011;
   casadi_real a012, a013, a014, a015, a016, a017, a018, a019, a020, a021, a022, a023;
@@ -3027,16 +3007,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a300=1.0000000000000000e-03;
   a300=(a300*a016);
   a233=(a233+a300);
-  a300=-4.;
-  a300=casadi_fmax(a233,a300);
-  a016=4.;
-  a300=casadi_fmin(a300,a016);
-  if (res[4]!=0) res[4][0]=a300;
-  a233=casadi_fabs(a233);
-  a016=(a016<a233);
-  if (res[5]!=0) res[5][0]=a016;
-  if (res[6]!=0) res[6][0]=a005;
-  if (res[6]!=0) res[6][1]=a000;
+  if (res[4]!=0) res[4][0]=a233;
+  if (res[5]!=0) res[5][0]=a005;
+  if (res[5]!=0) res[5][1]=a000;
   a291=(a001?a291:0);
   a001=(!a001);
   a058=(a058*a061);
@@ -3118,182 +3091,182 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a058=(a058-a184);
   a001=(a001?a058:0);
   a291=(a291+a001);
-  if (res[6]!=0) res[6][2]=a291;
+  if (res[5]!=0) res[5][2]=a291;
   a031=(a031-a026);
   a031=(a002*a031);
   a026=(a026+a031);
-  if (res[6]!=0) res[6][3]=a026;
+  if (res[5]!=0) res[5][3]=a026;
   a048=(a048-a019);
   a048=(a002*a048);
   a019=(a019+a048);
-  if (res[6]!=0) res[6][4]=a019;
+  if (res[5]!=0) res[5][4]=a019;
   a071=(a071-a059);
   a071=(a002*a071);
   a059=(a059+a071);
-  if (res[6]!=0) res[6][5]=a059;
+  if (res[5]!=0) res[5][5]=a059;
   a076=(a076-a057);
   a076=(a002*a076);
   a057=(a057+a076);
-  if (res[6]!=0) res[6][6]=a057;
+  if (res[5]!=0) res[5][6]=a057;
   a081=(a081-a041);
   a081=(a002*a081);
   a041=(a041+a081);
-  if (res[6]!=0) res[6][7]=a041;
+  if (res[5]!=0) res[5][7]=a041;
   a096=(a096-a095);
   a096=(a002*a096);
   a095=(a095+a096);
-  if (res[6]!=0) res[6][8]=a095;
+  if (res[5]!=0) res[5][8]=a095;
   a108=(a108-a106);
   a108=(a002*a108);
   a106=(a106+a108);
-  if (res[6]!=0) res[6][9]=a106;
+  if (res[5]!=0) res[5][9]=a106;
   a117=(a117-a116);
   a117=(a002*a117);
   a116=(a116+a117);
-  if (res[6]!=0) res[6][10]=a116;
+  if (res[5]!=0) res[5][10]=a116;
   a125=(a125+a124);
   a125=(a002*a125);
   a125=(a125-a124);
-  if (res[6]!=0) res[6][11]=a125;
+  if (res[5]!=0) res[5][11]=a125;
   a131=(a131+a129);
   a131=(a002*a131);
   a131=(a131-a129);
-  if (res[6]!=0) res[6][12]=a131;
+  if (res[5]!=0) res[5][12]=a131;
   a137=(a137+a136);
   a137=(a002*a137);
   a137=(a137-a136);
-  if (res[6]!=0) res[6][13]=a137;
+  if (res[5]!=0) res[5][13]=a137;
   a142=(a142-a141);
   a142=(a002*a142);
   a141=(a141+a142);
-  if (res[6]!=0) res[6][14]=a141;
+  if (res[5]!=0) res[5][14]=a141;
   a149=(a149+a148);
   a149=(a002*a149);
   a149=(a149-a148);
-  if (res[6]!=0) res[6][15]=a149;
+  if (res[5]!=0) res[5][15]=a149;
   a155=(a155+a154);
   a155=(a002*a155);
   a155=(a155-a154);
-  if (res[6]!=0) res[6][16]=a155;
+  if (res[5]!=0) res[5][16]=a155;
   a093=(a093-a168);
   a093=(a002*a093);
   a168=(a168+a093);
-  if (res[6]!=0) res[6][17]=a168;
+  if (res[5]!=0) res[5][17]=a168;
   a176=(a176-a103);
   a176=(a002*a176);
   a103=(a103+a176);
-  if (res[6]!=0) res[6][18]=a103;
+  if (res[5]!=0) res[5][18]=a103;
   a187=(a187+a046);
   a187=(a002*a187);
   a187=(a187-a046);
-  if (res[6]!=0) res[6][19]=a187;
+  if (res[5]!=0) res[5][19]=a187;
   a191=(a191-a190);
   a191=(a002*a191);
   a190=(a190+a191);
-  if (res[6]!=0) res[6][20]=a190;
+  if (res[5]!=0) res[5][20]=a190;
   a198=(a198+a196);
   a198=(a002*a198);
   a198=(a198-a196);
-  if (res[6]!=0) res[6][21]=a198;
+  if (res[5]!=0) res[5][21]=a198;
   a202=(a202-a201);
   a202=(a002*a202);
   a201=(a201+a202);
-  if (res[6]!=0) res[6][22]=a201;
+  if (res[5]!=0) res[5][22]=a201;
   a209=(a209-a208);
   a209=(a002*a209);
   a208=(a208+a209);
-  if (res[6]!=0) res[6][23]=a208;
+  if (res[5]!=0) res[5][23]=a208;
   a214=(a214-a213);
   a214=(a002*a214);
   a213=(a213+a214);
-  if (res[6]!=0) res[6][24]=a213;
+  if (res[5]!=0) res[5][24]=a213;
   a220=(a220-a219);
   a220=(a002*a220);
   a219=(a219+a220);
-  if (res[6]!=0) res[6][25]=a219;
+  if (res[5]!=0) res[5][25]=a219;
   a227=(a227-a226);
   a227=(a002*a227);
   a226=(a226+a227);
-  if (res[6]!=0) res[6][26]=a226;
+  if (res[5]!=0) res[5][26]=a226;
   a243=(a243-a239);
   a243=(a002*a243);
   a239=(a239+a243);
-  if (res[6]!=0) res[6][27]=a239;
+  if (res[5]!=0) res[5][27]=a239;
   a251=(a251-a235);
   a251=(a002*a251);
   a235=(a235+a251);
-  if (res[6]!=0) res[6][28]=a235;
+  if (res[5]!=0) res[5][28]=a235;
   a037=(a037+a094);
   a037=(a002*a037);
   a037=(a037-a094);
-  if (res[6]!=0) res[6][29]=a037;
+  if (res[5]!=0) res[5][29]=a037;
   a167=(a167-a237);
   a167=(a002*a167);
   a237=(a237+a167);
-  if (res[6]!=0) res[6][30]=a237;
+  if (res[5]!=0) res[5][30]=a237;
   a262=(a262-a261);
   a262=(a002*a262);
   a261=(a261+a262);
-  if (res[6]!=0) res[6][31]=a261;
+  if (res[5]!=0) res[5][31]=a261;
   a267=(a267-a266);
   a267=(a002*a267);
   a266=(a266+a267);
-  if (res[6]!=0) res[6][32]=a266;
+  if (res[5]!=0) res[5][32]=a266;
   a274=(a274-a273);
   a274=(a002*a274);
   a273=(a273+a274);
-  if (res[6]!=0) res[6][33]=a273;
+  if (res[5]!=0) res[5][33]=a273;
   a279=(a279-a278);
   a279=(a002*a279);
   a278=(a278+a279);
-  if (res[6]!=0) res[6][34]=a278;
+  if (res[5]!=0) res[5][34]=a278;
   a283=(a283-a248);
   a283=(a002*a283);
   a248=(a248+a283);
-  if (res[6]!=0) res[6][35]=a248;
+  if (res[5]!=0) res[5][35]=a248;
   a289=(a289+a288);
   a002=(a002*a289);
   a002=(a002-a288);
-  if (res[6]!=0) res[6][36]=a002;
-  if (res[6]!=0) res[6][37]=a003;
-  if (res[6]!=0) res[6][38]=a033;
-  if (res[6]!=0) res[6][39]=a050;
-  if (res[6]!=0) res[6][40]=a060;
-  if (res[6]!=0) res[6][41]=a062;
-  if (res[6]!=0) res[6][42]=a065;
-  if (res[6]!=0) res[6][43]=a069;
-  if (res[6]!=0) res[6][44]=a073;
-  if (res[6]!=0) res[6][45]=a079;
-  if (res[6]!=0) res[6][46]=a099;
-  if (res[6]!=0) res[6][47]=a110;
-  if (res[6]!=0) res[6][48]=a119;
-  if (res[6]!=0) res[6][49]=a053;
-  if (res[6]!=0) res[6][50]=a128;
-  if (res[6]!=0) res[6][51]=a135;
-  if (res[6]!=0) res[6][52]=a144;
-  if (res[6]!=0) res[6][53]=a146;
-  if (res[6]!=0) res[6][54]=a153;
-  if (res[6]!=0) res[6][55]=a159;
-  if (res[6]!=0) res[6][56]=a173;
-  if (res[6]!=0) res[6][57]=a179;
-  if (res[6]!=0) res[6][58]=a111;
-  if (res[6]!=0) res[6][59]=a193;
-  if (res[6]!=0) res[6][60]=a195;
-  if (res[6]!=0) res[6][61]=a204;
-  if (res[6]!=0) res[6][62]=a211;
-  if (res[6]!=0) res[6][63]=a216;
-  if (res[6]!=0) res[6][64]=a222;
-  if (res[6]!=0) res[6][65]=a229;
-  if (res[6]!=0) res[6][66]=a245;
-  if (res[6]!=0) res[6][67]=a253;
-  if (res[6]!=0) res[6][68]=a028;
-  if (res[6]!=0) res[6][69]=a246;
-  if (res[6]!=0) res[6][70]=a264;
-  if (res[6]!=0) res[6][71]=a269;
-  if (res[6]!=0) res[6][72]=a276;
-  if (res[6]!=0) res[6][73]=a281;
-  if (res[6]!=0) res[6][74]=a285;
-  if (res[6]!=0) res[6][75]=a287;
+  if (res[5]!=0) res[5][36]=a002;
+  if (res[5]!=0) res[5][37]=a003;
+  if (res[5]!=0) res[5][38]=a033;
+  if (res[5]!=0) res[5][39]=a050;
+  if (res[5]!=0) res[5][40]=a060;
+  if (res[5]!=0) res[5][41]=a062;
+  if (res[5]!=0) res[5][42]=a065;
+  if (res[5]!=0) res[5][43]=a069;
+  if (res[5]!=0) res[5][44]=a073;
+  if (res[5]!=0) res[5][45]=a079;
+  if (res[5]!=0) res[5][46]=a099;
+  if (res[5]!=0) res[5][47]=a110;
+  if (res[5]!=0) res[5][48]=a119;
+  if (res[5]!=0) res[5][49]=a053;
+  if (res[5]!=0) res[5][50]=a128;
+  if (res[5]!=0) res[5][51]=a135;
+  if (res[5]!=0) res[5][52]=a144;
+  if (res[5]!=0) res[5][53]=a146;
+  if (res[5]!=0) res[5][54]=a153;
+  if (res[5]!=0) res[5][55]=a159;
+  if (res[5]!=0) res[5][56]=a173;
+  if (res[5]!=0) res[5][57]=a179;
+  if (res[5]!=0) res[5][58]=a111;
+  if (res[5]!=0) res[5][59]=a193;
+  if (res[5]!=0) res[5][60]=a195;
+  if (res[5]!=0) res[5][61]=a204;
+  if (res[5]!=0) res[5][62]=a211;
+  if (res[5]!=0) res[5][63]=a216;
+  if (res[5]!=0) res[5][64]=a222;
+  if (res[5]!=0) res[5][65]=a229;
+  if (res[5]!=0) res[5][66]=a245;
+  if (res[5]!=0) res[5][67]=a253;
+  if (res[5]!=0) res[5][68]=a028;
+  if (res[5]!=0) res[5][69]=a246;
+  if (res[5]!=0) res[5][70]=a264;
+  if (res[5]!=0) res[5][71]=a269;
+  if (res[5]!=0) res[5][72]=a276;
+  if (res[5]!=0) res[5][73]=a281;
+  if (res[5]!=0) res[5][74]=a285;
+  if (res[5]!=0) res[5][75]=a287;
   return 0;
 }
 
@@ -3316,7 +3289,7 @@ CASADI_SYMBOL_EXPORT void panda_plane_le_online_law_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_online_law_n_in(void) { return 8;}
 
-CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_online_law_n_out(void) { return 7;}
+CASADI_SYMBOL_EXPORT casadi_int panda_plane_le_online_law_n_out(void) { return 6;}
 
 CASADI_SYMBOL_EXPORT casadi_real panda_plane_le_online_law_default_in(casadi_int i) {
   switch (i) {
@@ -3345,8 +3318,7 @@ CASADI_SYMBOL_EXPORT const char* panda_plane_le_online_law_name_out(casadi_int i
     case 2: return "phi";
     case 3: return "phi1_sv";
     case 4: return "z_next";
-    case 5: return "z_clamped";
-    case 6: return "comp_next";
+    case 5: return "comp_next";
     default: return 0;
   }
 }
@@ -3372,15 +3344,14 @@ CASADI_SYMBOL_EXPORT const casadi_int* panda_plane_le_online_law_sparsity_out(ca
     case 2: return casadi_s1;
     case 3: return casadi_s1;
     case 4: return casadi_s1;
-    case 5: return casadi_s1;
-    case 6: return casadi_s4;
+    case 5: return casadi_s4;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int panda_plane_le_online_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 8;
-  if (sz_res) *sz_res = 7;
+  if (sz_res) *sz_res = 6;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -3388,7 +3359,7 @@ CASADI_SYMBOL_EXPORT int panda_plane_le_online_law_work(casadi_int *sz_arg, casa
 
 CASADI_SYMBOL_EXPORT int panda_plane_le_online_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 8*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 7*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 6*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

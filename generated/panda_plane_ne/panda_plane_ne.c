@@ -2,7 +2,7 @@
  * for spec panda_plane_ne (sha256 b946afc274f82f06). Do not edit: regenerate instead. */
 /* panda_plane_ne: the checked control step around the CasADi function panda_plane_ne_law.
  * Functions exported by panda_plane_ne_casadi.c (role, symbol, instructions):
- *   step        panda_plane_ne_law (3138)
+ *   step        panda_plane_ne_law (3131)
  *   step_tau    panda_plane_ne_law_tau (867)
  *   regressor   panda_plane_ne_regressor (2182)
  *   constraint  panda_plane_ne_constraint (67)
@@ -51,9 +51,9 @@ static const double panda_plane_ne_theta0[140] = {
     -0.0006277682991364491, 0.003342075983680473
 };
 
-/* The envelope ([limits]; codegen/limits.py): the integral's clamp is in the CasADi stage, the
- * estimate step bound in panda_plane_ne_update; these bound the inputs and the torque. 1e300 stands
- * for "no limit" (the URDF gives none). */
+/* The envelope ([limits]; codegen/limits.py): the estimate step bound is in panda_plane_ne_update;
+ * these bound the inputs, the force integral and the torque. 1e300 stands for "no limit" (the
+ * URDF gives none). */
 static const double panda_plane_ne_dq_max[7] = {
     3.2624999999999997, 3.2624999999999997, 3.2624999999999997, 3.2624999999999997, 3.915, 3.915,
     3.915
@@ -61,6 +61,9 @@ static const double panda_plane_ne_dq_max[7] = {
 static const double panda_plane_ne_effort[7] = {
     87.0, 87.0, 87.0, 87.0, 12.0, 12.0,
     12.0
+};
+static const double panda_plane_ne_z_max[1] = {
+    4.0
 };
 #define panda_plane_ne_Q_JUMP 0.001
 #define panda_plane_ne_FORCE_MAX 200.0
@@ -483,7 +486,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     const double *r = ref;
     double *theta, *theta_next;
     double *det, *det_next;
-    int i, moving, contact = 0, shortened = 0, refused, saturated, status = panda_plane_ne_OK;
+    int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = panda_plane_ne_OK;
     if (tau == NULL) return panda_plane_ne_ERR_NULL;
     zero(tau, panda_plane_ne_NQ);
     if (s == NULL || q == NULL || dq == NULL || force == NULL) return panda_plane_ne_ERR_NULL;
@@ -527,9 +530,8 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     s->res[1] = s->mid;
     s->res[2] = s->phi;
     s->res[3] = s->sv;
-    s->res[4] = s->z_next;                     /* clamped at limits.integral_max (anti-windup) */
-    s->res[5] = s->diag_step;                  /* whether it was */
-    s->res[6] = s->comp_next;
+    s->res[4] = s->z_next;                     /* clamped below (anti-windup) */
+    s->res[5] = s->comp_next;
     if (panda_plane_ne_law(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_ne_ERR_CASADI;
     for (i = 0; i < panda_plane_ne_NC; ++i) {
         if (!(fabs(s->phi[i]) <= panda_plane_ne_PHI_TOL)) status = panda_plane_ne_ERR_CONSTRAINT;
@@ -547,8 +549,19 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
         || !all_finite(s->z_next, panda_plane_ne_NC)) {
         return panda_plane_ne_ERR_NONFINITE_OUTPUT;
     }
-    /* saturated at limits.effort (what the HAL applies, so the composite filters pair it with
-     * the next force), after the finite check: a saturation never hides a NaN */
+    /* after the finite checks, so that no bound hides a NaN: the force integral clamped at
+     * limits.integral_max (anti-windup), the torque saturated at limits.effort (what the HAL
+     * applies, so the composite filters pair it with the next force) */
+    clamped = 0;
+    for (i = 0; i < panda_plane_ne_NC; ++i) {
+        if (s->z_next[i] > panda_plane_ne_z_max[i]) {
+            s->z_next[i] = panda_plane_ne_z_max[i];
+            clamped = 1;
+        } else if (s->z_next[i] < -panda_plane_ne_z_max[i]) {
+            s->z_next[i] = -panda_plane_ne_z_max[i];
+            clamped = 1;
+        }
+    }
     saturated = 0;
     for (i = 0; i < panda_plane_ne_NQ; ++i) {
         if (s->tau[i] > panda_plane_ne_effort[i]) {
@@ -573,7 +586,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     s->diag[1] += saturated;
     s->diag[3] += shortened;
     s->diag[4] += refused;
-    s->diag[5] += s->diag_step[0] > 0.0;
+    s->diag[5] += clamped;
     memcpy(tau, s->tau, sizeof(s->tau));
     if (s->no_contact >= panda_plane_ne_CONTACT_SAMPLES) {
         s->diag[6] += 1;

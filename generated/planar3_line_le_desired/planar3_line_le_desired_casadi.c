@@ -39,8 +39,6 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_fabs CASADI_PREFIX(fabs)
-#define casadi_fmax CASADI_PREFIX(fmax)
-#define casadi_fmin CASADI_PREFIX(fmin)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -76,24 +74,6 @@ static casadi_real casadi_fabs(casadi_real x) {
 #endif
 }
 
-static casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x>y ? x : y;
-#else
-  return fmax(x, y);
-#endif
-}
-
-static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x<y ? x : y;
-#else
-  return fmin(x, y);
-#endif
-}
-
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar3_line_le_desired_casadi_version_numbers(int* major, int* minor, int* patch) {
   *major = 3;
@@ -111,7 +91,7 @@ static const casadi_int casadi_s4[3] = {1, 2, 1};
 static const casadi_int casadi_s5[3] = {20, 1, 1};
 static const casadi_int casadi_s6[3] = {6, 1, 1};
 
-/* planar3_line_le_desired_law:(q[3],dq[3],f,ref[7],theta[60],z,Ed[1x2],comp[20],sc[6])->(g[60],mid[3],phi,phi1_sv,z_next,z_clamped,comp_next[20],e[3]) */
+/* planar3_line_le_desired_law:(q[3],dq[3],f,ref[7],theta[60],z,Ed[1x2],comp[20],sc[6])->(g[60],mid[3],phi,phi1_sv,z_next,comp_next[20],e[3]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -478,16 +458,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a14=(a14-a19);
   a18=(a18*a14);
   a72=(a72+a18);
-  a18=-1.0000000000000001e+300;
-  a18=casadi_fmax(a72,a18);
-  a14=1.0000000000000001e+300;
-  a18=casadi_fmin(a18,a14);
-  if (res[4]!=0) res[4][0]=a18;
-  a72=casadi_fabs(a72);
-  a14=(a14<a72);
-  if (res[5]!=0) res[5][0]=a14;
-  if (res[6]!=0) res[6][0]=a24;
-  if (res[6]!=0) res[6][1]=a00;
+  if (res[4]!=0) res[4][0]=a72;
+  if (res[5]!=0) res[5][0]=a24;
+  if (res[5]!=0) res[5][1]=a00;
   a67=(a01?a67:0);
   a01=(!a01);
   a04=(a04*a08);
@@ -507,59 +480,59 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a04=(a04+a02);
   a01=(a01?a04:0);
   a67=(a67+a01);
-  if (res[6]!=0) res[6][2]=a67;
+  if (res[5]!=0) res[5][2]=a67;
   a16=(a16-a15);
   a16=(a05*a16);
   a15=(a15+a16);
-  if (res[6]!=0) res[6][3]=a15;
+  if (res[5]!=0) res[5][3]=a15;
   a26=(a26-a22);
   a26=(a05*a26);
   a22=(a22+a26);
-  if (res[6]!=0) res[6][4]=a22;
+  if (res[5]!=0) res[5][4]=a22;
   a35=(a35-a34);
   a35=(a05*a35);
   a34=(a34+a35);
-  if (res[6]!=0) res[6][5]=a34;
+  if (res[5]!=0) res[5][5]=a34;
   a42=(a42-a41);
   a42=(a05*a42);
   a41=(a41+a42);
-  if (res[6]!=0) res[6][6]=a41;
+  if (res[5]!=0) res[5][6]=a41;
   a48=(a48-a33);
   a48=(a05*a48);
   a33=(a33+a48);
-  if (res[6]!=0) res[6][7]=a33;
+  if (res[5]!=0) res[5][7]=a33;
   a20=(a20-a54);
   a20=(a05*a20);
   a54=(a54+a20);
-  if (res[6]!=0) res[6][8]=a54;
+  if (res[5]!=0) res[5][8]=a54;
   a21=(a21+a23);
   a21=(a05*a21);
   a21=(a21-a23);
-  if (res[6]!=0) res[6][9]=a21;
+  if (res[5]!=0) res[5][9]=a21;
   a51=(a51-a55);
   a51=(a05*a51);
   a55=(a55+a51);
-  if (res[6]!=0) res[6][10]=a55;
+  if (res[5]!=0) res[5][10]=a55;
   a66=(a66-a62);
   a05=(a05*a66);
   a62=(a62+a05);
-  if (res[6]!=0) res[6][11]=a62;
-  if (res[6]!=0) res[6][12]=a06;
-  if (res[6]!=0) res[6][13]=a12;
-  if (res[6]!=0) res[6][14]=a30;
-  if (res[6]!=0) res[6][15]=a39;
-  if (res[6]!=0) res[6][16]=a46;
-  if (res[6]!=0) res[6][17]=a57;
-  if (res[6]!=0) res[6][18]=a60;
-  if (res[6]!=0) res[6][19]=a44;
+  if (res[5]!=0) res[5][11]=a62;
+  if (res[5]!=0) res[5][12]=a06;
+  if (res[5]!=0) res[5][13]=a12;
+  if (res[5]!=0) res[5][14]=a30;
+  if (res[5]!=0) res[5][15]=a39;
+  if (res[5]!=0) res[5][16]=a46;
+  if (res[5]!=0) res[5][17]=a57;
+  if (res[5]!=0) res[5][18]=a60;
+  if (res[5]!=0) res[5][19]=a44;
   a44=arg[6]? arg[6][0] : 0;
   a44=(a44*a32);
   a60=arg[6]? arg[6][1] : 0;
   a60=(a60*a61);
   a44=(a44+a60);
-  if (res[7]!=0) res[7][0]=a44;
-  if (res[7]!=0) res[7][1]=a32;
-  if (res[7]!=0) res[7][2]=a61;
+  if (res[6]!=0) res[6][0]=a44;
+  if (res[6]!=0) res[6][1]=a32;
+  if (res[6]!=0) res[6][2]=a61;
   return 0;
 }
 
@@ -582,7 +555,7 @@ CASADI_SYMBOL_EXPORT void planar3_line_le_desired_law_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_desired_law_n_in(void) { return 9;}
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_desired_law_n_out(void) { return 8;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_desired_law_n_out(void) { return 7;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar3_line_le_desired_law_default_in(casadi_int i) {
   switch (i) {
@@ -612,9 +585,8 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_le_desired_law_name_out(casadi_int
     case 2: return "phi";
     case 3: return "phi1_sv";
     case 4: return "z_next";
-    case 5: return "z_clamped";
-    case 6: return "comp_next";
-    case 7: return "e";
+    case 5: return "comp_next";
+    case 6: return "e";
     default: return 0;
   }
 }
@@ -641,16 +613,15 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_desired_law_sparsity_out(
     case 2: return casadi_s1;
     case 3: return casadi_s1;
     case 4: return casadi_s1;
-    case 5: return casadi_s1;
-    case 6: return casadi_s5;
-    case 7: return casadi_s0;
+    case 5: return casadi_s5;
+    case 6: return casadi_s0;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_desired_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 9;
-  if (sz_res) *sz_res = 8;
+  if (sz_res) *sz_res = 7;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -658,7 +629,7 @@ CASADI_SYMBOL_EXPORT int planar3_line_le_desired_law_work(casadi_int *sz_arg, ca
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_desired_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 9*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 8*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 7*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -39,8 +39,6 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_fabs CASADI_PREFIX(fabs)
-#define casadi_fmax CASADI_PREFIX(fmax)
-#define casadi_fmin CASADI_PREFIX(fmin)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -73,24 +71,6 @@ static casadi_real casadi_fabs(casadi_real x) {
 #endif
 }
 
-static casadi_real casadi_fmax(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x>y ? x : y;
-#else
-  return fmax(x, y);
-#endif
-}
-
-static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
-/* Pre-c99 compatibility */
-#if __STDC_VERSION__ < 199901L
-  return x<y ? x : y;
-#else
-  return fmin(x, y);
-#endif
-}
-
 /* Configuration this file was compiled with */
 CASADI_SYMBOL_EXPORT void planar3_line_le_online_casadi_version_numbers(int* major, int* minor, int* patch) {
   *major = 3;
@@ -108,7 +88,7 @@ static const casadi_int casadi_s4[3] = {20, 1, 1};
 static const casadi_int casadi_s5[3] = {6, 1, 1};
 static const casadi_int casadi_s6[3] = {21, 1, 1};
 
-/* planar3_line_le_online_law:(q[3],dq[3],f,ref[7],theta[60],z,comp[20],sc[6])->(g[60],mid[21],phi,phi1_sv,z_next,z_clamped,comp_next[20]) */
+/* planar3_line_le_online_law:(q[3],dq[3],f,ref[7],theta[60],z,comp[20],sc[6])->(g[60],mid[21],phi,phi1_sv,z_next,comp_next[20]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
@@ -640,16 +620,9 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a15=(a15-a93);
   a11=(a11*a15);
   a13=(a13+a11);
-  a11=-1.0000000000000001e+300;
-  a11=casadi_fmax(a13,a11);
-  a15=1.0000000000000001e+300;
-  a11=casadi_fmin(a11,a15);
-  if (res[4]!=0) res[4][0]=a11;
-  a13=casadi_fabs(a13);
-  a15=(a15<a13);
-  if (res[5]!=0) res[5][0]=a15;
-  if (res[6]!=0) res[6][0]=a02;
-  if (res[6]!=0) res[6][1]=a00;
+  if (res[4]!=0) res[4][0]=a13;
+  if (res[5]!=0) res[5][0]=a02;
+  if (res[5]!=0) res[5][1]=a00;
   a90=(a32?a90:0);
   a32=(!a32);
   a34=(a34*a38);
@@ -669,51 +642,51 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a34=(a34+a33);
   a32=(a32?a34:0);
   a90=(a90+a32);
-  if (res[6]!=0) res[6][2]=a90;
+  if (res[5]!=0) res[5][2]=a90;
   a45=(a45-a44);
   a45=(a35*a45);
   a44=(a44+a45);
-  if (res[6]!=0) res[6][3]=a44;
+  if (res[5]!=0) res[5][3]=a44;
   a51=(a51-a49);
   a51=(a35*a51);
   a49=(a49+a51);
-  if (res[6]!=0) res[6][4]=a49;
+  if (res[5]!=0) res[5][4]=a49;
   a59=(a59-a58);
   a59=(a35*a59);
   a58=(a58+a59);
-  if (res[6]!=0) res[6][5]=a58;
+  if (res[5]!=0) res[5][5]=a58;
   a66=(a66-a65);
   a66=(a35*a66);
   a65=(a65+a66);
-  if (res[6]!=0) res[6][6]=a65;
+  if (res[5]!=0) res[5][6]=a65;
   a72=(a72-a57);
   a72=(a35*a72);
   a57=(a57+a72);
-  if (res[6]!=0) res[6][7]=a57;
+  if (res[5]!=0) res[5][7]=a57;
   a75=(a75-a76);
   a75=(a35*a75);
   a76=(a76+a75);
-  if (res[6]!=0) res[6][8]=a76;
+  if (res[5]!=0) res[5][8]=a76;
   a84=(a84+a50);
   a84=(a35*a84);
   a84=(a84-a50);
-  if (res[6]!=0) res[6][9]=a84;
+  if (res[5]!=0) res[5][9]=a84;
   a87=(a87-a77);
   a87=(a35*a87);
   a77=(a77+a87);
-  if (res[6]!=0) res[6][10]=a77;
+  if (res[5]!=0) res[5][10]=a77;
   a89=(a89-a83);
   a35=(a35*a89);
   a83=(a83+a35);
-  if (res[6]!=0) res[6][11]=a83;
-  if (res[6]!=0) res[6][12]=a36;
-  if (res[6]!=0) res[6][13]=a41;
-  if (res[6]!=0) res[6][14]=a55;
-  if (res[6]!=0) res[6][15]=a63;
-  if (res[6]!=0) res[6][16]=a70;
-  if (res[6]!=0) res[6][17]=a79;
-  if (res[6]!=0) res[6][18]=a82;
-  if (res[6]!=0) res[6][19]=a68;
+  if (res[5]!=0) res[5][11]=a83;
+  if (res[5]!=0) res[5][12]=a36;
+  if (res[5]!=0) res[5][13]=a41;
+  if (res[5]!=0) res[5][14]=a55;
+  if (res[5]!=0) res[5][15]=a63;
+  if (res[5]!=0) res[5][16]=a70;
+  if (res[5]!=0) res[5][17]=a79;
+  if (res[5]!=0) res[5][18]=a82;
+  if (res[5]!=0) res[5][19]=a68;
   return 0;
 }
 
@@ -736,7 +709,7 @@ CASADI_SYMBOL_EXPORT void planar3_line_le_online_law_decref(void) {
 
 CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_n_in(void) { return 8;}
 
-CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_n_out(void) { return 7;}
+CASADI_SYMBOL_EXPORT casadi_int planar3_line_le_online_law_n_out(void) { return 6;}
 
 CASADI_SYMBOL_EXPORT casadi_real planar3_line_le_online_law_default_in(casadi_int i) {
   switch (i) {
@@ -765,8 +738,7 @@ CASADI_SYMBOL_EXPORT const char* planar3_line_le_online_law_name_out(casadi_int 
     case 2: return "phi";
     case 3: return "phi1_sv";
     case 4: return "z_next";
-    case 5: return "z_clamped";
-    case 6: return "comp_next";
+    case 5: return "comp_next";
     default: return 0;
   }
 }
@@ -792,15 +764,14 @@ CASADI_SYMBOL_EXPORT const casadi_int* planar3_line_le_online_law_sparsity_out(c
     case 2: return casadi_s1;
     case 3: return casadi_s1;
     case 4: return casadi_s1;
-    case 5: return casadi_s1;
-    case 6: return casadi_s4;
+    case 5: return casadi_s4;
     default: return 0;
   }
 }
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 8;
-  if (sz_res) *sz_res = 7;
+  if (sz_res) *sz_res = 6;
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = 0;
   return 0;
@@ -808,7 +779,7 @@ CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_work(casadi_int *sz_arg, cas
 
 CASADI_SYMBOL_EXPORT int planar3_line_le_online_law_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 8*sizeof(const casadi_real*);
-  if (sz_res) *sz_res = 7*sizeof(casadi_real*);
+  if (sz_res) *sz_res = 6*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

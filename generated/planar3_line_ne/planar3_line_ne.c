@@ -2,7 +2,7 @@
  * for spec planar3_line_ne (sha256 c0b0870f1c82ecc7). Do not edit: regenerate instead. */
 /* planar3_line_ne: the checked control step around the CasADi function planar3_line_ne_law.
  * Functions exported by planar3_line_ne_casadi.c (role, symbol, instructions):
- *   step        planar3_line_ne_law (593)
+ *   step        planar3_line_ne_law (586)
  *   step_tau    planar3_line_ne_law_tau (93)
  *   regressor   planar3_line_ne_regressor (157)
  *   constraint  planar3_line_ne_constraint (38)
@@ -37,14 +37,17 @@ static const double planar3_line_ne_theta0[60] = {
     0.0005, 0.0, 0.015, 0.0, 0.0, 0.015
 };
 
-/* The envelope ([limits]; codegen/limits.py): the integral's clamp is in the CasADi stage, the
- * estimate step bound in planar3_line_ne_update; these bound the inputs and the torque. 1e300 stands
- * for "no limit" (the URDF gives none). */
+/* The envelope ([limits]; codegen/limits.py): the estimate step bound is in planar3_line_ne_update;
+ * these bound the inputs, the force integral and the torque. 1e300 stands for "no limit" (the
+ * URDF gives none). */
 static const double planar3_line_ne_dq_max[3] = {
     7.5, 7.5, 7.5
 };
 static const double planar3_line_ne_effort[3] = {
     200.0, 200.0, 200.0
+};
+static const double planar3_line_ne_z_max[1] = {
+    1e+300
 };
 #define planar3_line_ne_Q_JUMP 0.001
 #define planar3_line_ne_FORCE_MAX 200.0
@@ -455,7 +458,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     const double *r = ref;
     double *theta, *theta_next;
     double *det, *det_next;
-    int i, moving, contact = 0, shortened = 0, refused, saturated, status = planar3_line_ne_OK;
+    int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = planar3_line_ne_OK;
     if (tau == NULL) return planar3_line_ne_ERR_NULL;
     zero(tau, planar3_line_ne_NQ);
     if (s == NULL || q == NULL || dq == NULL || force == NULL) return planar3_line_ne_ERR_NULL;
@@ -499,9 +502,8 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     s->res[1] = s->mid;
     s->res[2] = s->phi;
     s->res[3] = s->sv;
-    s->res[4] = s->z_next;                     /* clamped at limits.integral_max (anti-windup) */
-    s->res[5] = s->diag_step;                  /* whether it was */
-    s->res[6] = s->comp_next;
+    s->res[4] = s->z_next;                     /* clamped below (anti-windup) */
+    s->res[5] = s->comp_next;
     if (planar3_line_ne_law(s->arg, s->res, 0, 0, 0) != 0) return planar3_line_ne_ERR_CASADI;
     for (i = 0; i < planar3_line_ne_NC; ++i) {
         if (!(fabs(s->phi[i]) <= planar3_line_ne_PHI_TOL)) status = planar3_line_ne_ERR_CONSTRAINT;
@@ -519,8 +521,19 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
         || !all_finite(s->z_next, planar3_line_ne_NC)) {
         return planar3_line_ne_ERR_NONFINITE_OUTPUT;
     }
-    /* saturated at limits.effort (what the HAL applies, so the composite filters pair it with
-     * the next force), after the finite check: a saturation never hides a NaN */
+    /* after the finite checks, so that no bound hides a NaN: the force integral clamped at
+     * limits.integral_max (anti-windup), the torque saturated at limits.effort (what the HAL
+     * applies, so the composite filters pair it with the next force) */
+    clamped = 0;
+    for (i = 0; i < planar3_line_ne_NC; ++i) {
+        if (s->z_next[i] > planar3_line_ne_z_max[i]) {
+            s->z_next[i] = planar3_line_ne_z_max[i];
+            clamped = 1;
+        } else if (s->z_next[i] < -planar3_line_ne_z_max[i]) {
+            s->z_next[i] = -planar3_line_ne_z_max[i];
+            clamped = 1;
+        }
+    }
     saturated = 0;
     for (i = 0; i < planar3_line_ne_NQ; ++i) {
         if (s->tau[i] > planar3_line_ne_effort[i]) {
@@ -545,7 +558,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     s->diag[1] += saturated;
     s->diag[3] += shortened;
     s->diag[4] += refused;
-    s->diag[5] += s->diag_step[0] > 0.0;
+    s->diag[5] += clamped;
     memcpy(tau, s->tau, sizeof(s->tau));
     if (s->no_contact >= planar3_line_ne_CONTACT_SAMPLES) {
         s->diag[6] += 1;

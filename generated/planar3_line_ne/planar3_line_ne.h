@@ -67,12 +67,13 @@ extern "C" {
 #define planar3_line_ne_NMID 21   /* what stage 1 hands to stage 2 */
 #define planar3_line_ne_NUPDATED 5   /* links the parameter update moves */
 #define planar3_line_ne_WORK_ARG 8
-#define planar3_line_ne_WORK_RES 7
+#define planar3_line_ne_WORK_RES 6
 #define planar3_line_ne_WORK_IW 0
 #define planar3_line_ne_WORK_W 0
 
 /* The state: estimates, the trajectory clock and the CasADi work memory. Members are public so
- * the state can be placed statically; treat them as read-only and use the functions below. */
+ * the state can be placed statically; treat them as read-only and use the functions below
+ * (theta holds two copies, the current one and the next: planar3_line_ne_theta reads the estimates). */
 typedef struct planar3_line_ne_state {
     double theta[2 * planar3_line_ne_NP];
     double z[planar3_line_ne_NC];
@@ -82,7 +83,6 @@ typedef struct planar3_line_ne_state {
     double tau[planar3_line_ne_NQ];
     double phi[planar3_line_ne_NC];
     double sv[1];
-    double diag_step[1];
     double q_last[planar3_line_ne_NQ];
     double ref[planar3_line_ne_NREF];
     double g[planar3_line_ne_NP];
@@ -100,7 +100,7 @@ typedef struct planar3_line_ne_state {
     int cur;
 } planar3_line_ne_state;
 
-/* sizeof(planar3_line_ne_state): 2416 bytes on LP64. */
+/* sizeof(planar3_line_ne_state): 2400 bytes on LP64. */
 size_t planar3_line_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

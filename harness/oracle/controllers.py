@@ -348,7 +348,8 @@ class Controller:
         tau_raw = tau0 + B @ f
         z_raw = self.z + self.dt * (sig.Phi1.T @ (f - sig.f_d))
         if not all(np.all(np.isfinite(x)) for x in (tau_raw, theta, z_raw)):
-            raise ControllerFault(-7)    # checked before the saturation, which would hide it
+            self.reset_composite()       # as for every rejected step (the C: comp[0] = 0)
+            raise ControllerFault(-7)    # checked before the bounds, which would hide it
         tau = np.clip(tau_raw, -self.limits.effort, self.limits.effort)
         self.theta, self.comp = theta, comp
         self.z = np.clip(z_raw, -self.limits.z_max, self.limits.z_max)
