@@ -11,16 +11,15 @@ The step runs, in the C wrapper (templates/controller.c.j2):
    adaptation vector), mid (what the torque needs besides the estimates: each link's W, its
    transform, the terms of tau that do not depend on theta), phi(q) (r), sigma_min(Phi1) (1),
    z_next (r, before the wrapper's clamp)[, comp_next (its tau1 entries are the wrapper's to
-   fill)][, e (n): le-desired's
-   table products g += Yd^T e];
+   fill)][, e (n): le-desired's table products g += Yd^T e];
 2. le-desired only: g += Yd^T e over the table row, in C (templates/update.c.j2);
 3. theta_next = update(theta, g), in C (codegen.adaptation: gradient or physical);
 4. `NAME_law_tau` (`Step.torque`): tau (n) from theta_next and mid (le-desired: from the table
    product tau_y = Yd theta_next, row by row with the estimate half of that row, and mid).
-The C wrapper checks phi and sigma_min, then that tau is finite, saturates it at limits.effort
-and commits the state. Splitting the step there
-lets the update branch (the physical projection and certificate act on a few steps only) and
-lets the table products run over the table row in place.
+The C wrapper checks phi and sigma_min, then that the outputs are finite; it clamps z_next at
+limits.integral_max, saturates tau at limits.effort and commits the state. Splitting the step
+there lets the update branch (the physical projection and certificate act on a few steps only)
+and lets the table products run over the table row in place.
 
 The laws are evaluated without forming a regressor (THEORY 3, 7): the NE law and le-online
 both run one forward pass, form every link's W_j (dynamics.link_regressor) once, and get
@@ -78,12 +77,10 @@ def _dPhi_v(q: SX, cq: dict, v: SX) -> SX:
     return ca.substitute(ca.jtimes(cq["Phi"] @ vs, q, cq["dq"]), vs, v)
 
 
-def _geometric(model: Model) -> bool:
-    """Whether phi, Phi and dPhi/dt come from the geometric Jacobian (constraint.contact_rates)
-    rather than from the derivatives of phi through the chain: the form with fewer operations.
-    Derivatives fold a joint frame's zeros that the geometric products keep (Panda on a plane:
-    259 against 336 operations); on dense frames the geometric form takes about half (a random
-    16-joint chain: 1,752 against 3,266; xarm7 on a sphere 783 against 1,851)."""
+def constraint_costs(model: Model) -> tuple[int, int]:
+    """Operations of phi, Phi and dPhi/dt v in the step's two possible forms: (from the
+    derivatives of phi through the chain, from the geometric Jacobian: constraint.contact_rates).
+    `ahc model` prints them."""
     n, m = model.n, model.m
     q, dq2, v = SX.sym("q", n), SX.sym("dq2", m), SX.sym("v", n)
     cost = []
@@ -92,7 +89,17 @@ def _geometric(model: Model) -> bool:
         rate = cq["dPhi"] @ v if geo else _dPhi_v(q, cq, v)
         cost.append(flops(ca.Function("c", [q, dq2, v], [ca.cse(ca.vertcat(
             cq["phi"], ca.vec(cq["Phi"]), rate))])))
-    return cost[1] < cost[0]
+    return cost[0], cost[1]
+
+
+def _geometric(model: Model) -> bool:
+    """Whether phi, Phi and dPhi/dt come from the geometric Jacobian rather than from the
+    derivatives of phi: the form with fewer operations (`constraint_costs`). The derivatives fold
+    a joint frame's zeros that the geometric products keep (panda-plane: 259 against 336); on
+    curved surfaces and dense frames the geometric form takes fewer (panda-sphere 962 against
+    641, planar3-line 138 against 61; tests/test_constraint.py checks these choices)."""
+    derivatives, geometric = constraint_costs(model)
+    return geometric < derivatives
 
 
 def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:

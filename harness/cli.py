@@ -47,11 +47,15 @@ def _example(args) -> int:
 
 
 def _model(args) -> int:
-    from codegen import model, spec
+    from codegen import laws, model, spec
     from harness.compiled.generate import cached_check, sample_desired
     s = spec.load(args.spec).with_overrides(args.set)
     mdl = model.build(s)
     print(model.summary(mdl))
+    derivatives, geometric = laws.constraint_costs(mdl)
+    print(f"  constraint rates (operations): derivatives of phi {derivatives}, geometric "
+          f"Jacobian {geometric}; the step takes the "
+          f"{'geometric Jacobian' if geometric < derivatives else 'derivatives'}")
     # the design-time check generate-c applies (codegen.stability)
     print(f"  {cached_check(mdl, sample_desired(mdl)).line()}")
     return 0

@@ -35,8 +35,6 @@ MAX_TABLE_MB = 8.0
 _DOUBLE_TEXT, _SINGLE_TEXT = 26, 17
 
 
-
-
 @dataclass(frozen=True)
 class SizeEstimate:
     """What the arrays of NAME_traj.c will hold, known before any sample is computed."""
