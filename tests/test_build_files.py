@@ -94,6 +94,17 @@ def test_cmake_release_object_library_install_and_export(source, tmp_path):
     assert out.startswith("0 ahc ")
 
 
+def test_step_stages_have_no_null_tests_and_roles_keep_them(source):
+    """The step passes every argument and result of its stages, so the main file drops CasADi's
+    per-element NULL tests and its header says so; the roles, which verify calls with NULL for
+    outputs it does not read, keep them."""
+    c = (source / f"{NAME}_casadi.c").read_text()
+    assert f"{NAME}_law(" in c and not re.search(r"arg\[\d+\]\?|if \(res\[", c)
+    assert "no pointer of arg or res may be NULL" in (source / f"{NAME}_casadi.h").read_text()
+    roles = (source / f"{NAME}_roles.c").read_text()
+    assert re.search(r"arg\[\d+\]\?", roles) and "if (res[" in roles
+
+
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
                     reason="arm-none-eabi-gcc is not installed (.ci/run installs it)")
 def test_cortex_m7_cross_build_reports_size_and_stack(source, tmp_path, capsys):

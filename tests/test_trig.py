@@ -18,7 +18,9 @@ MAIN = r"""
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 %s
+#define NQ 63      /* not a multiple of 4: the padded lanes are exercised */
 int main(void)
 {
     double x[64], s[64], c[64], es = 0.0, ec = 0.0;
@@ -31,7 +33,7 @@ int main(void)
             for (i = 0; i < 16; ++i) x[i] = (i - 8) * 1.5707963267948966;   /* quadrant edges */
         }
         t_sincos(x, s, c);
-        for (i = 0; i < 64; ++i) {
+        for (i = 0; i < NQ; ++i) {
             double ds = fabs(s[i] - sin(x[i])), dc = fabs(c[i] - cos(x[i]));
             if (ds > es) es = ds;
             if (dc > ec) ec = dc;
@@ -45,8 +47,8 @@ int main(void)
 
 @pytest.mark.parametrize("profile", list(BUILD_PROFILES))
 def test_sincos_matches_libm(profile, tmp_path):
-    src = render.environment().get_template("trig.c.j2").render(name="t", nq=64,
-                                                               trig=trig.context(),
+    src = render.environment().get_template("trig.c.j2").render(name="t", nq=63,
+                                                               trig=trig.context(63),
                                                                real="double")
     (tmp_path / "t.c").write_text(MAIN % src)
     subprocess.run(["gcc", *WARNINGS, *BUILD_PROFILES[profile], str(tmp_path / "t.c"), "-o",
@@ -54,6 +56,10 @@ def test_sincos_matches_libm(profile, tmp_path):
     es, ec = map(float, subprocess.run([str(tmp_path / "t")], capture_output=True, text=True,
                                        check=True).stdout.split())
     assert es <= 2.3e-16 and ec <= 2.3e-16, (es, ec)
+
+
+def test_lanes_pad_to_whole_vectors():
+    assert [trig.context(n)["lanes"] for n in (1, 4, 6, 7, 8, 9)] == [4, 4, 8, 8, 8, 12]
 
 
 def test_constants():

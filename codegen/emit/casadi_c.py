@@ -16,6 +16,14 @@ into a file of their own, NAME_roles.c (`export(..., roles=True)`), which only v
 there the configuration functions (version, sizes) are dropped, the main file has them, and
 the internal helpers are prefixed NAME_roles (static).
 
+The step's stages (the main file) read and write their arguments unconditionally. CasADi's C
+tests every argument and result pointer at each element it reads or writes (`arg[i] ? arg[i][k]
+: 0`, `if (res[i] != 0) res[i][k] = ...`) so that a caller may pass NULL for what it does not
+need; the controller's step always passes every one, so these tests are dead there, and they
+cost 290 of Panda ne's 4,800 instructions a step (callgrind, the paper's law, native). Called
+directly, NAME_law and NAME_law_tau need every pointer non-null (the header says so). The roles
+keep CasADi's convention: verify passes NULL for outputs it does not read.
+
 `work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
 function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
 Python's Function.sz_w() counts them (about 410 for Panda). With `avoid_stack` they would live
@@ -43,6 +51,20 @@ _PRAGMA = ('#if defined(__GNUC__)\n'
 def options(name: str, real: str = "double") -> dict:
     """The CodeGenerator options: internal symbols become NAME_<id>; casadi_real is build.real."""
     return {"prefix": name, "casadi_int": "int", "casadi_real": real, "with_header": True}
+
+
+_ARG_READ = re.compile(r"\barg\[(\d+)\]\? (arg\[\1\]\[\d+\]) : 0")
+_RES_WRITE = re.compile(r"\bif \(res\[(\d+)\]!=0\) (res\[\1\]\[\d+\]=)")
+_DENSE_NOTE = ("/* The step's stages read every argument and write every result: unlike CasADi's\n"
+               " * usual convention, no pointer of arg or res may be NULL. */\n")
+
+
+def dense_io(c: str) -> str:
+    """CasADi's per-element NULL tests of arg and res removed (module docstring)."""
+    c = _RES_WRITE.sub(r"\2", _ARG_READ.sub(r"\2", c))
+    if re.search(r"\barg\[\d+\]\?|\bif \(res\[", c):
+        raise AssertionError("CasADi's argument and result tests were not all removed")
+    return c
 
 
 _CONFIG_C = re.compile(r"^/\* Configuration this file was compiled with \*/\n"
@@ -75,6 +97,8 @@ def export(name: str, functions: list[ca.Function], roles: bool = False,
     old_fn = re.compile(rf"\b{name}_{_VERSION_FN}\(")
     c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
     c = c.replace("#include <math.h>\n", "#include <math.h>\n\n" + _PRAGMA, 1)
+    if not roles:
+        c, h = dense_io(c), _DENSE_NOTE + h
     if real == "float":
         c = single_precision(c)
     return _tidy(c), _tidy(h)

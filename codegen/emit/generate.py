@@ -110,7 +110,7 @@ def _context(law: Law, table: TableData, work: dict) -> dict:
         "embedded": table.samples > 0,
         "row_len": 0 if table.rows is None else int(table.rows.shape[1]),
         "storage": sp["table.storage"],
-        "upd": update_tables(law), "trig": trig.context(),
+        "upd": update_tables(law), "trig": trig.context(mdl.n),
         "profile": sp["build.profile"], "opt_flags": " ".join(manifest.BUILD_PROFILES[
             sp["build.profile"]]),
         "dep_index": list(mdl.part.dep),

@@ -68,9 +68,10 @@ def taylor() -> tuple[list[float], list[float]]:
     return sin, cos
 
 
-def context() -> dict:
-    """The constants as templates/trig.c.j2 reads them."""
+def context(nq: int) -> dict:
+    """The constants as templates/trig.c.j2 reads them, for nq angles (lanes: nq padded to a
+    multiple of 4, whole AVX2 vectors of doubles)."""
     p1, p2, p3 = half_pi_parts()
     sin, cos = taylor()
     return {"p1": p1, "p2": p2, "p3": p3, "two_over_pi": two_over_pi(), "sin": sin, "cos": cos,
-            "limit": LIMIT}
+            "limit": LIMIT, "lanes": -(-nq // 4) * 4}
