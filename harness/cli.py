@@ -56,6 +56,11 @@ def _model(args) -> int:
     print(f"  constraint rates (operations): derivatives of phi {derivatives}, geometric "
           f"Jacobian {geometric}; the step takes the "
           f"{'geometric Jacobian' if geometric < derivatives else 'derivatives'}")
+    law = laws.build_law(mdl)
+    nnz = 0 if law.table_sparsity is None else law.table_sparsity.nnz()
+    fl = laws.step_flops(law, nnz)
+    print(f"  the step: {fl['total']} operations a sample ({fl['casadi']} in its CasADi stages, "
+          f"{fl['update']} in the C update, {fl['table_products']} in the table products)")
     # the design-time check generate-c applies (codegen.stability)
     print(f"  {cached_check(mdl, sample_desired(mdl)).line()}")
     return 0

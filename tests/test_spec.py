@@ -1,4 +1,5 @@
 """Spec parsing, the built-in examples, and bad input: one line naming the field, exit 2."""
+import json
 import re
 import tomllib
 
@@ -7,6 +8,7 @@ import pytest
 from codegen import spec
 from codegen.errors import SpecError
 from harness.cli import main
+from harness.compiled.generate import GENERATED
 
 PLANAR = spec.example_text("planar2-line")
 
@@ -61,6 +63,11 @@ def test_model_summary(capsys):
     assert "n = 3 joints, r = 1 constraints, m = 2 free, p = 30" in out
     assert re.search(r"smallest singular value of Phi1 at nominal_q: [0-9.]+", out)
     assert "regressor" in out and "ne_torque" in out
+    # the step's own operations, as the generated manifest counts them
+    m = re.search(r"the step: (\d+) operations a sample \((\d+) in its CasADi stages, (\d+) in "
+                  r"the C update, 0 in the table products\)", out)
+    man = json.loads((GENERATED / "planar3_line_ne" / "manifest.json").read_text())["step_flops"]
+    assert m and tuple(map(int, m.groups())) == (man["total"], man["casadi"], man["update"])
 
 
 BAD = [
