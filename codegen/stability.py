@@ -62,7 +62,11 @@ class Result:
 
     def line(self) -> str:
         what = f"{self.frequency:.1f} Hz" if self.frequency > OSCILLATING_HZ else "not oscillating"
-        return (f"sampled closed loop: spectral radius {self.radius:.6f} (worst at t = "
+        # within 5e-7 of 1 six decimals print 1.000000 for a stable and an unstable radius alike
+        near = abs(self.radius - 1.0) < 5e-7
+        rho = (f"1 {'-' if self.radius < 1 else '+'} {abs(self.radius - 1.0):.1e}" if near
+               else f"{self.radius:.6f}")
+        return (f"sampled closed loop: spectral radius {rho} (worst at t = "
                 f"{self.t:.3f} s, a mode in {self.mode}, {what}); stable below 1")
 
 

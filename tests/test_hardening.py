@@ -377,6 +377,7 @@ def test_table_estimate_matches_what_is_written(capsys, tmp_path):
     code, _, err = run_cli(capsys, "generate-c", "planar3-line", *sets, "--max-table-mb", "0.01",
                            "-o", tmp_path / "p")
     one_line_error(code, err, "budget of 0.01 MB")
+    assert "planar3_line_traj.c up to" in err          # the file's name, not NAME_traj.c
     code, _, err = run_cli(capsys, "generate-c", "planar3-line", *sets, "-o", tmp_path / "p")
     assert code == 0, err
     man = json.loads((tmp_path / "p" / "manifest.json").read_text())

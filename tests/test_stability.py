@@ -56,6 +56,13 @@ def test_model_prints_the_radius(capsys):
     assert "sampled closed loop: spectral radius 0.99" in capsys.readouterr().out
 
 
+def test_a_radius_next_to_one_prints_on_its_side_of_one():
+    from codegen.stability import Result
+    line = lambda rho: Result(rho, 1.0, "theta", complex(rho), 1e-3, np.ones(1), np.ones(1)).line()
+    assert "radius 1 - 4.0e-07 " in line(1 - 4e-7) and "radius 1 + 4.0e-07 " in line(1 + 4e-7)
+    assert "radius 0.999000 " in line(0.999)
+
+
 def test_update_then_use_removes_the_explicit_rules_unstable_mode():
     paper = ('controller.adaptation="gradient"', "gains.gamma_f=0.0")
     assert radius(*paper, explicit=True).radius > 1.0 > radius(*paper).radius

@@ -4,6 +4,7 @@ relative), a short sampled closed loop (1e-6). Plus the loader's checks and the 
 from __future__ import annotations
 
 import ctypes
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -108,3 +109,54 @@ def test_verify_decimated_table(tmp_path):
     b = build(directory)
     checks = verify.verify(b.directory, 50, 40, 0.2, seed=2, build_dir=b.shared.parent)
     assert all(c.ok for c in checks), "\n".join(c.line() for c in checks if not c.ok)
+
+
+SO100_CYLINDER = """
+name = "so100_cyl"
+[robot]
+urdf = "{urdf}"
+locked_joints = {{ gripper = 0.0 }}
+frame = "gripper"
+nominal_q = [0.0, 1.5, -1.5, 0.5, 0.0]
+[constraint]
+type = "cylinder"
+point = [0.0, -0.3395, 0.2257]
+axis = [1.0, 0.0, 0.0]
+radius = 0.1
+"""
+
+
+def test_verify_draws_states_where_the_surface_is_in_reach(tmp_path):
+    """so100 on a cylinder at the edge of its workspace: q2 perturbed by 0.05 rad about nominal_q
+    often has no q1 on the surface (verify stopped at the first such draw with 'Omega(q2) did
+    not converge', on a spec generate-c accepts); on_surface draws again, closer, and every
+    state it returns is on the constraint."""
+    from codegen.errors import SpecError
+    from codegen.robot import models_dir
+    from codegen.spec import load
+    from harness.oracle.reference import Reference
+    path = tmp_path / "so100.toml"
+    path.write_text(SO100_CYLINDER.format(
+        urdf=models_dir() / "so_arm_description" / "urdf" / "so100.urdf"))
+    sp = load(str(path))
+    ref = Reference.from_spec(sp)
+    ind, dep = ref.ind, ref.dep
+    q2c, guess = np.asarray(sp["robot.nominal_q"])[ind], np.asarray(sp["robot.nominal_q"])[dep]
+    rng = np.random.default_rng(0)
+    unreachable = 0
+    for _ in range(200):
+        try:
+            ref.omega(q2c + 0.05 * rng.standard_normal(q2c.size), guess)
+        except SpecError:
+            unreachable += 1
+    assert unreachable >= 3, unreachable    # verify's 1000 draws of the omega check met some
+
+    s = SimpleNamespace(ref=ref)      # on_surface reads s.ref only
+    for _ in range(40):
+        q2, q1 = verify.on_surface(s, rng, q2c, guess)
+        assert np.max(np.abs(ref.phi(ref.join(q1, q2)))) <= 1e-10
+
+    def no_root(q2, q1_guess):
+        raise SpecError("constraint: no root")
+    with pytest.raises(SpecError, match="no root"):    # not even at the centre: the error
+        verify.on_surface(SimpleNamespace(ref=SimpleNamespace(omega=no_root)), rng, q2c, guess)

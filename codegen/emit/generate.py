@@ -44,10 +44,11 @@ class SizeEstimate:
     table_numbers: int      # S x row (le-desired)
     array_bytes: int        # ref and table in memory (= manifest bytes.trajectory + table)
     c_bytes_max: int        # upper bound of NAME_traj.c's size
+    name: str               # the controller's NAME
 
     def text(self) -> str:
         return (f"{self.samples} stored samples: {self.array_bytes / 1e6:.3g} MB of arrays, "
-                f"NAME_traj.c up to {self.c_bytes_max / 1e6:.3g} MB")
+                f"{self.name}_traj.c up to {self.c_bytes_max / 1e6:.3g} MB")
 
 
 def estimate_sizes(law: Law, steps: int) -> SizeEstimate:
@@ -63,7 +64,7 @@ def estimate_sizes(law: Law, steps: int) -> SizeEstimate:
     array = REAL_BYTES[sp["build.real"]] * ref + (4 if single else 8) * table
     text = _DOUBLE_TEXT * ref + (_SINGLE_TEXT if single else _DOUBLE_TEXT) * table \
         + 16 * S + 4096      # row braces and newlines, banner, headers
-    return SizeEstimate(steps, S, ref, table, array, text)
+    return SizeEstimate(steps, S, ref, table, array, text, sp.name)
 
 
 def check_budget(est: SizeEstimate, max_table_mb: float = MAX_TABLE_MB) -> None:

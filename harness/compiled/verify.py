@@ -87,7 +87,7 @@ class Check:
 
     def line(self) -> str:
         return (f"  {'ok  ' if self.ok else 'FAIL'} {self.name:<28} max error {self.error:9.2e}"
-                f"  (tol {self.tol:.0e}, {self.samples} samples)")
+                f"  (tol {self.tol:.3g}, {self.samples} samples)")
 
 
 def step_tolerance(spec) -> float:
@@ -151,9 +151,31 @@ class Setup:
         return self.model.nominal_q + spread * rng.standard_normal(self.model.n)
 
 
+OMEGA_TRIES = 6      # draws of a perturbed q2 before verify falls back on the centre itself
+
+
+def on_surface(s: Setup, rng, q2c: np.ndarray, q1_guess: np.ndarray,
+               spread: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """(q2, q1 = Omega(q2)) with q2 = q2c + spread N(0, 1), drawn again with half the spread
+    where Omega has no root: near a workspace edge a perturbation of q2 leaves the surface's
+    reach (so100 and tiago on a cylinder: no q1 within 3.5 mm of it), and the generated
+    controller is not at fault there. The last try is q2c itself, on the constraint where
+    generate-c checked it (nominal_q, the desired trajectory); if Omega fails there too, that is
+    the error."""
+    for k in range(OMEGA_TRIES):
+        last = k == OMEGA_TRIES - 1
+        q2 = q2c + (0.0 if last else spread / 2 ** k) * rng.standard_normal(q2c.size)
+        try:
+            return q2, s.ref.omega(q2, q1_guess)
+        except SpecError:
+            if last:
+                raise
+    raise AssertionError("unreachable")
+
+
 def check_functions(s: Setup, rng, samples: int) -> list[Check]:
     lib, ref, mdl = s.lib, s.ref, s.model
-    n, r, m = mdl.n, mdl.r, mdl.m
+    n, r = mdl.n, mdl.r
     mu = s.spec["gains.mu"]
     errs = {k: 0.0 for k in ("regressor", "constraint", "E", "ne_torque", "omega")}
     for _ in range(samples):
@@ -169,10 +191,10 @@ def check_functions(s: Setup, rng, samples: int) -> list[Check]:
         tau_ref = est.M(q) @ (ddqr - mu * (dq - dqr)) + est.C(q, dq) @ dqr + est.G(q)
         tau_c = lib.call("ne_torque", q, dq, dqr, ddqr, th)[0].reshape(-1)
         errs["ne_torque"] = max(errs["ne_torque"], rel(tau_c, tau_ref))
-        q2 = mdl.nominal_q[mdl.part.ind] + 0.05 * rng.standard_normal(m)
         guess = mdl.nominal_q[mdl.part.dep] + 0.02 * rng.standard_normal(r)
+        q2, q1_ref = on_surface(s, rng, mdl.nominal_q[mdl.part.ind], guess)
         q1 = lib.call("omega", q2, guess)[0].reshape(-1)
-        errs["omega"] = max(errs["omega"], rel(q1, ref.omega(q2, guess), 1.0))
+        errs["omega"] = max(errs["omega"], rel(q1, q1_ref, 1.0))
     return [Check(f"function {k}", v, TOL_FUNCTION, samples) for k, v in errs.items()]
 
 
@@ -187,8 +209,7 @@ def random_state(s: Setup, rng, k: int, off: bool = False):
     OFF_PHI x phi_tol along the normals, dq with a normal velocity of up to OFF_SPEED."""
     t = k * s.dt
     d = s.traj.desired(t)
-    q2 = d["q2"] + 0.05 * rng.standard_normal(s.model.m)
-    q1 = s.ref.omega(q2, d["q"][s.model.part.dep])
+    q2, q1 = on_surface(s, rng, d["q2"], d["q"][s.model.part.dep])
     q = s.ref.join(q1, q2)
     dq = s.ref.X(q) @ (d["dq2"] + 0.2 * rng.standard_normal(s.model.m))
     if off:
