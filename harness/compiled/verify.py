@@ -7,8 +7,9 @@
 2. NAME_step on random states on the constraint and, a quarter of them, off it within phi_tol
    as a compliant contact leaves it (harness.oracle.controllers' step, the same discrete rule),
    torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see below; a
-   build.real = "float" controller: 256 x 2^-24, tests/test_embedded.py's derivation, without
-   the increment check, which a float theta_next's own rounding exceeds);
+   build.real = "float" controller: 256 x 2^-24 against the reference at the same
+   float-rounded q, dq and force, tests/test_embedded.py's derivation, without the increment
+   check, which a float theta_next's own rounding exceeds);
 3. a short sampled closed loop: the C controller and the Python one each in the reference plant
    from the same start, trajectories (q, dq, tau, theta) to 1000 x the step tolerance (1e-6).
 Prints the max errors; exit status 1 when a check fails. Errors are relative:
@@ -235,6 +236,8 @@ def check_step(s: Setup, rng, samples: int) -> list[Check]:
     for i in range(samples):
         k = int(rng.integers(0, max(s.steps, 1))) if s.steps else int(rng.integers(0, 1000))
         t, q, dq, f = random_state(s, rng, k, off=i % 4 == 3)    # a quarter off the surface
+        if single:      # the float step reads q, dq and f rounded: the reference gets the same
+            q, dq, f = (np.asarray(x, np.float32).astype(float) for x in (q, dq, f))
         theta = np.tile(s.random_theta(rng), py.theta.size // s.model.p)
         if single:              # the float state holds theta rounded: both start from it
             theta = theta.astype(np.float32).astype(float)
