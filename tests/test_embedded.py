@@ -123,3 +123,53 @@ def test_float_closed_loop_tracks_as_the_double_one(tmp_path, capsys, monkeypatc
     assert np.abs(tau_f - tau_d).max() < 1e-5 * np.abs(tau_d).max()
     assert abs(f["summary"]["force_error_rms"] - d["summary"]["force_error_rms"]) \
         < 1e-5 * d["summary"]["force_error_rms"] + 1e-9
+
+
+Z1_TUNED = """
+name = "z1_float"
+[robot]
+urdf = "{urdf}"
+locked_joints = {{ jointGripper = 0.0 }}
+frame = "link06"
+offset = [0.05, 0.0, 0.0]
+nominal_q = [0.0, 1.5, -1.0, -0.5, 0.0, 0.0]
+[constraint]
+type = "plane"
+point = [0.3631, 0.0, 0.3981]
+normal = [0.0, 0.0, 1.0]
+[controller]
+scheme = "le-online"
+[build]
+real = "float"
+[gains]
+gamma_f = 0.2642
+Gamma = [0.0003393, 0.02007, 0.1464, 0.246, 0.271, 10.91]
+K_v = [6.528, 34.67, 0.9427, 0.6862, 0.08222]
+K_p = [6.038, 32.07, 0.8719, 0.6346, 0.07605]
+mu = 10.0
+sigma_j = 0.05
+K_fi = 50.0
+k_r = 10.0
+K_f = 1.0
+[trajectory]
+amplitude = 0.1
+duration = 1.0
+"""
+
+
+def test_verify_charges_the_float_step_with_its_arithmetic_not_its_inputs_rounding(tmp_path):
+    """z1 le-online float with the gains `ahc tune` gave it (K_p 32 to 0.076, 1/Gamma up to
+    2,947): those gains amplify the rounding of q, dq and the reference in s = dq2 - dq2r, so
+    against a reference fed the double inputs the step erred 2.9e-5 and verify failed a sound
+    controller (256 u = 1.5e-5). Fed the same float-rounded inputs and reference, it errs
+    9e-7 (15 u)."""
+    from codegen.robot import models_dir
+    from codegen.spec import load
+    path = tmp_path / "z1.toml"
+    path.write_text(Z1_TUNED.format(urdf=models_dir() / "z1_description" / "urdf" / "z1.urdf"))
+    mdl = build_model(load(str(path)))
+    out = generate_c(mdl, tmp_path / "z1_float", sample_desired(mdl))
+    s = verify.Setup(out, cached_build(out, tmp_path / "builds").shared.parent)
+    tau = next(c for c in verify.check_step(s, np.random.default_rng(0), 100)
+               if c.name == "step tau")
+    assert tau.ok and tau.error < 0.25 * TAU_TOL, tau.error

@@ -7,9 +7,9 @@
 2. NAME_step on random states on the constraint and, a quarter of them, off it within phi_tol
    as a compliant contact leaves it (harness.oracle.controllers' step, the same discrete rule),
    torques and estimates to 1e-9 relative (float32 tables: 16 x 2^-24, see below; a
-   build.real = "float" controller: 256 x 2^-24 against the reference at the same
-   float-rounded q, dq and force, tests/test_embedded.py's derivation, without the increment
-   check, which a float theta_next's own rounding exceeds);
+   build.real = "float" controller: 256 x 2^-24 against the reference fed the same
+   float-rounded q, dq, force and desired trajectory, tests/test_embedded.py's derivation,
+   without the increment check, which a float theta_next's own rounding exceeds);
 3. a short sampled closed loop: the C controller and the Python one each in the reference plant
    from the same start, trajectories (q, dq, tau, theta) to 1000 x the step tolerance (1e-6).
 Prints the max errors; exit status 1 when a check fails. Errors are relative:
@@ -226,17 +226,34 @@ def random_state(s: Setup, rng, k: int, off: bool = False):
     return t, q, dq, f
 
 
+class Float32Trajectory:
+    """The desired signals as a build.real = "float" step reads them, rounded to single
+    precision (its embedded trajectory, or the caller's ref); the rest of `traj` as it is."""
+
+    def __init__(self, traj):
+        self._traj = traj
+
+    def derivatives(self, t: float) -> np.ndarray:
+        return np.asarray(self._traj.derivatives(t), np.float32).astype(float)
+
+    def force_d(self, t: float) -> np.ndarray:
+        return np.atleast_1d(np.asarray(self._traj.force_d(t), np.float32)).astype(float)
+
+    def __getattr__(self, name):
+        return getattr(self._traj, name)
+
+
 def check_step(s: Setup, rng, samples: int) -> list[Check]:
     """NAME_step against the reference controller's step from the same estimates. Half the
     samples pass ref explicitly, half take the embedded trajectory (when there is one)."""
-    py = make_controller(s.spec, s.ref, s.traj)
-    c = s.lib.controller(ref=s.ref, traj=s.traj)
     single = s.spec["build.real"] == "float"
+    py = make_controller(s.spec, s.ref, Float32Trajectory(s.traj) if single else s.traj)
+    c = s.lib.controller(ref=s.ref, traj=s.traj)
     e_tau = e_theta = e_dtheta = 0.0
     for i in range(samples):
         k = int(rng.integers(0, max(s.steps, 1))) if s.steps else int(rng.integers(0, 1000))
         t, q, dq, f = random_state(s, rng, k, off=i % 4 == 3)    # a quarter off the surface
-        if single:      # the float step reads q, dq and f rounded: the reference gets the same
+        if single:      # the float step reads q, dq and f rounded (and its reference: py.traj)
             q, dq, f = (np.asarray(x, np.float32).astype(float) for x in (q, dq, f))
         theta = np.tile(s.random_theta(rng), py.theta.size // s.model.p)
         if single:              # the float state holds theta rounded: both start from it
