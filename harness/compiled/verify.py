@@ -163,15 +163,13 @@ def on_surface(s: Setup, rng, q2c: np.ndarray, q1_guess: np.ndarray,
     controller is not at fault there. The last try is q2c itself, on the constraint where
     generate-c checked it (nominal_q, the desired trajectory); if Omega fails there too, that is
     the error."""
-    for k in range(OMEGA_TRIES):
-        last = k == OMEGA_TRIES - 1
-        q2 = q2c + (0.0 if last else spread / 2 ** k) * rng.standard_normal(q2c.size)
+    for k in range(OMEGA_TRIES - 1):
+        q2 = q2c + spread / 2 ** k * rng.standard_normal(q2c.size)
         try:
             return q2, s.ref.omega(q2, q1_guess)
         except SpecError:
-            if last:
-                raise
-    raise AssertionError("unreachable")
+            pass
+    return q2c.copy(), s.ref.omega(q2c, q1_guess)
 
 
 def check_functions(s: Setup, rng, samples: int) -> list[Check]:
