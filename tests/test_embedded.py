@@ -159,10 +159,10 @@ duration = 1.0
 
 def test_verify_charges_the_float_step_with_its_arithmetic_not_its_inputs_rounding(tmp_path):
     """z1 le-online float with the gains `ahc tune` gave it (K_p 32 to 0.076, 1/Gamma up to
-    2,947): those gains amplify the rounding of q, dq and the reference in s = dq2 - dq2r, so
-    against a reference fed the double inputs the step erred 2.9e-5 and verify failed a sound
-    controller (256 u = 1.5e-5). Fed the same float-rounded inputs and reference, it errs
-    9e-7 (15 u)."""
+    2,947): those gains amplify the rounding of q, dq and the reference in s = dq2 - dq2r, and
+    `ahc verify` failed a sound controller against a reference fed them in double (2.9e-5 over
+    its 3 s and 200 samples; 256 u = 1.5e-5). Here, with q, dq and f rounded but not the
+    reference, the step errs 5.0e-6; with both rounded, as verify now feeds them, 4.5e-7."""
     from codegen.robot import models_dir
     from codegen.spec import load
     path = tmp_path / "z1.toml"

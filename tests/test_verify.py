@@ -151,10 +151,19 @@ def test_verify_draws_states_where_the_surface_is_in_reach(tmp_path):
             unreachable += 1
     assert unreachable >= 3, unreachable    # verify's 1000 draws of the omega check met some
 
-    s = SimpleNamespace(ref=ref)      # on_surface reads s.ref only
-    for _ in range(40):
+    misses = []
+
+    def counted(q2, q1_guess):       # ref.omega, with its failures counted
+        try:
+            return ref.omega(q2, q1_guess)
+        except SpecError:
+            misses.append(q2)
+            raise
+    s = SimpleNamespace(ref=SimpleNamespace(omega=counted))    # on_surface reads s.ref only
+    for _ in range(200):
         q2, q1 = verify.on_surface(s, rng, q2c, guess)
         assert np.max(np.abs(ref.phi(ref.join(q1, q2)))) <= 1e-10
+    assert misses, "no draw needed a second one: the retry went untested"
 
     def no_root(q2, q1_guess):
         raise SpecError("constraint: no root")

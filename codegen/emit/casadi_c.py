@@ -19,8 +19,8 @@ the internal helpers are prefixed NAME_roles (static).
 The step's stages (the main file) read and write their arguments unconditionally. CasADi's C
 tests every argument and result pointer at each element it reads or writes (`arg[i] ? arg[i][k]
 : 0`, `if (res[i] != 0) res[i][k] = ...`) so that a caller may pass NULL for what it does not
-need; the controller's step always passes every one, so these tests are dead there, and they
-cost 290 of Panda ne's 4,800 instructions a step (callgrind, the paper's law, native). Called
+need; the controller's step always passes every one, so these tests are dead there (a test
+and a branch for each of Panda ne's 346 reads and 352 writes, about 6 % of its step). Called
 directly, NAME_law and NAME_law_tau need every pointer non-null (the header says so). The roles
 keep CasADi's convention: verify passes NULL for outputs it does not read.
 

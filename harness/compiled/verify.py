@@ -159,8 +159,8 @@ def on_surface(s: Setup, rng, q2c: np.ndarray, q1_guess: np.ndarray,
                spread: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """(q2, q1 = Omega(q2)) with q2 = q2c + spread N(0, 1), drawn again with half the spread
     where Omega has no root: near a workspace edge a perturbation of q2 leaves the surface's
-    reach (so100 and tiago on a cylinder: no q1 within 3.5 mm of it), and the generated
-    controller is not at fault there. The last try is q2c itself, on the constraint where
+    reach (so100 on a cylinder, tests/test_verify.py), and the generated controller is not at
+    fault there. The last try is q2c itself, on the constraint where
     generate-c checked it (nominal_q, the desired trajectory); if Omega fails there too, that is
     the error."""
     for k in range(OMEGA_TRIES - 1):
