@@ -183,6 +183,42 @@ def test_clang_compiles_warning_free(sources, cache):
         cached_build(sources[d], cache, cc="clang")
 
 
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_casadi_truth_values_compile_under_the_strict_warnings(tmp_path, real):
+    """CasADi's C uses reals as truth values (if_else, not, and, or) and omits its own header;
+    codegen.emit.casadi_c rewrites both, so a graph with all four compiles under -Werror and
+    STRICT_WARNINGS (-Wconversion, -Wmissing-prototypes, ...) with gcc, and clang where
+    installed, and still computes the same values."""
+    import casadi as ca
+    from codegen.emit import casadi_c
+    x = ca.SX.sym("x", 3)
+    y = ca.vertcat(ca.if_else(x[0] > 0, x[1], 0), ca.logic_not(x[0]), ca.logic_and(x[0], x[1]),
+                   ca.logic_or(x[1], x[2]))
+    f = ca.Function("tv_f", [x], [y])
+    c, h = casadi_c.export("tv", [f], real=real)
+    assert not re.search(r"\(a\d+\?|\(!a\d+\)|\(a\d+(&&|\|\|)a\d+\)", c), c
+    (tmp_path / "tv_casadi.c").write_text(c)
+    (tmp_path / "tv_casadi.h").write_text(h)
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "tv_casadi.h"\n'
+        "int main(void) {\n  static const casadi_real xs[4][3] = {{1, 2, 0}, {0, 3, 0}, "
+        "{-1, 0, 0}, {0, 0, 0}};\n  casadi_real out[4];\n  int i, k;\n"
+        "  for (k = 0; k < 4; ++k) {\n    const casadi_real *arg[1];\n    casadi_real *res[1];\n"
+        "    arg[0] = xs[k]; res[0] = out;\n    if (tv_f(arg, res, 0, 0, 0)) return 1;\n"
+        '    for (i = 0; i < 4; ++i) printf("%g ", (double)out[i]);\n  }\n  return 0;\n}\n')
+    expected = [float(v) for xs in ([1, 2, 0], [0, 3, 0], [-1, 0, 0], [0, 0, 0])
+                for v in np.array(f(xs)).ravel()]     # CasADi's own evaluation
+    for cc in ("gcc", "clang"):
+        if shutil.which(cc) is None:
+            continue
+        exe = tmp_path / f"tv_{cc}"
+        res = _run([cc, *CFLAGS, "-I", str(tmp_path), str(tmp_path / "tv_casadi.c"),
+                    str(tmp_path / "main.c"), "-o", str(exe), "-lm"])
+        assert res.returncode == 0, res.stderr
+        out = _run([str(exe)])
+        assert [float(v) for v in out.stdout.split()] == expected, out.stdout
+
+
 _FUZZ = r"""
 #include <stdio.h>
 #include <stdlib.h>

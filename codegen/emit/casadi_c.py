@@ -1,12 +1,17 @@
 """CasADi's C export of a controller's Functions: one CodeGenerator, `casadi_int` = int and
 `casadi_real` = double set explicitly, internal symbols prefixed with the controller name.
 
-CasADi 3.8 leaves three things that clash with our conventions (STYLE 4, 8), fixed here:
+CasADi 3.8 leaves five things that clash with our conventions (STYLE 4, 8), fixed here:
 - a few math helpers (casadi_sq, casadi_fabs, ...) are emitted without `static`; they are
   prefixed by CASADI_PREFIX, but nothing outside the file needs them, so they become static;
 - every generated function takes (arg, res, iw, w, mem) and many use none of iw, w, mem, which
   -Wextra reports as unused parameters; one diagnostic pragma silences exactly that warning
   in this file (GCC and clang both read it);
+- it uses casadi_reals as truth values, `(a12?a3:0)`, `(!a12)`, `(a1&&a2)`: implicit
+  conversions to bool that clang's -Wconversion reports; `a12!=0` says the same (NaN too is
+  != 0);
+- it does not include its own header, so -Wmissing-prototypes reports every function; the
+  header is included;
 - it exports NAME_casadi_version, which is NAME_version of a controller named NAME_casadi: two
   such controllers would not link into one program. It becomes NAME_casadi_version_numbers
   (no tail of it is a suffix of our API).
@@ -40,6 +45,10 @@ import casadi as ca
 from .cformat import single_precision
 
 _NON_STATIC_HELPER = re.compile(r"^(casadi_real|casadi_int|void|int) (casadi_\w+)\(", re.M)
+# casadi_reals used as truth values: if_else (a12?a3:0), not (!a12), and (a1&&a2), or (a1||a2)
+_REAL_CONDITION = re.compile(r"\((a\d+)\?")
+_REAL_NOT = re.compile(r"\(!(a\d+)\)")
+_REAL_LOGIC = re.compile(r"\((a\d+)(&&|\|\|)(a\d+)\)")
 _VERSION_FN = "casadi_version"
 VERSION_FN = "casadi_version_numbers"
 _PRAGMA = ('#if defined(__GNUC__)\n'
@@ -90,13 +99,16 @@ def export(name: str, functions: list[ca.Function], roles: bool = False,
         c = Path(tmp, f"{stem}.c").read_text()
         h = Path(tmp, f"{stem}.h").read_text()
     c = _NON_STATIC_HELPER.sub(r"static \1 \2(", c)
+    c = _REAL_CONDITION.sub(r"(\1!=0?", c)
+    c = _REAL_NOT.sub(r"(\1==0)", c)
+    c = _REAL_LOGIC.sub(r"(\1!=0\2\3!=0)", c)
     if roles:
         c, h = _CONFIG_C.sub("", c, count=1), _CONFIG_H.sub("", h)
         if f"{stem}_casadi_version" in c or f"{stem}_casadi_version" in h:
             raise AssertionError("CasADi's configuration functions were not removed")
     old_fn = re.compile(rf"\b{name}_{_VERSION_FN}\(")
     c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
-    c = c.replace("#include <math.h>\n", "#include <math.h>\n\n" + _PRAGMA, 1)
+    c = c.replace("#include <math.h>\n", f'#include <math.h>\n#include "{stem}.h"\n\n' + _PRAGMA, 1)
     if not roles:
         c, h = dense_io(c), _DENSE_NOTE + h
     if real == "float":

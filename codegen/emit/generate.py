@@ -113,7 +113,7 @@ def _context(law: Law, table: TableData, work: dict) -> dict:
         "storage": sp["table.storage"],
         "upd": update_tables(law), "trig": trig.context(mdl.n),
         "profile": sp["build.profile"], "opt_flags": " ".join(manifest.BUILD_PROFILES[
-            sp["build.profile"]]),
+            sp["build.profile"]]), "strict_warnings": " ".join(manifest.STRICT_WARNINGS),
         "dep_index": list(mdl.part.dep),
         # le-desired: the kernels read the table row in place at decimation 1, else the
         # interpolated (double) row; each row of Yd as [(lo, len, offset) of its runs] and its

@@ -137,7 +137,7 @@ static int hal_wait_input(void)
     if (rc < 0) return hal_error("poll %s: %s", hal_in_name, strerror(errno));
     if (rc == 0) {
         return hal_error("line %ld: no sample within its tick (-r, %.6g s a tick)", hal_line + 1,
-                         1.0 / panda_plane_le_desired_RATE);
+                         (double)(1.0 / panda_plane_le_desired_RATE));
     }
     return 0;
 }
@@ -187,7 +187,7 @@ static int hal_parse(double *x, int n)
         if (*p == '\0') {
             return hal_error("line %ld: %d numbers (q, dq, force), expected %d", hal_line, i, n);
         }
-        x[i] = strtod(p, &end);
+        x[i] = (double)strtod(p, &end);
         if (end == p || !(*end == '\0' || isspace((unsigned char)*end))) {
             return hal_error("line %ld: number %d is not a number", hal_line, i + 1);
         }
@@ -229,7 +229,7 @@ int panda_plane_le_desired_hal_read_force(double force[panda_plane_le_desired_NC
 int panda_plane_le_desired_hal_write_torque(const double tau[panda_plane_le_desired_NQ], int status)
 {
     int i, bad = 0;
-    for (i = 0; i < panda_plane_le_desired_NQ; ++i) bad |= fprintf(hal_out, "%.17g ", tau[i]) < 0;
+    for (i = 0; i < panda_plane_le_desired_NQ; ++i) bad |= fprintf(hal_out, "%.17g ", (double)tau[i]) < 0;
     bad |= fprintf(hal_out, "%d\n", status) < 0;
     if (bad || fflush(hal_out) != 0) return hal_error("write %s: %s", hal_out_name, strerror(errno));
     if (hal_ticks_left > 0) --hal_ticks_left;

@@ -21,6 +21,7 @@ extern "C" {
 #endif
 
 #include <math.h>
+#include "panda_plane_le_online_casadi.h"
 
 #if defined(__GNUC__)
 /* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */
@@ -1142,10 +1143,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a029=(a029-a291);
   a027=(a027*a029);
   a029=(a003*a027);
-  a029=(a001?a029:0);
+  a029=(a001!=0?a029:0);
   res[0][30]=a029;
   a032=(a032*a027);
-  a032=(a001?a032:0);
+  a032=(a001!=0?a032:0);
   a029=9.8100000000000005e+00;
   a292=(a029*a036);
   a293=arg[3][12];
@@ -1310,11 +1311,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a314=(a032+a314);
   a045=(a314*a352);
   a049=(a049*a027);
-  a049=(a001?a049:0);
+  a049=(a001!=0?a049:0);
   a045=(a045+a049);
   res[0][32]=a045;
   a045=(a060*a027);
-  a045=(a001?a045:0);
+  a045=(a001!=0?a045:0);
   res[0][33]=a045;
   a045=(a059*a356);
   a049=(a057*a348);
@@ -1322,11 +1323,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a357=(a004*a357);
   a358=(a357*a352);
   a359=(a062*a027);
-  a359=(a001?a359:0);
+  a359=(a001!=0?a359:0);
   a359=(a358+a359);
   res[0][34]=a359;
   a359=(a065*a027);
-  a359=(a001?a359:0);
+  a359=(a001!=0?a359:0);
   a360=(a059*a348);
   a361=(a057*a356);
   a362=(a360-a361);
@@ -1334,11 +1335,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a359=(a359-a363);
   res[0][35]=a359;
   a359=(a069*a027);
-  a359=(a001?a359:0);
+  a359=(a001!=0?a359:0);
   a359=(a359-a358);
   res[0][36]=a359;
   a072=(a072*a027);
-  a072=(a001?a072:0);
+  a072=(a001!=0?a072:0);
   a359=(a014*a311);
   a358=(a009*a305);
   a359=(a359-a358);
@@ -1369,7 +1370,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a072=(a072-a369);
   res[0][37]=a072;
   a077=(a077*a027);
-  a077=(a001?a077:0);
+  a077=(a001!=0?a077:0);
   a072=(a007*a365);
   a369=(a020*a359);
   a072=(a072-a369);
@@ -1562,11 +1563,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a045=(a077+a045);
   a049=(a045*a352);
   a082=(a082*a027);
-  a082=(a001?a082:0);
+  a082=(a001!=0?a082:0);
   a049=(a049+a082);
   res[0][39]=a049;
   a098=(a098*a027);
-  a098=(a001?a098:0);
+  a098=(a001!=0?a098:0);
   a049=(a084*a077);
   a032=(a032+a049);
   a049=(a088*a032);
@@ -1623,7 +1624,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a098=(a098-a090);
   res[0][40]=a098;
   a109=(a109*a027);
-  a109=(a001?a109:0);
+  a109=(a001!=0?a109:0);
   a098=(a114*a161);
   a090=(a105*a008);
   a375=(a098+a090);
@@ -1660,7 +1661,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a109=(a109-a091);
   res[0][41]=a109;
   a118=(a118*a027);
-  a118=(a001?a118:0);
+  a118=(a001!=0?a118:0);
   a109=(a373-a104);
   a091=(a109*a298);
   a114=(a114*a008);
@@ -1688,7 +1689,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a118=(a118-a107);
   res[0][42]=a118;
   a126=(a126*a027);
-  a126=(a001?a126:0);
+  a126=(a001!=0?a126:0);
   a118=(a375+a090);
   a107=(a118*a298);
   a334=(a331-a087);
@@ -1709,7 +1710,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a126=(a126+a376);
   a295=(a126*a352);
   a132=(a132*a027);
-  a132=(a001?a132:0);
+  a132=(a001!=0?a132:0);
   a295=(a295+a132);
   res[0][44]=a295;
   a295=(a090-a375);
@@ -1719,11 +1720,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a132=(a132+a324);
   a324=(a132*a352);
   a138=(a138*a027);
-  a138=(a001?a138:0);
+  a138=(a001!=0?a138:0);
   a324=(a324+a138);
   res[0][45]=a324;
   a143=(a143*a027);
-  a143=(a001?a143:0);
+  a143=(a001!=0?a143:0);
   a324=(a331*a083);
   a138=(a090*a088);
   a138=(a324-a138);
@@ -1737,11 +1738,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a043=(a043+a006);
   a006=(a043*a352);
   a150=(a150*a027);
-  a150=(a001?a150:0);
+  a150=(a001!=0?a150:0);
   a006=(a006+a150);
   res[0][47]=a006;
   a156=(a156*a027);
-  a156=(a001?a156:0);
+  a156=(a001!=0?a156:0);
   a329=(a380+a329);
   a006=(a329*a083);
   a150=(a104-a373);
@@ -1751,13 +1752,13 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a156=(a156-a299);
   res[0][48]=a156;
   a156=(a159*a027);
-  a156=(a001?a156:0);
+  a156=(a001!=0?a156:0);
   a376=(a376-a324);
   a324=(a376*a352);
   a156=(a156-a324);
   res[0][49]=a156;
   a172=(a172*a027);
-  a172=(a001?a172:0);
+  a172=(a001!=0?a172:0);
   a156=(a162*a049);
   a324=(a164*a315);
   a156=(a156+a324);
@@ -1800,7 +1801,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a172=(a172-a163);
   res[0][50]=a172;
   a178=(a178*a027);
-  a178=(a001?a178:0);
+  a178=(a001!=0?a178:0);
   a172=(a183*a324);
   a163=(a175*a008);
   a298=(a172+a163);
@@ -1839,7 +1840,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a178=(a178-a379);
   res[0][51]=a178;
   a188=(a188*a027);
-  a188=(a001?a188:0);
+  a188=(a001!=0?a188:0);
   a178=(a298-a172);
   a379=(a178*a382);
   a183=(a183*a008);
@@ -1869,7 +1870,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a188=(a188-a175);
   res[0][52]=a188;
   a192=(a192*a027);
-  a192=(a001?a192:0);
+  a192=(a001!=0?a192:0);
   a188=(a327+a297);
   a175=(a188*a382);
   a341=(a374-a318);
@@ -1886,7 +1887,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a192=(a192-a323);
   res[0][53]=a192;
   a199=(a199*a027);
-  a199=(a001?a199:0);
+  a199=(a001!=0?a199:0);
   a192=(a327*a177);
   a323=(a318*a186);
   a323=(a192-a323);
@@ -1896,7 +1897,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a199=(a199-a383);
   res[0][54]=a199;
   a203=(a203*a027);
-  a203=(a001?a203:0);
+  a203=(a001!=0?a203:0);
   a199=(a318+a374);
   a383=(a199*a177);
   a384=(a297-a327);
@@ -1909,7 +1910,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a203=(a203-a386);
   res[0][55]=a203;
   a210=(a210*a027);
-  a210=(a001?a210:0);
+  a210=(a001!=0?a210:0);
   a203=(a374*a186);
   a386=(a297*a177);
   a386=(a203+a386);
@@ -1918,7 +1919,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a210=(a210-a320);
   res[0][56]=a210;
   a215=(a215*a027);
-  a215=(a001?a215:0);
+  a215=(a001!=0?a215:0);
   a183=(a161-a183);
   a210=(a183*a177);
   a320=(a172+a298);
@@ -1931,7 +1932,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a215=(a215-a388);
   res[0][57]=a215;
   a221=(a221*a027);
-  a221=(a001?a221:0);
+  a221=(a001!=0?a221:0);
   a215=(a172-a298);
   a388=(a215*a177);
   a086=(a086-a161);
@@ -1944,7 +1945,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a221=(a221-a161);
   res[0][58]=a221;
   a228=(a228*a027);
-  a228=(a001?a228:0);
+  a228=(a001!=0?a228:0);
   a221=(a172*a088);
   a203=(a203+a192);
   a221=(a221-a203);
@@ -1952,7 +1953,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a228=(a228-a203);
   res[0][59]=a228;
   a244=(a244*a027);
-  a244=(a001?a244:0);
+  a244=(a001!=0?a244:0);
   a228=(a231*a156);
   a203=(a234*a321);
   a319=(a319+a203);
@@ -2009,7 +2010,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a244=(a244-a242);
   res[0][60]=a244;
   a252=(a252*a027);
-  a252=(a001?a252:0);
+  a252=(a001!=0?a252:0);
   a244=(a180*a390);
   a242=(a241*a008);
   a240=(a244+a242);
@@ -2053,7 +2054,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a252=(a252-a102);
   res[0][61]=a252;
   a257=(a257*a027);
-  a257=(a001?a257:0);
+  a257=(a001!=0?a257:0);
   a252=(a240-a232);
   a102=(a252*a389);
   a180=(a180*a008);
@@ -2083,7 +2084,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a257=(a257-a250);
   res[0][62]=a257;
   a259=(a259*a027);
-  a259=(a001?a259:0);
+  a259=(a001!=0?a259:0);
   a257=(a092+a082);
   a389=(a257*a389);
   a250=(a390-a358);
@@ -2100,7 +2101,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a259=(a259-a171);
   res[0][63]=a259;
   a263=(a263*a027);
-  a263=(a001?a263:0);
+  a263=(a001!=0?a263:0);
   a259=(a358*a115);
   a171=(a092*a247);
   a259=(a259+a171);
@@ -2110,7 +2111,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a263=(a263-a332);
   res[0][64]=a263;
   a268=(a268*a027);
-  a268=(a001?a268:0);
+  a268=(a001!=0?a268:0);
   a263=(a082-a092);
   a332=(a263*a115);
   a156=(a358+a390);
@@ -2123,7 +2124,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a268=(a268-a393);
   res[0][65]=a268;
   a275=(a275*a027);
-  a275=(a001?a275:0);
+  a275=(a001!=0?a275:0);
   a268=(a082*a247);
   a393=(a390*a115);
   a268=(a268-a393);
@@ -2132,7 +2133,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a275=(a275-a241);
   res[0][66]=a275;
   a280=(a280*a027);
-  a280=(a001?a280:0);
+  a280=(a001!=0?a280:0);
   a275=(a232+a240);
   a241=(a275*a115);
   a180=(a203-a180);
@@ -2145,7 +2146,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a280=(a280-a395);
   res[0][67]=a280;
   a284=(a284*a027);
-  a284=(a001?a284:0);
+  a284=(a001!=0?a284:0);
   a321=(a321-a203);
   a115=(a321*a115);
   a203=(a232-a240);
@@ -2158,7 +2159,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a284=(a284-a280);
   res[0][68]=a284;
   a030=(a030*a027);
-  a030=(a001?a030:0);
+  a030=(a001!=0?a030:0);
   a393=(a393-a171);
   a177=(a232*a177);
   a393=(a393-a177);
@@ -3010,8 +3011,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[4][0]=a233;
   res[5][0]=a005;
   res[5][1]=a000;
-  a291=(a001?a291:0);
-  a001=(!a001);
+  a291=(a001!=0?a291:0);
+  a001=(a001==0);
   a058=(a058*a061);
   a024=(a024*a023);
   a040=(a040*a042);
@@ -3089,7 +3090,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a058=(a058-a256);
   a184=(a184*a290);
   a058=(a058-a184);
-  a001=(a001?a058:0);
+  a001=(a001!=0?a058:0);
   a291=(a291+a001);
   res[5][2]=a291;
   a031=(a031-a026);

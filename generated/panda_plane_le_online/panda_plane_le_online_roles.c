@@ -21,6 +21,7 @@ extern "C" {
 #endif
 
 #include <math.h>
+#include "panda_plane_le_online_roles.h"
 
 #if defined(__GNUC__)
 /* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */

@@ -10,7 +10,8 @@
 # under BUILD_DIR, which `ahc generate-c` replaces with the directory.
 CC        ?= cc
 AR        ?= ar
-CFLAGS    ?= -std=c99 -pedantic -Wall -Wextra -O2
+WARNINGS  ?= -std=c99 -pedantic -Wall -Wextra -Wmissing-prototypes -Wstrict-prototypes -Wshadow -Wconversion -Wdouble-promotion -Wcast-qual -Wundef -Wvla -Wwrite-strings
+CFLAGS    ?= $(WARNINGS) -O2
 LDLIBS    ?= -lm
 BUILD_DIR ?= build
 

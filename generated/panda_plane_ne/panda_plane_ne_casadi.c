@@ -21,6 +21,7 @@ extern "C" {
 #endif
 
 #include <math.h>
+#include "panda_plane_ne_casadi.h"
 
 #if defined(__GNUC__)
 /* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */
@@ -1141,10 +1142,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a029=(a029-a291);
   a027=(a027*a029);
   a029=(a003*a027);
-  a029=(a001?a029:0);
+  a029=(a001!=0?a029:0);
   res[0][30]=a029;
   a032=(a032*a027);
-  a032=(a001?a032:0);
+  a032=(a001!=0?a032:0);
   a029=9.8100000000000005e+00;
   a292=(a029*a036);
   a293=arg[3][12];
@@ -1315,11 +1316,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a315=(a032+a315);
   a045=(a315*a348);
   a049=(a049*a027);
-  a049=(a001?a049:0);
+  a049=(a001!=0?a049:0);
   a045=(a045+a049);
   res[0][32]=a045;
   a045=(a060*a027);
-  a045=(a001?a045:0);
+  a045=(a001!=0?a045:0);
   res[0][33]=a045;
   a045=(a059*a352);
   a049=(a057*a346);
@@ -1327,11 +1328,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a353=(a004*a353);
   a354=(a353*a348);
   a355=(a062*a027);
-  a355=(a001?a355:0);
+  a355=(a001!=0?a355:0);
   a355=(a354+a355);
   res[0][34]=a355;
   a355=(a065*a027);
-  a355=(a001?a355:0);
+  a355=(a001!=0?a355:0);
   a356=(a059*a346);
   a357=(a057*a352);
   a358=(a356-a357);
@@ -1339,11 +1340,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a355=(a355-a359);
   res[0][35]=a355;
   a355=(a069*a027);
-  a355=(a001?a355:0);
+  a355=(a001!=0?a355:0);
   a355=(a355-a354);
   res[0][36]=a355;
   a072=(a072*a027);
-  a072=(a001?a072:0);
+  a072=(a001!=0?a072:0);
   a355=(a014*a312);
   a354=(a009*a306);
   a355=(a355-a354);
@@ -1376,7 +1377,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a072=(a072-a365);
   res[0][37]=a072;
   a077=(a077*a027);
-  a077=(a001?a077:0);
+  a077=(a001!=0?a077:0);
   a072=(a007*a313);
   a365=(a020*a355);
   a072=(a072-a365);
@@ -1394,7 +1395,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a077=(a077-a368);
   res[0][38]=a077;
   a082=(a082*a027);
-  a082=(a001?a082:0);
+  a082=(a001!=0?a082:0);
   a077=(a305*a348);
   a311=(a323*a311);
   a359=(a327*a359);
@@ -1575,7 +1576,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a082=(a082-a049);
   res[0][39]=a082;
   a098=(a098*a027);
-  a098=(a001?a098:0);
+  a098=(a001!=0?a098:0);
   a082=(a084*a077);
   a032=(a032-a082);
   a082=(a088*a032);
@@ -1632,7 +1633,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a098=(a098-a090);
   res[0][40]=a098;
   a109=(a109*a027);
-  a109=(a001?a109:0);
+  a109=(a001!=0?a109:0);
   a098=(a114*a368);
   a090=(a105*a035);
   a008=(a098+a090);
@@ -1671,7 +1672,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a109=(a109-a377);
   res[0][41]=a109;
   a118=(a118*a027);
-  a118=(a001?a118:0);
+  a118=(a001!=0?a118:0);
   a109=(a329-a091);
   a377=(a109*a338);
   a114=(a114*a035);
@@ -1699,7 +1700,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a118=(a118-a107);
   res[0][42]=a118;
   a126=(a126*a027);
-  a126=(a001?a126:0);
+  a126=(a001!=0?a126:0);
   a118=(a008-a090);
   a107=(a118*a338);
   a334=(a087-a369);
@@ -1720,11 +1721,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a126=(a126+a332);
   a372=(a126*a348);
   a132=(a132*a027);
-  a132=(a001?a132:0);
+  a132=(a001!=0?a132:0);
   a372=(a372+a132);
   res[0][44]=a372;
   a138=(a138*a027);
-  a138=(a001?a138:0);
+  a138=(a001!=0?a138:0);
   a372=(a090+a008);
   a132=(a372*a083);
   a295=(a369+a087);
@@ -1734,7 +1735,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a138=(a138-a339);
   res[0][45]=a138;
   a143=(a143*a027);
-  a143=(a001?a143:0);
+  a143=(a001!=0?a143:0);
   a138=(a087*a083);
   a339=(a090*a088);
   a339=(a138+a339);
@@ -1748,11 +1749,11 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a325=(a325+a301);
   a301=(a325*a348);
   a150=(a150*a027);
-  a150=(a001?a150:0);
+  a150=(a001!=0?a150:0);
   a301=(a301+a150);
   res[0][47]=a301;
   a156=(a156*a027);
-  a156=(a001?a156:0);
+  a156=(a001!=0?a156:0);
   a373=(a330+a373);
   a301=(a373*a083);
   a150=(a091-a329);
@@ -1762,13 +1763,13 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a156=(a156-a006);
   res[0][48]=a156;
   a156=(a159*a027);
-  a156=(a001?a156:0);
+  a156=(a001!=0?a156:0);
   a332=(a332-a138);
   a138=(a332*a348);
   a156=(a156-a138);
   res[0][49]=a156;
   a172=(a172*a027);
-  a172=(a001?a172:0);
+  a172=(a001!=0?a172:0);
   a156=(a162*a082);
   a138=(a164*a316);
   a156=(a156+a138);
@@ -1811,7 +1812,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a172=(a172-a163);
   res[0][50]=a172;
   a178=(a178*a027);
-  a178=(a001?a178:0);
+  a178=(a001!=0?a178:0);
   a172=(a183*a138);
   a163=(a175*a035);
   a338=(a172+a163);
@@ -1852,7 +1853,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a178=(a178-a322);
   res[0][51]=a178;
   a188=(a188*a027);
-  a188=(a001?a188:0);
+  a188=(a001!=0?a188:0);
   a178=(a338-a172);
   a322=(a178*a299);
   a183=(a183*a035);
@@ -1882,7 +1883,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a188=(a188-a175);
   res[0][52]=a188;
   a192=(a192*a027);
-  a192=(a001?a192:0);
+  a192=(a001!=0?a192:0);
   a188=(a297+a374);
   a175=(a188*a299);
   a340=(a319-a326);
@@ -1899,7 +1900,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a192=(a192-a370);
   res[0][53]=a192;
   a199=(a199*a027);
-  a199=(a001?a199:0);
+  a199=(a001!=0?a199:0);
   a192=(a297*a177);
   a370=(a326*a186);
   a370=(a192-a370);
@@ -1909,7 +1910,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a199=(a199-a321);
   res[0][54]=a199;
   a203=(a203*a027);
-  a203=(a001?a203:0);
+  a203=(a001!=0?a203:0);
   a199=(a326+a319);
   a321=(a199*a177);
   a379=(a374-a297);
@@ -1922,7 +1923,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a203=(a203-a381);
   res[0][55]=a203;
   a210=(a210*a027);
-  a210=(a001?a210:0);
+  a210=(a001!=0?a210:0);
   a203=(a319*a186);
   a381=(a374*a177);
   a381=(a203+a381);
@@ -1931,7 +1932,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a210=(a210-a324);
   res[0][56]=a210;
   a215=(a215*a027);
-  a215=(a001?a215:0);
+  a215=(a001!=0?a215:0);
   a183=(a368-a183);
   a210=(a183*a177);
   a324=(a172+a338);
@@ -1944,7 +1945,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a215=(a215-a383);
   res[0][57]=a215;
   a221=(a221*a027);
-  a221=(a001?a221:0);
+  a221=(a001!=0?a221:0);
   a215=(a172-a338);
   a383=(a215*a177);
   a086=(a086-a368);
@@ -1957,7 +1958,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a221=(a221-a368);
   res[0][58]=a221;
   a228=(a228*a027);
-  a228=(a001?a228:0);
+  a228=(a001!=0?a228:0);
   a221=(a172*a088);
   a203=(a203+a192);
   a221=(a221-a203);
@@ -1965,7 +1966,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a228=(a228-a203);
   res[0][59]=a228;
   a244=(a244*a027);
-  a244=(a001?a244:0);
+  a244=(a001!=0?a244:0);
   a228=(a231*a156);
   a203=(a234*a328);
   a320=(a320+a203);
@@ -2022,7 +2023,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a244=(a244-a242);
   res[0][60]=a244;
   a252=(a252*a027);
-  a252=(a001?a252:0);
+  a252=(a001!=0?a252:0);
   a244=(a180*a384);
   a242=(a241*a035);
   a240=(a244+a242);
@@ -2069,7 +2070,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a252=(a252-a102);
   res[0][61]=a252;
   a257=(a257*a027);
-  a257=(a001?a257:0);
+  a257=(a001!=0?a257:0);
   a252=(a240-a232);
   a102=(a252*a368);
   a180=(a180*a035);
@@ -2099,7 +2100,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a257=(a257-a250);
   res[0][62]=a257;
   a259=(a259*a027);
-  a259=(a001?a259:0);
+  a259=(a001!=0?a259:0);
   a257=(a156+a320);
   a368=(a257*a368);
   a250=(a384-a354);
@@ -2116,7 +2117,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a259=(a259-a171);
   res[0][63]=a259;
   a263=(a263*a027);
-  a263=(a001?a263:0);
+  a263=(a001!=0?a263:0);
   a259=(a354*a115);
   a171=(a156*a247);
   a259=(a259+a171);
@@ -2126,7 +2127,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a263=(a263-a192);
   res[0][64]=a263;
   a268=(a268*a027);
-  a268=(a001?a268:0);
+  a268=(a001!=0?a268:0);
   a263=(a320-a156);
   a192=(a263*a115);
   a371=(a354+a384);
@@ -2139,7 +2140,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a268=(a268-a092);
   res[0][65]=a268;
   a275=(a275*a027);
-  a275=(a001?a275:0);
+  a275=(a001!=0?a275:0);
   a268=(a320*a247);
   a092=(a384*a115);
   a268=(a268-a092);
@@ -2148,7 +2149,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a275=(a275-a241);
   res[0][66]=a275;
   a280=(a280*a027);
-  a280=(a001?a280:0);
+  a280=(a001!=0?a280:0);
   a275=(a232+a240);
   a241=(a275*a115);
   a180=(a305-a180);
@@ -2161,7 +2162,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a280=(a280-a386);
   res[0][67]=a280;
   a284=(a284*a027);
-  a284=(a001?a284:0);
+  a284=(a001!=0?a284:0);
   a328=(a328-a305);
   a115=(a328*a115);
   a305=(a232-a240);
@@ -2174,7 +2175,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a284=(a284-a280);
   res[0][68]=a284;
   a030=(a030*a027);
-  a030=(a001?a030:0);
+  a030=(a001!=0?a030:0);
   a092=(a092-a171);
   a177=(a232*a177);
   a092=(a092-a177);
@@ -2999,8 +3000,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[4][0]=a088;
   res[5][0]=a005;
   res[5][1]=a000;
-  a291=(a001?a291:0);
-  a001=(!a001);
+  a291=(a001!=0?a291:0);
+  a001=(a001==0);
   a058=(a058*a061);
   a024=(a024*a023);
   a040=(a040*a042);
@@ -3078,7 +3079,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a058=(a058-a256);
   a184=(a184*a290);
   a058=(a058-a184);
-  a001=(a001?a058:0);
+  a001=(a001!=0?a058:0);
   a291=(a291+a001);
   res[5][2]=a291;
   a031=(a031-a026);

@@ -21,6 +21,7 @@ extern "C" {
 #endif
 
 #include <math.h>
+#include "planar3_line_le_desired_casadi.h"
 
 #if defined(__GNUC__)
 /* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */
@@ -316,52 +317,52 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a09=(a09-a67);
   a07=(a07*a09);
   a09=(a06*a07);
-  a09=(a01?a09:0);
+  a09=(a01!=0?a09:0);
   res[0][1]=a09;
   res[0][2]=a00;
   a09=(a12*a07);
-  a09=(a01?a09:0);
+  a09=(a01!=0?a09:0);
   res[0][3]=a09;
   res[0][4]=a00;
   res[0][5]=a00;
   a17=(a17*a07);
-  a17=(a01?a17:0);
+  a17=(a01!=0?a17:0);
   res[0][6]=a17;
   res[0][7]=a00;
   res[0][8]=a00;
   res[0][9]=a00;
   a28=(a28*a07);
-  a28=(a01?a28:0);
+  a28=(a01!=0?a28:0);
   res[0][10]=a28;
   a36=(a36*a07);
-  a36=(a01?a36:0);
+  a36=(a01!=0?a36:0);
   res[0][11]=a36;
   res[0][12]=a00;
   a43=(a43*a07);
-  a43=(a01?a43:0);
+  a43=(a01!=0?a43:0);
   res[0][13]=a43;
   res[0][14]=a00;
   res[0][15]=a00;
   a49=(a49*a07);
-  a49=(a01?a49:0);
+  a49=(a01!=0?a49:0);
   res[0][16]=a49;
   res[0][17]=a00;
   res[0][18]=a00;
   res[0][19]=a00;
   a27=(a27*a07);
-  a27=(a01?a27:0);
+  a27=(a01!=0?a27:0);
   res[0][20]=a27;
   a63=(a63*a07);
-  a63=(a01?a63:0);
+  a63=(a01!=0?a63:0);
   res[0][21]=a63;
   res[0][22]=a00;
   a65=(a65*a07);
-  a65=(a01?a65:0);
+  a65=(a01!=0?a65:0);
   res[0][23]=a65;
   res[0][24]=a00;
   res[0][25]=a00;
   a14=(a14*a07);
-  a14=(a01?a14:0);
+  a14=(a01!=0?a14:0);
   res[0][26]=a14;
   res[0][27]=a00;
   res[0][28]=a00;
@@ -461,8 +462,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[4][0]=a72;
   res[5][0]=a24;
   res[5][1]=a00;
-  a67=(a01?a67:0);
-  a01=(!a01);
+  a67=(a01!=0?a67:0);
+  a01=(a01==0);
   a04=(a04*a08);
   a11=(a11*a13);
   a04=(a04+a11);
@@ -478,7 +479,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a04=(a04+a59);
   a02=(a02*a37);
   a04=(a04+a02);
-  a01=(a01?a04:0);
+  a01=(a01!=0?a04:0);
   a67=(a67+a01);
   res[5][2]=a67;
   a16=(a16-a15);

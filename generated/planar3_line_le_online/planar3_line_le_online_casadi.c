@@ -21,6 +21,7 @@ extern "C" {
 #endif
 
 #include <math.h>
+#include "planar3_line_le_online_casadi.h"
 
 #if defined(__GNUC__)
 /* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */
@@ -338,20 +339,20 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a39=(a39-a90);
   a37=(a37*a39);
   a39=(a36*a37);
-  a39=(a32?a39:0);
+  a39=(a32!=0?a39:0);
   a31=(a31+a39);
   res[0][1]=a31;
   res[0][2]=a00;
   a01=(a01*a11);
   a31=(a01*a25);
   a39=(a41*a37);
-  a39=(a32?a39:0);
+  a39=(a32!=0?a39:0);
   a31=(a31+a39);
   res[0][3]=a31;
   res[0][4]=a00;
   res[0][5]=a00;
   a46=(a46*a37);
-  a46=(a32?a46:0);
+  a46=(a32!=0?a46:0);
   a31=(a07*a18);
   a39=(a16*a26);
   a31=(a31+a39);
@@ -399,7 +400,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][8]=a00;
   res[0][9]=a00;
   a53=(a53*a37);
-  a53=(a32?a53:0);
+  a53=(a32!=0?a53:0);
   a06=(a06*a10);
   a06=(a05-a06);
   a46=(a09*a06);
@@ -427,7 +428,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a53=(a53-a12);
   res[0][10]=a53;
   a60=(a60*a37);
-  a60=(a32?a60:0);
+  a60=(a32!=0?a60:0);
   a53=(a57*a17);
   a12=(a53*a18);
   a31=(a10+a31);
@@ -439,7 +440,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][11]=a60;
   res[0][12]=a00;
   a67=(a67*a37);
-  a67=(a32?a67:0);
+  a67=(a32!=0?a67:0);
   a60=(a31*a18);
   a53=(a53*a21);
   a60=(a60+a53);
@@ -450,7 +451,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][14]=a00;
   res[0][15]=a00;
   a73=(a73*a37);
-  a73=(a32?a73:0);
+  a73=(a32!=0?a73:0);
   a67=(a31*a25);
   a73=(a73-a67);
   res[0][16]=a73;
@@ -458,7 +459,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][18]=a00;
   res[0][19]=a00;
   a52=(a52*a37);
-  a52=(a32?a52:0);
+  a52=(a32!=0?a52:0);
   a73=(a19*a23);
   a67=(a08*a31);
   a46=(a46-a67);
@@ -490,7 +491,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a52=(a52-a21);
   res[0][20]=a52;
   a85=(a85*a37);
-  a85=(a32?a85:0);
+  a85=(a32!=0?a85:0);
   a17=(a83*a17);
   a52=(a17*a18);
   a20=(a31+a20);
@@ -502,7 +503,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][21]=a85;
   res[0][22]=a00;
   a88=(a88*a37);
-  a88=(a32?a88:0);
+  a88=(a32!=0?a88:0);
   a18=(a20*a18);
   a74=(a17*a74);
   a18=(a18+a74);
@@ -513,7 +514,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][24]=a00;
   res[0][25]=a00;
   a43=(a43*a37);
-  a43=(a32?a43:0);
+  a43=(a32!=0?a43:0);
   a25=(a20*a25);
   a43=(a43-a25);
   res[0][26]=a43;
@@ -623,8 +624,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[4][0]=a13;
   res[5][0]=a02;
   res[5][1]=a00;
-  a90=(a32?a90:0);
-  a32=(!a32);
+  a90=(a32!=0?a90:0);
+  a32=(a32==0);
   a34=(a34*a38);
   a40=(a40*a42);
   a34=(a34+a40);
@@ -640,7 +641,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a34=(a34+a81);
   a33=(a33*a61);
   a34=(a34+a33);
-  a32=(a32?a34:0);
+  a32=(a32!=0?a34:0);
   a90=(a90+a32);
   res[5][2]=a90;
   a45=(a45-a44);

@@ -21,6 +21,7 @@ extern "C" {
 #endif
 
 #include <math.h>
+#include "planar3_line_ne_casadi.h"
 
 #if defined(__GNUC__)
 /* CasADi passes (arg, res, iw, w, mem) to every function; not all use them. */
@@ -338,20 +339,20 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a37=(a37-a88);
   a35=(a35*a37);
   a37=(a34*a35);
-  a37=(a30?a37:0);
+  a37=(a30!=0?a37:0);
   a29=(a29+a37);
   res[0][1]=a29;
   res[0][2]=a00;
   a01=(a01*a11);
   a29=(a01*a24);
   a37=(a39*a35);
-  a37=(a30?a37:0);
+  a37=(a30!=0?a37:0);
   a29=(a29+a37);
   res[0][3]=a29;
   res[0][4]=a00;
   res[0][5]=a00;
   a44=(a44*a35);
-  a44=(a30?a44:0);
+  a44=(a30!=0?a44:0);
   a29=(a07*a18);
   a37=(a16*a25);
   a29=(a29+a37);
@@ -402,7 +403,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][8]=a00;
   res[0][9]=a00;
   a51=(a51*a35);
-  a51=(a30?a51:0);
+  a51=(a30!=0?a51:0);
   a06=(a06*a10);
   a06=(a05-a06);
   a44=(a09*a06);
@@ -430,7 +431,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a51=(a51-a12);
   res[0][10]=a51;
   a58=(a58*a35);
-  a58=(a30?a58:0);
+  a58=(a30!=0?a58:0);
   a51=(a55*a17);
   a12=(a51*a21);
   a09=(a18*a23);
@@ -444,7 +445,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][11]=a58;
   res[0][12]=a00;
   a65=(a65*a35);
-  a65=(a30?a65:0);
+  a65=(a30!=0?a65:0);
   a58=(a29*a21);
   a51=(a51*a25);
   a58=(a58+a51);
@@ -455,7 +456,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][14]=a00;
   res[0][15]=a00;
   a71=(a71*a35);
-  a71=(a30?a71:0);
+  a71=(a30!=0?a71:0);
   a65=(a29*a24);
   a71=(a71-a65);
   res[0][16]=a71;
@@ -463,7 +464,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][18]=a00;
   res[0][19]=a00;
   a50=(a50*a35);
-  a50=(a30?a50:0);
+  a50=(a30!=0?a50:0);
   a71=(a19*a22);
   a65=(a08*a29);
   a44=(a44-a65);
@@ -495,7 +496,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a50=(a50-a25);
   res[0][20]=a50;
   a83=(a83*a35);
-  a83=(a30?a83:0);
+  a83=(a30!=0?a83:0);
   a17=(a81*a17);
   a50=(a17*a21);
   a18=(a18*a28);
@@ -509,7 +510,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][21]=a83;
   res[0][22]=a00;
   a86=(a86*a35);
-  a86=(a30?a86:0);
+  a86=(a30!=0?a86:0);
   a21=(a20*a21);
   a72=(a17*a72);
   a21=(a21+a72);
@@ -520,7 +521,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[0][24]=a00;
   res[0][25]=a00;
   a41=(a41*a35);
-  a41=(a30?a41:0);
+  a41=(a30!=0?a41:0);
   a24=(a20*a24);
   a41=(a41-a24);
   res[0][26]=a41;
@@ -620,8 +621,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   res[4][0]=a13;
   res[5][0]=a02;
   res[5][1]=a00;
-  a88=(a30?a88:0);
-  a30=(!a30);
+  a88=(a30!=0?a88:0);
+  a30=(a30==0);
   a32=(a32*a36);
   a38=(a38*a40);
   a32=(a32+a38);
@@ -637,7 +638,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a32=(a32+a79);
   a31=(a31*a59);
   a32=(a32+a31);
-  a30=(a30?a32:0);
+  a30=(a30!=0?a32:0);
   a88=(a88+a30);
   res[5][2]=a88;
   a43=(a43-a42);

@@ -1,5 +1,6 @@
 """`ahc build DIR`: compile a generated directory with gcc (or clang): C99, -pedantic -Wall
--Wextra -Werror and the optimisation flags of the spec's build.profile (portable: -O2; native:
+-Wextra -Werror, the stricter warnings of codegen.emit.manifest.STRICT_WARNINGS (-Wconversion,
+-Wmissing-prototypes, ...) and the optimisation flags of the spec's build.profile (portable: -O2; native:
 -O3 -march=native -ffp-contract=fast; `--profile` overrides), never fast-math. Produces
 lib<NAME>.so (for ctypes), lib<NAME>.a and the loop executable in DIR/build (or another build
 directory). With gcc it also writes DIR/build/report.json: the code size of each library object
@@ -24,10 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from codegen.emit.generate import BUILD_SUBDIR
-from codegen.emit.manifest import BUILD_PROFILES
+from codegen.emit.manifest import BUILD_PROFILES, STRICT_WARNINGS
 from codegen.errors import SpecError
 
-WARNINGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror")
+WARNINGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", *STRICT_WARNINGS)
 CFLAGS = (*WARNINGS, *BUILD_PROFILES["portable"])     # the portable profile (and cross builds)
 SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-fno-sanitize-recover=all")
 
