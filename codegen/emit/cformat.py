@@ -25,11 +25,29 @@ def real(x: float, single: bool = False) -> str:
 
 def reals(values, single: bool = False, per_line: int = 6) -> str:
     """Comma-separated literals, `per_line` a line (for array initialisers)."""
-    vals = [real(v, single) for v in np.asarray(values, dtype=float).reshape(-1)]
+    arr = np.asarray(values, dtype=float).reshape(-1)
+    if single or not np.all(np.isfinite(arr)):
+        vals = [real(v, single) for v in arr]          # real() names the non-finite value
+    else:
+        vals = list(map(repr, arr.tolist()))           # real(v) of each, without the per-call cost
     if not vals:
         return "0"
     rows = [", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line)]
     return ",\n    ".join(rows)
+
+
+def rows(table, single: bool = False, per_line: int = 6) -> str:
+    """The rows of a 2-D initialiser, "    {reals of the row}" joined by ",\n" (one finite
+    check and one conversion for the whole table: trajectory tables hold 10^5 numbers)."""
+    arr = np.asarray(table, dtype=float)
+    if single or not np.all(np.isfinite(arr)):
+        return ",\n".join("    {" + reals(r, single, per_line) + "}" for r in arr)
+    out = []
+    for r in arr.tolist():
+        vals = list(map(repr, r))
+        out.append("    {" + ",\n    ".join(", ".join(vals[i:i + per_line])
+                                           for i in range(0, len(vals), per_line)) + "}")
+    return ",\n".join(out)
 
 
 # C floating literals (2., 1.5e-03, 1e300; not 3.8.2 in a version), and what is not code

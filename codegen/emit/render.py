@@ -42,6 +42,7 @@ def environment() -> jinja2.Environment:
         keep_trailing_newline=True, autoescape=False)
     env.filters["real"] = cformat.real
     env.filters["reals"] = cformat.reals
+    env.filters["rows"] = cformat.rows
     env.filters["comment"] = cformat.comment
     return env
 
