@@ -82,3 +82,22 @@ def limits(spec, robot, r: int, halves: int) -> Limits:
                   force_max=float(force_max), theta_step=np.tile(step, halves),
                   z_max=z_max, stale_samples=spec["limits.stale_samples"],
                   contact_min=float(contact_min), contact_samples=spec["limits.contact_samples"])
+
+
+
+def rejection(code: int, dq, f, dq_max, force_max: float, joint_names, kinds=None) -> str | None:
+    """The message of a step rejected for an implausible velocity (-10) or force (-12), with the
+    joint and the numbers (None for any other status: its table text says it all). kinds: the
+    joints' "revolute" | "prismatic", for the unit. The velocity bounds are
+    limits.velocity_factor x the URDF's limits, so a URDF with placeholder limits (so100: 1
+    rad/s everywhere) makes a real transient implausible."""
+    dq, f, dq_max = (np.abs(np.atleast_1d(np.asarray(x, float))) for x in (dq, f, dq_max))
+    if code == -10:
+        i = int(np.argmax(dq > dq_max))
+        unit = "m/s" if kinds is not None and kinds[i] == "prismatic" else "rad/s"
+        return (f"joint {joint_names[i]} at {dq[i]:.3g} {unit}, above its {dq_max[i]:.3g} "
+                f"(limits.velocity_factor x its URDF velocity limit): sample rejected")
+    if code == -12:
+        return (f"a force of {f.max():.3g} N, above limits.force_max {force_max:.3g} N: sample "
+                f"rejected")
+    return None

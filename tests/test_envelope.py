@@ -141,6 +141,11 @@ def test_a_glitch_is_rejected_and_forgotten(lib, record, glitch, code):
         with pytest.raises(ControllerFault) as err:
             hit.step(t[K], bad_q, bad_dq, bad_f)
         assert err.value.status == CODE[code]
+        # the message names the joint (or the force) and the numbers, in C as in Python
+        words = {"dq": f"joint joint1 at {abs(bad_dq[0]):.3g} rad/s, above its",
+                 "f": f"a force of {abs(bad_f).max():.3g} N, above limits.force_max"}
+        for key, text in words.items():
+            assert (text in str(err.value)) == (key in glitch), (str(err.value), which)
         np.testing.assert_array_equal(hit.theta, th)
         if which == "python":
             np.testing.assert_array_equal(hit.z, z)

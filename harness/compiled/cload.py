@@ -22,6 +22,7 @@ import numpy as np
 
 from codegen import __version__
 from codegen.errors import SpecError
+from codegen.limits import rejection
 from harness.oracle.controllers import ControllerFault
 
 from .build import build, read_manifest, real_of, roles_library, shared_library
@@ -285,7 +286,10 @@ class CController:
             ref = self.reference(t)
         st, tau = self.step_raw(q, dq, np.atleast_1d(f_meas), ref)
         if st < 0:
-            raise ControllerError(st, self.clib.status_str(st))
+            man, rob = self.clib.manifest, getattr(self.ref, "robot", None)
+            raise ControllerError(st, rejection(
+                st, dq, f_meas, man["limits"]["dq_max"], man["limits"]["force_max"],
+                man["joint_names"], rob.kinds if rob else None) or self.clib.status_str(st))
         return tau
 
     @property

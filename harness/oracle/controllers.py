@@ -41,7 +41,7 @@ import numpy as np
 
 from codegen import estimates
 from codegen.errors import SpecError
-from codegen.limits import Limits, limits
+from codegen.limits import Limits, limits, rejection
 from codegen.spec import Spec
 from codegen.status import DIAGNOSTICS, STATUS
 
@@ -325,7 +325,10 @@ class Controller:
         if code:
             self.diag["rejected"] += code != -3
             self.reset_composite()
-            raise ControllerFault(code)
+            rob = self.ref.robot
+            raise ControllerFault(code, rejection(code, dq, f, self.limits.dq_max,
+                                                  self.limits.force_max, rob.joint_names,
+                                                  rob.kinds))
         moving = np.any(self.traj.derivatives(t)[1] != 0.0)
         if self.q_last is not None and moving and np.array_equal(q, self.q_last):
             self.stale += 1
