@@ -124,7 +124,8 @@ def choose_partition(robot: Robot, surfaces: list, nominal_q,
     unknown = [x for x in dependent_names if x not in robot.joint_names]
     if unknown:
         raise SpecError(f"{where}: no joint {unknown[0]!r} among the movable joints "
-                        f"({', '.join(robot.joint_names)})")
+                        f"({', '.join(robot.joint_names)}; a joint of robot.locked_joints is "
+                        f"not one)")
     if len(set(dependent_names)) != len(dependent_names) or len(dependent_names) != r:
         raise SpecError(f"{where}: expected {r} distinct joint name(s), one per constraint, "
                         f"got {list(dependent_names)}")

@@ -279,6 +279,10 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
         if jm.nq == 2:  # continuous joint: cos, sin
             q_ref[jm.idx_q], q_ref[jm.idx_q + 1] = np.cos(value), np.sin(value)
         elif jm.nq == 1:
+            lo, hi = full.lowerPositionLimit[jm.idx_q], full.upperPositionLimit[jm.idx_q]
+            if lo < hi and not lo - 1e-9 <= value <= hi + 1e-9:    # lo < hi: the URDF has limits
+                raise SpecError(f"spec field robot.locked_joints: {jname} = {value:g} is outside "
+                                f"its limits [{lo:g}, {hi:g}]")
             q_ref[jm.idx_q] = value
         else:
             raise SpecError(f"spec field robot.locked_joints: joint {jname!r} is not a "
@@ -290,11 +294,13 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
     if n < 2:
         raise SpecError(f"robot.urdf: {path.name} has {n} movable joint(s) after locking; "
                         f"at least 2 are needed")
-    for j in range(1, model.njoints):
-        if model.parents[j] != j - 1:
-            raise SpecError(f"robot.urdf: {path.name} is not a serial chain (joint "
-                            f"{model.names[j]!r} branches); lock the joints of the other "
-                            f"branches with robot.locked_joints")
+    for j in range(2, model.njoints):
+        if model.parents[j] != j - 1:      # j starts a branch beside the one j - 1 is on
+            at = model.names[model.parents[j]] if model.parents[j] else "the base"
+            raise SpecError(f"robot.urdf: {path.name} is not a serial chain: joints "
+                            f"{model.names[j - 1]!r} and {model.names[j]!r} are on two branches "
+                            f"from {at}; lock the joints of the branch the task does not use "
+                            f"with robot.locked_joints")
     kinds, axes, cont = [], [], []
     for jm in model.joints[1:]:
         k, ax, c = _joint_kind(jm)

@@ -433,6 +433,10 @@ def _check(f: Field, v):
             raise SpecError(f"{where}: must not be negative, got {v!r}")
         if f.key.startswith("gains.") and f.key not in NONNEGATIVE_GAINS and min(vals) <= 0:
             raise SpecError(f"{where}: gains must be positive, got {v!r}")
+        if f.key == "plant.mass_scale" and min(vals) <= 0:      # a true link mass <= 0
+            raise SpecError(f"{where}: every scale must be positive, got {v!r}")
+        if f.key == "plant.friction" and min(vals) < 0:         # it would feed energy in
+            raise SpecError(f"{where}: viscous friction must not be negative, got {v!r}")
         return vals[0] if _num(v) else vals
     if k == "names":
         if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
@@ -455,7 +459,7 @@ def _check(f: Field, v):
 
 def _check_force(where: str, v):
     if _num(v):
-        return {"kind": "constant", "value": float(v)}
+        v = {"kind": "constant", "value": v}
     if not isinstance(v, dict):
         raise SpecError(f"{where}: expected a number or a table with kind = ramp | sinusoid")
     kinds = {"constant": ("value",), "ramp": ("start", "end", "time"),
@@ -474,6 +478,12 @@ def _check_force(where: str, v):
         raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} for a {kind} force")
     if kind == "ramp" and out["time"] <= 0:
         raise SpecError(f"{where}.time: the ramp time must be positive")
+    lowest = {"constant": lambda: out["value"], "ramp": lambda: min(out["start"], out["end"]),
+              "sinusoid": lambda: out["mean"] - abs(out["amplitude"])}[kind]()
+    if lowest < 0:
+        raise SpecError(f"{where}: the desired normal force goes down to {lowest:g} N; it must "
+                        f"not be negative (positive presses on the surface, a contact cannot "
+                        f"pull)")
     return out
 
 

@@ -585,3 +585,63 @@ def test_recorded_series_budget(capsys, tmp_path):
                            tmp_path / "x.json")
     one_line_error(code, err, "JSON of 2001 samples", "budget of 9 MB")
     assert not (tmp_path / "x.json").exists()
+
+
+# --- found by a sweep of example-robot-data arms (baxter, so101, pr2, ...) --------------------
+
+def test_a_branch_names_both_joints(tmp_path, capsys):
+    """A second arm from the base (baxter's head_pan beside left_s0): the message names the two
+    joints on different branches and where they part, so the user knows what to lock."""
+    branch = ('  <link name="head"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" '
+              'ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>\n'
+              '  <joint name="head_pan" type="revolute"><parent link="base"/><child link="head"/>'
+              '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="1"/>'
+              '</joint>\n')
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(PLANAR3_URDF.replace('  <link name="link1">', branch + '  <link name="link1">',
+                                         1))
+    toml = spec.example_text("planar3-line").replace('urdf = "planar3"', 'urdf = "arm.urdf"')
+    (tmp_path / "s.toml").write_text(toml)
+    code, _, err = run_cli(capsys, "model", tmp_path / "s.toml")
+    one_line_error(code, err, "not a serial chain", "'head_pan' and 'joint1'", "from the base",
+                   "robot.locked_joints")
+
+
+@pytest.mark.parametrize("flag", ["--samples", "--steps", "--duration"])
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_verify_refuses_a_count_that_checks_nothing(capsys, flag, value):
+    """`verify --samples -5` printed 'all checks passed' over -5 samples; `--duration 0`
+    reported the closed loop as failed. Both are usage errors: one line, exit 2."""
+    code, _, err = run_cli(capsys, "verify", Path(__file__).parents[1] / "generated" /
+                           "planar3_line_ne", flag, value)
+    one_line_error(code, err, flag, "positive")
+
+
+def test_an_arm_that_cannot_hold_itself_is_warned_about(tmp_path, capsys):
+    """Holding planar3 still at nominal_q pressing with 10 N takes 21.4 N m at joint 1 with the
+    spec's plant masses; with an 18 N m URDF effort limit tune and simulate warn (baxter's
+    left_s1 at 107 % saturated 97 % of the steps and simulate said nothing); at 25 N m (86 %)
+    neither does."""
+    urdf = tmp_path / "arm.urdf"
+    toml = spec.example_text("planar3-line").replace('urdf = "planar3"', 'urdf = "arm.urdf"')
+    (tmp_path / "s.toml").write_text(toml)
+    limit = '<limit lower="-3.0" upper="3.0" effort="200" velocity="5"/>'
+    for effort, warned in (("18", True), ("25", False)):
+        urdf.write_text(PLANAR3_URDF.replace(limit, limit.replace('"200"', f'"{effort}"'), 1))
+        code, _, err = run_cli(capsys, "tune", tmp_path / "s.toml", "-o", tmp_path / "t.toml")
+        assert code == 0 and ("warning: holding the arm still at robot.nominal_q" in err) == warned
+        code, _, err = run_cli(capsys, "simulate", tmp_path / "s.toml", "--sensor", "sampled",
+                               "--duration", "0.05", "--quiet")
+        assert bool(re.search(r"warning: holding the arm still at the start, pressing with the "
+                              r"desired force, takes 1\d\d% of joint joint1's", err)) == warned, err
+
+
+def test_a_run_that_saturates_most_steps_is_warned_about(capsys):
+    """A torque saturated on more than a tenth of the steps: simulate says so on stderr (the
+    errors it reports are then the saturation's), not only in the diagnostics' count."""
+    for effort, warned in (("5.0", True), ("200.0", False)):
+        code, _, err = run_cli(capsys, "simulate", "planar3-line", "--sensor", "sampled",
+                               "--duration", "0.1", "--quiet", "--set",
+                               f"limits.effort=[{effort}, 200.0, 200.0]")
+        assert bool(re.search(r"warning: the torque was saturated at limits.effort on \d+ of "
+                              r"101 steps", err)) == warned, err

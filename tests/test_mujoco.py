@@ -302,10 +302,15 @@ def test_friction_softening_keeps_a_sliding_tip_on_the_surface():
     assert kept.summary["contact_kept"] and kept.summary["normal_force_min_N"] > 2.0
 
 
-def test_contact_is_one_sided():
+def test_contact_is_one_sided(monkeypatch):
     """Asked to pull (force.desired = -5 N) the reference plant's bilateral constraint pulls;
     MuJoCo's contact lets go: the force never goes negative and the summary says when contact
-    was lost."""
+    was lost. A spec may not ask that (force.desired must not be negative): the test lets a
+    constant -5 N past the spec's check, for the plant's sake."""
+    from codegen import spec as spec_module
+    checked = spec_module._check_force
+    monkeypatch.setattr(spec_module, "_check_force", lambda where, v: (
+        {"kind": "constant", "value": float(v)} if isinstance(v, float) else checked(where, v)))
     res = simulate.run(spec.load("panda-plane").with_overrides(["force.desired=-5.0"]),
                        sensor="sampled", duration=0.2, progress=False, diagnostics=False,
                        plant="mujoco")

@@ -89,6 +89,14 @@ BAD = [
     ("bad name", ('name = "planar2_line"', 'name = "2bad-name"'), "name"),
     ("unknown field", ("[gains]", "[gains]\nK_x = 1.0"), "gains.K_x"),
     ("negative gain", ("K_v = 20.0", "K_v = -1.0"), "gains.K_v"),
+    ("pulling force", ("desired = 10.0", "desired = -5.0"), "force.desired"),
+    ("force dips below zero", ("desired = 10.0", 'desired = { kind = "sinusoid", mean = 2.0, '
+                               "amplitude = 3.0, frequency = 1.0 }"), "force.desired"),
+    ("massless plant", ("mass_scale = 1.2", "mass_scale = 0.0"), "plant.mass_scale"),
+    ("negative friction", ("mass_scale = 1.2", "mass_scale = 1.2\nfriction = -1.0"),
+     "plant.friction"),
+    ("locked out of its limits", ('[robot]', '[robot]\nlocked_joints = { joint2 = 9.0 }'),
+     "robot.locked_joints"),
 ]
 
 
@@ -109,6 +117,15 @@ def test_bad_input_one_line_exit_2(tmp_path, capsys, what, edit, field):
     assert len(err.strip().splitlines()) == 1 and field in err, err
     assert not target.parent.exists()
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before   # nothing written
+
+
+def test_an_unknown_dependent_joint_says_locked_joints_are_not_movable(tmp_path, capsys):
+    """partition.dependent naming a joint that is not movable (an unknown or a locked one): the
+    message lists the movable joints and says a joint of robot.locked_joints is not one."""
+    path = write(tmp_path, PLANAR.replace("[controller]", '[partition]\ndependent = ["gripper"]'
+                                          "\n\n[controller]", 1))
+    code, _, err = run_cli(capsys, "model", path)
+    assert code == 2 and "joint1, joint2" in err and "robot.locked_joints" in err, err
 
 
 def test_singular_partition_rejected(tmp_path, capsys):

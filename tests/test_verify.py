@@ -169,3 +169,27 @@ def test_verify_draws_states_where_the_surface_is_in_reach(tmp_path):
         raise SpecError("constraint: no root")
     with pytest.raises(SpecError, match="no root"):    # not even at the centre: the error
         verify.on_surface(SimpleNamespace(ref=SimpleNamespace(omega=no_root)), rng, q2c, guess)
+
+
+@pytest.mark.parametrize("real, off, counted, ok", [
+    ("double", 0, 5022, True), ("double", 1, 5022, False),
+    ("float", 1, 5022, True), ("float", 5, 5022, True), ("float", 6, 5022, False),
+    ("float", 1, 0, True), ("float", 2, 0, False),
+])
+def test_a_float_builds_counters_may_miss_a_rounding_decision(monkeypatch, real, off, counted,
+                                                              ok):
+    """so101's float controller, 5 s: one certificate refusal of 5022 differed from the
+    reference and verify failed a valid build. A float build's counters may differ by
+    DIAG_FLOAT (1e-3) of the counted events, at least 1; a double build's by none."""
+    py = {"steps": 100, "refused": counted, "saturated": 0}
+    c = dict(py, refused=counted + off)
+    runs = iter([{"q": [], "dq": [], "tau": [], "theta": [], "diag": d, "stopped": None}
+                 for d in (py, c)])
+    monkeypatch.setattr(verify, "closed_loop", lambda s, ctrl, steps: next(runs))
+    monkeypatch.setattr(verify, "make_controller", lambda *a: None)
+    s = SimpleNamespace(spec={"build.real": real, "controller.scheme": "ne",
+                              "table.storage": "dense"},
+                        dt=1e-3, steps=0, ref=None, traj=None,
+                        lib=SimpleNamespace(controller=lambda **k: None))
+    diag = next(c for c in verify.check_closed_loop(s, 0.1) if c.name == "closed loop diagnostics")
+    assert diag.ok == ok, diag.line()

@@ -85,7 +85,12 @@ def _sample(model: Model, T: float) -> Desired:
                                                                       ddq2.T))
     worst = float(np.max(np.abs(phi))) if N else 0.0
     if not worst <= 1e-10:
-        # the same failure the per-sample reference reports (no point on the surface)
+        # a q2d outside the joint limits is the likelier cause, and names the field to change
+        # (the dependent joints' columns NaN: no comparison flags them)
+        q_ind = np.full((N, model.n), np.nan)
+        q_ind[:, model.part.ind] = q2
+        check_limits(model.robot, t, q_ind, np.zeros_like(q_ind))
+        # else the same failure the per-sample reference reports (no point on the surface)
         for tk in t:
             traj.desired(float(tk))
         raise SpecError(f"trajectory: Omega(q2d) did not converge (|phi| = {worst:.2e} m)")

@@ -28,14 +28,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from codegen import spec as spec_mod
-from codegen import stability
+from codegen import limits, stability
 from codegen.errors import SpecError
 from codegen.model import build
+from harness.oracle.plant import WEIGHT_WARN, Plant, holding_share
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
 from harness.oracle import analysis
@@ -130,8 +132,9 @@ def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray,
     else:
         g["K_fi"] = _r(K_FI_DEFAULT_DT / dt)
         why["K_fi"] = (f"{K_FI_DEFAULT_DT:g} / dt: the spec has none (the paper's law), and "
-                       f"without it a force sensor's bias and what the model cannot explain stay "
-                       f"as force error; 0 switches it off")
+                       f"without it what the model cannot explain (unmodelled friction, a "
+                       f"model still learning) stays as force error (not a force sensor's own "
+                       f"bias: the loop holds the measured force); 0 switches it off")
     return g, why
 
 
@@ -233,6 +236,14 @@ def command(args) -> int:
     for k, v in gains.items():
         print(f"  gains.{k} = {_value(v)}: {why.get(k, 'from the spec')}")
     print(f"  {res.line()}")
+    plant = Plant.from_spec(spec)
+    share, joint = holding_share(plant.ref_true, np.asarray(spec["robot.nominal_q"], float),
+                                 np.full(plant.r, limits.desired_force_range(spec)[1]))
+    if share > WEIGHT_WARN:     # no gain makes up for a motor that cannot hold the arm
+        print(f"ahc tune: warning: holding the arm still at robot.nominal_q, pressing with the "
+              f"largest desired force, takes {share:.0%} of joint {joint}'s URDF effort limit "
+              f"with the spec's plant masses (plant.mass_scale, plant.payload_mass); the torque "
+              f"will saturate", file=sys.stderr)
     text = (f"# Tuned by `ahc tune` from {spec.source}: the gains below, each with the reason it "
             f"was chosen;\n# the design-time check: {res.line()}.\n"
             + to_toml(tuned.raw, {f"gains.{k}": v for k, v in why.items()}))

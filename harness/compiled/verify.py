@@ -101,6 +101,9 @@ def step_tolerance(spec) -> float:
     return TOL_STEP
 
 
+DIAG_FLOAT = 1e-3     # a float build's counters may differ by this fraction of the counted
+
+
 def loop_tolerance(spec) -> float:
     """Relative tolerance of the closed-loop comparison: LOOP_GAIN x the step tolerance."""
     return LOOP_GAIN * step_tolerance(spec)
@@ -325,9 +328,14 @@ def check_closed_loop(s: Setup, duration: float) -> list[Check]:
               for k in ("q", "dq", "tau", "theta")]
     checks.append(Check("closed loop length (steps)", float(abs(n_py - n_c)), 0.0,
                         max(n_py, n_c)))
-    # the envelope's counters (saturation, clamps, refusals, ...) must agree exactly
-    checks.append(Check("closed loop diagnostics", float(sum(
-        abs(c["diag"][k] - py["diag"][k]) for k in py["diag"])), 0.0, max(n_py, n_c)))
+    # the envelope's counters (saturation, clamps, refusals, ...) must agree exactly; a float
+    # build's decisions flip where their margin is within its rounding (so101, 5 s: one
+    # certificate refusal of 5022), so it may miss DIAG_FLOAT of them, and at least one
+    off = float(sum(abs(c["diag"][k] - py["diag"][k]) for k in py["diag"]))
+    counted = sum(py["diag"][k] for k in py["diag"] if k != "steps")
+    single = s.spec["build.real"] == "float"
+    checks.append(Check("closed loop diagnostics", off,
+                        max(1.0, DIAG_FLOAT * counted) if single else 0.0, max(n_py, n_c)))
     for who, run in (("Python", py), ("C", c)):
         if run["stopped"]:
             print(f"  note: the {who} {s.spec['controller.scheme']} run stopped after "
@@ -357,6 +365,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def command(args) -> int:
+    for flag, v in (("--samples", args.samples), ("--steps", args.steps),
+                    ("--duration", args.duration)):
+        if not v > 0 or v == float("inf"):       # 0 samples would check nothing and pass
+            raise SpecError(f"{flag}: expected a positive number, got {v!r}")
     checks = verify(args.directory, args.samples, args.steps, args.duration, args.seed,
                     args.build_dir)
     print(f"verify {args.directory}")

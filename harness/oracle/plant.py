@@ -51,6 +51,23 @@ def true_theta(spec: Spec, robot: Robot) -> np.ndarray:
     return th.reshape(-1)
 
 
+WEIGHT_WARN = 0.9           # simulate and tune warn when holding the arm takes more of an effort limit
+
+
+def holding_share(ref_true: Reference, q: np.ndarray, f: np.ndarray) -> tuple[float, str]:
+    """(the largest |tau_i| / URDF effort limit_i, joint i's name) of the torque that holds the
+    arm still at q pressing with the normal force f (r,), tau = G(q) - Phi(q)^T f, with the
+    plant's (true) masses; joints without an effort limit count 0. Above 1 no gain can do the
+    task: the torque saturates."""
+    rob = ref_true.robot
+    tau = ref_true.G(q) - ref_true.Phi(q).T @ np.atleast_1d(np.asarray(f, float))
+    effort = np.asarray(rob.effort_limit, float)
+    has = np.isfinite(effort) & (effort > 0)
+    share = np.where(has, np.abs(tau) / np.where(has, effort, 1.0), 0.0)
+    i = int(np.argmax(share))
+    return float(share[i]), rob.joint_names[i]
+
+
 @dataclass
 class Response:
     """The plant's accelerations and contact force as affine functions of the torque at one

@@ -46,7 +46,7 @@ from codegen.spec import Spec, load, parse
 from harness.oracle.adaptation import physical
 from harness.oracle.controllers import ControllerFault, make_controller
 from harness.oracle.loop import ideal_loop, sampled_ticks
-from harness.oracle.plant import Plant, Sensor
+from harness.oracle.plant import WEIGHT_WARN, Plant, Sensor, holding_share
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory, check_trajectory
 
@@ -61,6 +61,7 @@ DIVERGENCE_BOUNDS = {"q": 1e2, "dq": 1e3, "tau": 1e5, "force": 1e6, "theta": 1e8
 FORCE_FACTOR = 10.0
 EFFORT_FACTOR = 10.0
 PULL_FACTOR = 1.0               # x the desired force scale: the largest pull tolerated
+SATURATED_WARN = 0.1            # warn when more of the steps saturate the torque
 IDEAL_RECORD_RATE = 200.0       # Hz, samples kept from an ideal-mode run
 RECORD_BUDGET_MB = 1000.0       # recorded series in memory, and the JSON with --json
 _ARRAY_OVERHEAD = 112           # bytes of one small numpy array besides its numbers
@@ -354,6 +355,8 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
                     dep=ref.dep, ind=ref.ind, K_f=spec["gains.K_f"],
                     wall_time_s=time.perf_counter() - wall, plant=plant_kind)
     res.summary = summarise(res, div)
+    res.summary["holding_effort_share"], res.summary["holding_effort_joint"] = \
+        holding_share(plant.ref_true, q0, d0["force"])
     if not sens.ideal:
         # what the step itself reported: its counters and its first CONTACT_LOST
         res.summary["controller_diagnostics"] = dict(ctrl.diag)
@@ -696,6 +699,18 @@ def after_run(s: dict) -> list[str]:
     if s["force_min"] is not None and s["force_min"] < 0 and not s["diverged"]:
         out.append(f"warning: the normal force went down to {s['force_min']:.4g} N: the rigid "
                    f"contact pulled on the surface (a real one would lift off)")
+    share = s.get("holding_effort_share") or 0.0
+    if share > WEIGHT_WARN:
+        out.append(f"warning: holding the arm still at the start, pressing with the desired "
+                   f"force, takes {share:.0%} of joint {s['holding_effort_joint']}'s URDF "
+                   f"effort limit (with the plant's masses: plant.mass_scale, "
+                   f"plant.payload_mass); little or nothing is left to track")
+    steps = (s.get("controller_diagnostics") or {}).get("steps") or 0
+    saturated = (s.get("controller_diagnostics") or {}).get("saturated") or 0
+    if steps and saturated > SATURATED_WARN * steps:
+        out.append(f"warning: the torque was saturated at limits.effort on {saturated} of "
+                   f"{steps} steps: the arm cannot do the task within its effort limits, and "
+                   f"the errors above are the saturation's, not the law's")
     if s["diverged"]:
         why = f": {s['diverged_reason']}" if s["diverged_reason"] else ""
         out.append(f"the run diverged at t = {s['diverged_at']:.4f} s "
