@@ -84,7 +84,6 @@ def limits(spec, robot, r: int, halves: int) -> Limits:
                   contact_min=float(contact_min), contact_samples=spec["limits.contact_samples"])
 
 
-
 def rejection(code: int, dq, f, dq_max, force_max: float, joint_names, kinds=None) -> str | None:
     """The message of a step rejected for an implausible velocity (-10) or force (-12), with the
     joint and the numbers (None for any other status: its table text says it all). kinds: the

@@ -27,13 +27,8 @@ def reals(values, single: bool = False, per_line: int = 6) -> str:
     """Comma-separated literals, `per_line` a line (for array initialisers)."""
     arr = np.asarray(values, dtype=float).reshape(-1)
     if single or not np.all(np.isfinite(arr)):
-        vals = [real(v, single) for v in arr]          # real() names the non-finite value
-    else:
-        vals = list(map(repr, arr.tolist()))           # real(v) of each, without the per-call cost
-    if not vals:
-        return "0"
-    rows = [", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line)]
-    return ",\n    ".join(rows)
+        return _lines([real(v, single) for v in arr], per_line)    # real() names a non-finite
+    return _lines(list(map(repr, arr.tolist())), per_line)         # real(v), without its cost
 
 
 def rows(table, single: bool = False, per_line: int = 6) -> str:
@@ -42,12 +37,13 @@ def rows(table, single: bool = False, per_line: int = 6) -> str:
     arr = np.asarray(table, dtype=float)
     if single or not np.all(np.isfinite(arr)):
         return ",\n".join("    {" + reals(r, single, per_line) + "}" for r in arr)
-    out = []
-    for r in arr.tolist():
-        vals = list(map(repr, r))
-        out.append("    {" + ",\n    ".join(", ".join(vals[i:i + per_line])
-                                           for i in range(0, len(vals), per_line)) + "}")
-    return ",\n".join(out)
+    return ",\n".join("    {" + _lines(list(map(repr, r)), per_line) + "}" for r in arr.tolist())
+
+
+def _lines(vals: list, per_line: int) -> str:
+    if not vals:
+        return "0"
+    return ",\n    ".join(", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line))
 
 
 # C floating literals (2., 1.5e-03, 1e300; not 3.8.2 in a version), and what is not code

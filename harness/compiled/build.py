@@ -1,7 +1,7 @@
 """`ahc build DIR`: compile a generated directory with gcc (or clang): C99, -pedantic -Wall
 -Wextra -Werror, the stricter warnings of codegen.emit.manifest.STRICT_WARNINGS (-Wconversion,
--Wmissing-prototypes, ...) and the optimisation flags of the spec's build.profile (portable: -O2; native:
--O3 -march=native -ffp-contract=fast; `--profile` overrides), never fast-math. Produces
+-Wmissing-prototypes, ...) and the optimisation flags of the spec's build.profile (portable:
+-O2; native: -O3 -march=native -ffp-contract=fast; `--profile` overrides), never fast-math. Produces
 lib<NAME>.so (for ctypes), lib<NAME>.a and the loop executable in DIR/build (or another build
 directory). With gcc it also writes DIR/build/report.json: the code size of each library object
 and the worst-case stack of NAME_step (as for a cross build, below): the manifest is written at

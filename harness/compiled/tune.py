@@ -37,7 +37,7 @@ from codegen import spec as spec_mod
 from codegen import limits, stability
 from codegen.errors import SpecError
 from codegen.model import build
-from harness.oracle.plant import WEIGHT_WARN, Plant, holding_share
+from harness.oracle.plant import HOLDING_WARN, Plant, holding_share
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory
 from harness.oracle import analysis
@@ -239,7 +239,7 @@ def command(args) -> int:
     plant = Plant.from_spec(spec)
     share, joint = holding_share(plant.ref_true, np.asarray(spec["robot.nominal_q"], float),
                                  np.full(plant.r, limits.desired_force_range(spec)[1]))
-    if share > WEIGHT_WARN:     # no gain makes up for a motor that cannot hold the arm
+    if share > HOLDING_WARN:     # no gain makes up for a motor that cannot hold the arm
         print(f"ahc tune: warning: holding the arm still at robot.nominal_q, pressing with the "
               f"largest desired force, takes {share:.0%} of joint {joint}'s URDF effort limit "
               f"with the spec's plant masses (plant.mass_scale, plant.payload_mass); the torque "

@@ -51,7 +51,7 @@ def true_theta(spec: Spec, robot: Robot) -> np.ndarray:
     return th.reshape(-1)
 
 
-WEIGHT_WARN = 0.9           # simulate and tune warn when holding the arm takes more of an effort limit
+HOLDING_WARN = 0.9     # simulate and tune warn above this share of an effort limit
 
 
 def holding_share(ref_true: Reference, q: np.ndarray, f: np.ndarray) -> tuple[float, str]:

@@ -46,7 +46,7 @@ from codegen.spec import Spec, load, parse
 from harness.oracle.adaptation import physical
 from harness.oracle.controllers import ControllerFault, make_controller
 from harness.oracle.loop import ideal_loop, sampled_ticks
-from harness.oracle.plant import WEIGHT_WARN, Plant, Sensor, holding_share
+from harness.oracle.plant import HOLDING_WARN, Plant, Sensor, holding_share
 from harness.oracle.reference import Reference
 from harness.oracle.trajectory import Trajectory, check_trajectory
 
@@ -700,7 +700,7 @@ def after_run(s: dict) -> list[str]:
         out.append(f"warning: the normal force went down to {s['force_min']:.4g} N: the rigid "
                    f"contact pulled on the surface (a real one would lift off)")
     share = s.get("holding_effort_share") or 0.0
-    if share > WEIGHT_WARN:
+    if share > HOLDING_WARN:
         out.append(f"warning: holding the arm still at the start, pressing with the desired "
                    f"force, takes {share:.0%} of joint {s['holding_effort_joint']}'s URDF "
                    f"effort limit (with the plant's masses: plant.mass_scale, "
