@@ -39,13 +39,13 @@ mass floor, J' = J - floor e4 e4^T must be. Three things keep the estimate there
    waits (`ahc simulate panda-plane --sensor sampled --duration 3` prints refused=1165 of
    42,000 link updates). Tried outside the product, a step halved until accepted and a layer
    10-fold tighter changed the position RMS by under 3 %. On other arms far more links wait
-   (ur3, ur10: 40-90 % of steps on four links, log det J' only 2.5-5 below theta0's: the frozen
+   (ur10: four links at 85-95 % of the steps, log det J' only 2.5-5 below theta0's: the frozen
    gain's step crosses the edge 10^3-fold). Taking the fraction of the refused step that keeps
    J' >= J'(theta_k) / 2 instead (a = 1 / (2 |M|_F), M = J'^{-1/2} J(y) J'^{-1/2}; also a
    stateful halving, an always-on scale and a tangent projection) lets them learn, with mixed
    results at 10 s (ur3's mispredicted force 2.1 -> 0.29 N, ur10's 0.62 -> 0.78 N, position
    RMS 7-19 % worse), and makes the estimates' sequence chaotic: two runs 1e-14 apart part to
-   1e-3 within 1 s (Panda, ur10, planar3), because the whole step scales with the distance to
+   2e-4 (ur10) to 3e-3 (Panda) within 1 s, because the whole step scales with the distance to
    the edge in one direction. Refused links are fixed points, so C and reference closed loops
    stay together (verify, the float build against the double one); not adopted.
 
