@@ -418,6 +418,21 @@ def step_function(model: Model, name: str) -> Step:
     return Step(main, torque, updated, table_sp, row_half)
 
 
+def law_stages(model: Model) -> Step:
+    """step_function(model, NAME_law), built once for a spec and robot: the C's stages and
+    codegen.stability's composed step are the same graphs (half a second for Panda)."""
+    key = (model.spec.digest, model.spec.name, model.robot.digest())
+    if key not in _STAGES:
+        if len(_STAGES) >= _STAGES_KEPT:
+            _STAGES.pop(next(iter(_STAGES)))
+        _STAGES[key] = step_function(model, model.spec.name + "_law")
+    return _STAGES[key]
+
+
+_STAGES: dict = {}
+_STAGES_KEPT = 4
+
+
 def composed_step(model: Model, explicit: bool = False) -> tuple[ca.Function, ca.Sparsity | None]:
     """The step as one Function, for codegen.stability's linearisation: the two stages, the
     le-desired table products and the wrapper's tau1 into the composite state, as the C runs
@@ -427,7 +442,7 @@ def composed_step(model: Model, explicit: bool = False) -> tuple[ca.Function, ca
     z_next[, comp_next]; and the table's sparsity (le-desired). explicit: tau_k from theta_k,
     the explicit Euler rule this project used before (docs/paper-claims.md only; never
     generated)."""
-    st = step_function(model, "composed")
+    st = law_stages(model)
     p, dt = model.p, 1.0 / model.spec["controller.rate"]
     main = st.main
     ins = [SX.sym(main.name_in(i), main.sparsity_in(i)) for i in range(main.n_in() - 1)]
@@ -488,6 +503,6 @@ def build_law(model: Model) -> Law:
     """All Functions of the spec's controller, named `NAME_<role>` (the step's stages:
     `NAME_law` and `NAME_law_tau`, since `NAME_step` is the template's checked entry point)."""
     prefix = model.spec.name + "_"
-    st = step_function(model, prefix + "law")
+    st = law_stages(model)
     fns = {"step": st.main, "step_tau": st.torque, **role_functions(model, prefix)}
     return Law(model=model, functions=fns, table_sparsity=st.table_sparsity, stages=st)

@@ -11,6 +11,7 @@ Conventions (Pinocchio's, so the oracle compares one to one):
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import sysconfig
 import xml.etree.ElementTree as ET
@@ -62,6 +63,15 @@ class Robot:
     @property
     def n(self) -> int:
         return len(self.joint_names)
+
+    def digest(self) -> str:
+        """A hash of the numbers the symbolic model is built from (a URDF file may change under
+        the same path): the keys of the caches of derived models."""
+        parts = [np.asarray(x, float).ravel() for x in (
+            self.R, self.p, self.axes, self.theta, self.contact_R, self.contact_p, self.gravity,
+            [self.contact_joint], self.lower, self.upper, self.velocity_limit, self.effort_limit)]
+        kinds = "".join(k[0] for k in self.kinds).encode()
+        return hashlib.sha256(np.concatenate(parts).tobytes() + kinds).hexdigest()[:16]
 
     def pin_q(self, q: np.ndarray) -> np.ndarray:
         """Our q (angles, positions) -> Pinocchio's configuration vector."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import json
 import math
 import re
 import tomllib
@@ -344,6 +345,13 @@ class Spec:
     @property
     def hash(self) -> str:
         return hashlib.sha256(self.text.encode()).hexdigest()[:16]
+
+    @property
+    def digest(self) -> str:
+        """A hash of the fields as given (hash is the text's, and a spec parsed from a table,
+        as verify's from a manifest, has none): the key of caches of what a spec derives."""
+        return hashlib.sha256(json.dumps(self.raw, sort_keys=True, default=repr).encode()
+                              ).hexdigest()[:16]
 
     def with_overrides(self, pairs: list[str]) -> "Spec":
         """`section.key=value` pairs (value in TOML syntax), as `ahc simulate --set` gives them."""

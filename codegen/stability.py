@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
 from . import composite, constraint, dynamics, laws
 from .model import Model
@@ -126,8 +125,9 @@ class Check:
         A, B = lin(x, tau, g)
         data = [g, ref, *extra]
         self.tick = ca.Function("tick", [xi, *data],
-                                [ca.jacobian(ca.vertcat(*nxt), xi), ca.jacobian(tau, xi), A, B,
-                                 ca.vertcat(*nxt), f])
+                                [ca.jacobian(ca.vertcat(*nxt), xi), ca.jacobian(tau, xi), A, B])
+        # the tick itself, without its derivatives, for finding the operating point
+        self.advance = ca.Function("advance", [xi, *data], [ca.vertcat(*nxt)])
 
     def state(self, d: dict, table_row=None) -> tuple[np.ndarray, list]:
         """(xi, data) at a desired sample d (q, dq2, ...): the nominal operating point."""
@@ -142,8 +142,7 @@ class Check:
         # a steady operating point: the torque held is the law's at this point (two passes)
         # and the composite filters sit at their inputs
         for _ in range(3):
-            _, _, _, _, nxt, f = (np.array(v) for v in self.tick(xi, g, ref, *extra))
-            nxt = nxt.reshape(-1)
+            nxt = np.array(self.advance(xi, g, ref, *extra)).reshape(-1)
             k = 2 * m
             xi[k:k + model.n] = nxt[:model.n]
             if self.comp_n:
@@ -151,30 +150,41 @@ class Check:
                 xi[c0:] = nxt[model.n + self.sizes["theta"] + r:]
         return xi, [g, ref, *extra]
 
-    def radius(self, xi: np.ndarray, data: list) -> tuple[float, str, complex]:
-        """(spectral radius without the neutral modes, the block its mode lives in, the
-        eigenvalue)."""
-        model = self.model
-        m, n = model.m, model.n
-        J_nxt, J_tau, A, B, _, _ = (np.array(v) for v in self.tick(xi, *data))
+    def transition(self, xi: np.ndarray, data: list) -> np.ndarray:
+        """T: the linear map of one control period at the operating point (xi, data)."""
+        m, n = self.model.m, self.model.n
+        J_nxt, J_tau, A, B = (np.array(v) for v in self.tick(xi, *data))
+        from scipy.linalg import expm   # here: 0.35 s to import, and a cached check needs none
         # the plant over one period, torque held: exact ZOH of the linearisation
         ns = 2 * m
         big = np.zeros((ns + n, ns + n))
         big[:ns, :ns], big[:ns, ns:] = A, B
         E = expm(big * self.dt)
         Ad, Bd = E[:ns, :ns], E[:ns, ns:]
-        N = xi.size
-        T = np.zeros((N, N))
+        T = np.zeros((xi.size, xi.size))
         T[:ns] = Bd @ J_tau
         T[:ns, :ns] += Ad
         T[ns:] = J_nxt
-        lam, V = np.linalg.eig(T)
+        return T
+
+    def radius(self, xi: np.ndarray, data: list) -> tuple[float, str, complex]:
+        """(spectral radius without the neutral modes, the block its mode lives in, the
+        eigenvalue)."""
+        T = self.transition(xi, data)
+        N = xi.size
+        # a state component the tick leaves as it is (a row e_i: the parameters of a link no
+        # adaptation vector reaches) has eigenvalue 1 and no say in the others (det(T - lam I)
+        # = (1 - lam) det of the minor): dropped before the eigendecomposition, exactly
+        fixed = np.all(T == np.eye(N), axis=1)
+        keep = np.flatnonzero(~fixed)
+        lam, V = np.linalg.eig(T[np.ix_(keep, keep)])
         live = np.abs(lam - 1.0) > NEUTRAL
         if not np.any(live):
             return 0.0, "none", 0j
         k = int(np.argmax(np.where(live, np.abs(lam), -1.0)))
         weight, start = {}, 0
-        v = np.abs(V[:, k])
+        v = np.zeros(N)
+        v[keep] = np.abs(V[:, k])
         for name in PARTS:
             weight[name] = float(np.sum(v[start:start + self.sizes[name]] ** 2))
             start += self.sizes[name]

@@ -125,6 +125,23 @@ def test_generation_is_deterministic_across_hash_seeds():
         assert [list(v) for v in run.values()] == [list(v) for v in here.values()]
 
 
+def test_what_a_spec_derives_is_kept_by_its_fields_not_its_text():
+    """The law's stages and the desired samples are built once a spec (laws.law_stages,
+    sample_desired): kept by the fields, so two specs without text (verify parses its
+    manifest's table) that differ in a gain or the trajectory get their own; the same fields
+    parsed again, the same."""
+    from codegen import laws
+    raw = spec.load("planar3-line").raw
+    other = {**raw, "gains": {**raw.get("gains", {}), "mu": 7.0},
+             "trajectory": {**raw.get("trajectory", {}), "amplitude": 0.05}}
+    a, b, a2 = (build(spec.parse(x, text="")) for x in (raw, other, raw))
+    assert a.spec.hash == b.spec.hash and a.spec.digest != b.spec.digest
+    assert laws.law_stages(a) is laws.law_stages(a2)
+    assert laws.law_stages(a) is not laws.law_stages(b)
+    assert sample_desired(a, 0.2) is sample_desired(a2, 0.2)
+    assert not np.array_equal(sample_desired(a, 0.2).q2d, sample_desired(b, 0.2).q2d)
+
+
 def test_sparse_and_float32_tables():
     """Rows of Yd are stored row by row as runs of consecutive columns: dense one run a row,
     sparse exactly the structural nonzeros of Y (the runs cover them and nothing else); then Ed

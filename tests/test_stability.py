@@ -66,3 +66,23 @@ def test_a_radius_next_to_one_prints_on_its_side_of_one():
 def test_update_then_use_removes_the_explicit_rules_unstable_mode():
     paper = ('controller.adaptation="gradient"', "gains.gamma_f=0.0")
     assert radius(*paper, explicit=True).radius > 1.0 > radius(*paper).radius
+
+
+def test_dropping_the_rows_the_tick_leaves_alone_keeps_the_spectrum():
+    """radius() leaves out, before its eigendecomposition, the state components whose row of T
+    is a unit row (estimates no adaptation vector reaches): the worst live eigenvalue is the
+    full matrix's. Panda ne, whose first links' estimates are such rows."""
+    mdl = build(specmod.load("panda-plane").with_overrides(["trajectory.duration=0.5"]))
+    des = sample_desired(mdl)
+    chk = stability.Check(mdl)
+    d = {"q": des.q_d[200], "q2": des.q2d[200], "dq2": des.dq2d[200], "ddq2": des.ddq2d[200],
+         "force": des.f_d[200]}
+    xi, data = chk.state(d)
+    T = chk.transition(xi, data)
+    fixed = np.all(T == np.eye(xi.size), axis=1)
+    assert 20 <= fixed.sum() < xi.size
+    lam = np.linalg.eigvals(T)
+    live = lam[np.abs(lam - 1.0) > stability.NEUTRAL]
+    rho, mode, ev = chk.radius(xi, data)
+    assert rho == pytest.approx(np.abs(live).max(), rel=1e-12)
+    assert np.min(np.abs(live - ev)) < 1e-10 and mode in stability.PARTS

@@ -57,6 +57,18 @@ def test_derivatives_match_finite_differences(case):
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(x.split("=")[-1] for x in c))
+def test_many_times_at_once_equal_one_at_a_time(case):
+    """generate-c samples a whole trajectory in one call: the same numbers, bit for bit, as a
+    call a sample (the closed loops), inside the fade-in, at its end and after it."""
+    _, _, tr = traj_of(*case, 'force.desired={kind="ramp", start=2.0, end=12.0, time=1.0}')
+    t = np.concatenate([np.arange(0.0, 3.0, 0.0137), [tr.ramp, 10.0]])
+    d, f = tr.derivatives(t), tr.force_d(t)
+    assert d.shape == (t.size, 4, tr.ref.m) and f.shape == (t.size, tr.ref.r)
+    assert np.array_equal(d, np.array([tr.derivatives(tk) for tk in t]))
+    assert np.array_equal(f, np.array([tr.force_d(tk) for tk in t]))
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: "-".join(x.split("=")[-1] for x in c))
 def test_starts_at_rest_at_nominal_and_stays_on_the_constraint(case):
     s, ref, tr = traj_of(*case)
     d0 = tr.desired(0.0)

@@ -3,6 +3,7 @@ and the one table from each template to the file it produces, plus the banner ev
 starts with (STYLE 1)."""
 from __future__ import annotations
 
+import functools
 import importlib.resources
 from pathlib import Path
 
@@ -35,11 +36,19 @@ def _template_dir() -> Path:
         return Path(__file__).resolve().parents[2] / "templates"
 
 
+@functools.cache
 def environment() -> jinja2.Environment:
+    """The environment, once a process; its compiled templates are also kept on disk (jinja2's
+    cache in the temporary directory, keyed by each template's source): compiling the eleven
+    takes about 0.5 s, a third of a warm generate-c."""
+    try:
+        cache = jinja2.FileSystemBytecodeCache()
+    except (OSError, RuntimeError):      # no writable temporary directory: compile every time
+        cache = None
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(_template_dir())),
         undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
-        keep_trailing_newline=True, autoescape=False)
+        keep_trailing_newline=True, autoescape=False, bytecode_cache=cache)
     env.filters["real"] = cformat.real
     env.filters["reals"] = cformat.reals
     env.filters["rows"] = cformat.rows

@@ -42,15 +42,14 @@ def sample_desired(model: Model, duration: float | None = None) -> Desired:
     """Desired samples at t_k = k / rate over [0, duration] (default trajectory.duration).
 
     q2d and its derivatives and f_d come from the reference trajectory
-    (harness.oracle.trajectory); the rest of the desired state in one vectorised pass
-    (`_completion`): q1d = Omega(q2d) by Newton warm-started from the sample before, with the
-    reference's stopping rule, as Trajectory.desired does; dq_d = X dq2d,
+    (harness.oracle.trajectory, all samples in one pass); the rest of the desired state in one
+    vectorised pass (`_completion`): q1d = Omega(q2d) by Newton warm-started from the sample
+    before, with the reference's stopping rule, as Trajectory.desired does; dq_d = X dq2d,
     ddq_d = X ddq2d + [F dq2d; 0]. The same numbers as the per-sample reference to rounding
-    (tests/test_generate.py compares), at a third of the time. Cached by spec hash and
-    duration."""
+    (tests/test_generate.py compares). Cached by spec, robot and duration."""
     sp = model.spec
     T = sp["trajectory.duration"] if duration is None else duration
-    key = (sp.hash, _robot_hash(model), float(T))
+    key = (sp.digest, model.robot.digest(), float(T))
     if key not in _SAMPLES:
         if len(_SAMPLES) >= _SAMPLES_KEPT:
             _SAMPLES.pop(next(iter(_SAMPLES)))
@@ -62,13 +61,6 @@ _SAMPLES: dict = {}     # (spec hash, robot, duration) -> Desired; a few, for re
 _SAMPLES_KEPT = 8
 
 
-def _robot_hash(model: Model) -> str:
-    """The robot's numbers (a URDF file may change under the same spec text)."""
-    rob = model.robot
-    parts = [np.asarray(x, float).ravel() for x in (rob.R, rob.p, rob.axes, rob.theta_vector())]
-    return hashlib.sha256(np.concatenate(parts).tobytes()).hexdigest()[:16]
-
-
 NEWTON_STEPS = 6        # at most, per sample from the previous one's q1 (2 or 3 are taken)
 
 
@@ -77,8 +69,8 @@ def _sample(model: Model, T: float) -> Desired:
     traj = Trajectory(sp, reference_of(model))
     N = desired_steps(T, sp["controller.rate"])
     t = np.arange(N) / sp["controller.rate"]
-    d = np.array([traj.derivatives(tk)[:3] for tk in t])          # (N, 3, m)
-    force = np.array([traj.force_d(tk) for tk in t], dtype=float).reshape(N, -1)
+    d = traj.derivatives(t)                                       # (N, 4, m)
+    force = traj.force_d(t)                                       # (N, r)
     q2, dq2, ddq2 = d[:, 0], d[:, 1], d[:, 2]
     guess = np.asarray(sp["robot.nominal_q"], float)[model.part.dep]
     q1, q, dq, ddq, phi = (np.array(x) for x in _completion(model, N)(guess, q2.T, dq2.T,
@@ -187,11 +179,11 @@ def gains_of(mode: str) -> str:
 
 
 def cached_check(model: Model, desired: Desired) -> stability.Result:
-    """stability.check, from the cache when this spec (its text, the robot's numbers: a URDF
+    """stability.check, from the cache when this spec (its fields, the robot's numbers: a URDF
     may change under the same text, tool and CasADi versions) was checked before: the check
     costs seconds for a 7-axis arm."""
-    key = hashlib.sha256(f"{model.spec.text}|{_robot_hash(model)}|{__version__}|{ca.__version__}"
-                         .encode()).hexdigest()[:20]
+    key = hashlib.sha256(f"{model.spec.digest}|{model.robot.digest()}|{__version__}|"
+                         f"{ca.__version__}".encode()).hexdigest()[:20]
     path = STABILITY_CACHE / f"{key}.pkl"
     if path.is_file():
         try:

@@ -63,18 +63,18 @@ def _rho(m: int) -> np.ndarray:
     return np.sqrt(np.array([1] + primes, float))
 
 
-def smoothstep(t: float, T: float) -> np.ndarray:
-    """(4,) s, s', s'', s''' of the septic smoothstep 35x^4 - 84x^5 + 70x^6 - 20x^7, x = t/T."""
-    if T <= 0.0 or t >= T:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    if t <= 0.0:
-        return np.zeros(4)
-    x = t / T
+def smoothstep(t, T: float) -> np.ndarray:
+    """(4,) s, s', s'', s''' of the septic smoothstep 35x^4 - 84x^5 + 70x^6 - 20x^7, x = t/T
+    clipped to [0, 1]; (4, N) for N times t. At x = 0 and 1 the formulas give 0 and 1 exactly."""
+    t = np.asarray(t, float)
+    if T <= 0.0:
+        return np.stack([np.ones_like(t), *(np.zeros_like(t),) * 3])
+    x = np.clip(t / T, 0.0, 1.0)
     s = x**4 * (35 - 84 * x + 70 * x**2 - 20 * x**3)
     d1 = 140 * x**3 * (1 - x) ** 3
     d2 = 420 * x**2 * (1 - x) ** 2 * (1 - 2 * x)
     d3 = 840 * x * (1 - x) * (1 - 5 * x + 5 * x**2)
-    return np.array([s, d1 / T, d2 / T**2, d3 / T**3])
+    return np.stack([s, d1 / T, d2 / T**2, d3 / T**3])
 
 
 def _product_derivs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -183,31 +183,38 @@ class Trajectory:
                             f"half-length {self.half_length} m leaves the arm's reach; shorten it")
         return q
 
-    def _u(self, t: float) -> np.ndarray:
-        """(4,) stroke coordinate u(t) and its 3 derivatives, metres."""
+    def _u(self, t: np.ndarray) -> np.ndarray:
+        """(4, N) stroke coordinate u(t) and its 3 derivatives at times t (N,), metres."""
         w = 2 * np.pi * self.stroke_frequency
         sn, cs = np.sin(w * t), np.cos(w * t)
-        base = self.half_length * np.array([sn, w * cs, -w**2 * sn, -w**3 * cs])
+        base = self.half_length * np.stack([sn, w * cs, -w**2 * sn, -w**3 * cs])
         return _product_derivs(smoothstep(t, self.ramp), base)
 
     # --- q2d and derivatives ----------------------------------------------------------------
-    def derivatives(self, t: float) -> np.ndarray:
-        """(4, m) q2d, dq2d, ddq2d, dddq2d at time t."""
+    def derivatives(self, t) -> np.ndarray:
+        """(4, m) q2d, dq2d, ddq2d, dddq2d at time t; (N, 4, m) for N times t (one pass: how
+        generate-c samples a whole trajectory)."""
+        ts = np.asarray(t, float)
+        out = self._derivatives(ts.reshape(-1))
+        return out[0] if ts.ndim == 0 else out
+
+    def _derivatives(self, t: np.ndarray) -> np.ndarray:
         if self.kind == "sinusoids":
-            arg = self.omega_ * t + self.phase
+            arg = self.omega_ * t[:, None, None] + self.phase                  # (N, m, H)
             sn, cs, w = np.sin(arg), np.cos(arg), self.omega_
-            S = np.array([(self.amp * sn).sum(1), (self.amp * w * cs).sum(1),
-                          -(self.amp * w**2 * sn).sum(1), -(self.amp * w**3 * cs).sum(1)])
-            out = _product_derivs(smoothstep(t, self.ramp)[:, None], S)
+            S = np.stack([(self.amp * sn).sum(2), (self.amp * w * cs).sum(2),
+                          -(self.amp * w**2 * sn).sum(2), -(self.amp * w**3 * cs).sum(2)])
+            out = _product_derivs(smoothstep(t, self.ramp)[:, :, None], S)   # (4, N, m)
             out[0] += self.center
-            return out
-        u = self._u(t)
+            return out.transpose(1, 0, 2)
+        u = self._u(t)                                                         # (4, N)
         a, c = self.half_length, self.path_coef
-        g = [cheb.chebval(u[0] / a, cheb.chebder(c, k) if k else c) / a**k for k in range(4)]
-        return np.array([g[0],
-                         g[1] * u[1],
-                         g[2] * u[1] ** 2 + g[1] * u[2],
-                         g[3] * u[1] ** 3 + 3 * g[2] * u[1] * u[2] + g[1] * u[3]])
+        g = [cheb.chebval(u[0] / a, cheb.chebder(c, k) if k else c).T / a**k for k in range(4)]
+        u1, u2, u3 = (x[:, None] for x in u[1:])
+        return np.stack([g[0],
+                         g[1] * u1,
+                         g[2] * u1 ** 2 + g[1] * u2,
+                         g[3] * u1 ** 3 + 3 * g[2] * u1 * u2 + g[1] * u3], axis=1)
 
     def q2d(self, t: float) -> np.ndarray:
         return self.derivatives(t)[0]
@@ -221,16 +228,17 @@ class Trajectory:
     def dddq2d(self, t: float) -> np.ndarray:
         return self.derivatives(t)[3]
 
-    def force_d(self, t: float) -> np.ndarray:
-        """(r,) desired normal force, N (pressing positive), the same for every constraint."""
-        f = self.force_spec
+    def force_d(self, t) -> np.ndarray:
+        """(r,) desired normal force, N (pressing positive), the same for every constraint;
+        (N, r) for N times t."""
+        f, ts = self.force_spec, np.asarray(t, float)
         if f["kind"] == "constant":
-            v = f["value"]
+            v = np.full(ts.shape, float(f["value"]))
         elif f["kind"] == "ramp":
-            v = f["start"] + (f["end"] - f["start"]) * min(max(t / f["time"], 0.0), 1.0)
+            v = f["start"] + (f["end"] - f["start"]) * np.clip(ts / f["time"], 0.0, 1.0)
         else:
-            v = f["mean"] + f["amplitude"] * np.sin(2 * np.pi * f["frequency"] * t)
-        return np.full(self.ref.r, float(v))
+            v = f["mean"] + f["amplitude"] * np.sin(2 * np.pi * f["frequency"] * ts)
+        return np.repeat(np.asarray(v, float)[..., None], self.ref.r, axis=-1)
 
     def desired(self, t: float) -> dict:
         """Full desired state: q, dq, ddq (n,) with q1d = Omega(q2d), their q2 parts (m,),
