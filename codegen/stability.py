@@ -124,8 +124,7 @@ class Check:
                           [ca.jacobian(xdot, xs), ca.jacobian(xdot, taus)])
         A, B = lin(x, tau, g)
         data = [g, ref, *extra]
-        self.tick = ca.Function("tick", [xi, *data],
-                                [ca.jacobian(ca.vertcat(*nxt), xi), ca.jacobian(tau, xi), A, B])
+        self.tick = ca.Function("tick", [xi, *data], [ca.jacobian(ca.vertcat(*nxt), xi), A, B])
         # the tick itself, without its derivatives, for finding the operating point
         self.advance = ca.Function("advance", [xi, *data], [ca.vertcat(*nxt)])
 
@@ -153,7 +152,8 @@ class Check:
     def transition(self, xi: np.ndarray, data: list) -> np.ndarray:
         """T: the linear map of one control period at the operating point (xi, data)."""
         m, n = self.model.m, self.model.n
-        J_nxt, J_tau, A, B = (np.array(v) for v in self.tick(xi, *data))
+        J_nxt, A, B = (np.array(v) for v in self.tick(xi, *data))
+        J_tau = J_nxt[:n]                  # tau leads the next state (the torque held)
         from scipy.linalg import expm   # here: 0.35 s to import, and a cached check needs none
         # the plant over one period, torque held: exact ZOH of the linearisation
         ns = 2 * m

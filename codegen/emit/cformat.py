@@ -31,13 +31,17 @@ def reals(values, single: bool = False, per_line: int = 6) -> str:
     return _lines(list(map(repr, arr.tolist())), per_line)         # real(v), without its cost
 
 
-def rows(table, single: bool = False, per_line: int = 6) -> str:
+def rows(table, single: bool = False, per_line: int = 6, hexadecimal: bool = False) -> str:
     """The rows of a 2-D initialiser, "    {reals of the row}" joined by ",\n" (one finite
-    check and one conversion for the whole table: trajectory tables hold 10^5 numbers)."""
+    check and one conversion for the whole table: trajectory tables hold 10^5 numbers).
+    hexadecimal: C99 hexadecimal constants (0x1.8p+1) for a double table, the same bits as the
+    decimal repr, which gcc reads in two thirds of the time (a 10 s Panda table: 0.9 -> 0.6 s
+    CPU). A float build's text must stay decimal: single_precision suffixes only decimals."""
     arr = np.asarray(table, dtype=float)
     if single or not np.all(np.isfinite(arr)):
         return ",\n".join("    {" + reals(r, single, per_line) + "}" for r in arr)
-    return ",\n".join("    {" + _lines(list(map(repr, r)), per_line) + "}" for r in arr.tolist())
+    fmt = float.hex if hexadecimal else repr
+    return ",\n".join("    {" + _lines(list(map(fmt, r)), per_line) + "}" for r in arr.tolist())
 
 
 def _lines(vals: list, per_line: int) -> str:

@@ -136,7 +136,7 @@ static const double panda_plane_le_desired_floor[14] = {
 static void panda_plane_le_desired_sincos(const double *restrict x, double *restrict s, double *restrict c)
 {
     const double round_magic = 6755399441055744.0;     /* 1.5 x 2^52: x + it - it rounds x */
-    double xs[8] = {0.0}, ss[8], cs[8];
+    double xs[8] = {0.0}, ss[8], cs[8], big = 0.0;
     int i;
     memcpy(xs, x, sizeof(double) * 7);
     for (i = 0; i < 8; ++i) {
@@ -171,6 +171,9 @@ static void panda_plane_le_desired_sincos(const double *restrict x, double *rest
     }
     memcpy(s, ss, sizeof(double) * 7);
     memcpy(c, cs, sizeof(double) * 7);
+    /* one test of the largest angle (a max that vectorises; NaN gives NaN on either path) */
+    for (i = 0; i < 8; ++i) big = fabs(xs[i]) > big ? fabs(xs[i]) : big;
+    if (big <= 1000000.0) return;
     for (i = 0; i < 7; ++i) {
         if (!(fabs(x[i]) <= 1000000.0)) {
             s[i] = sin(x[i]);

@@ -118,7 +118,7 @@ static const double planar3_line_le_desired_floor[6] = {
 static void planar3_line_le_desired_sincos(const double *restrict x, double *restrict s, double *restrict c)
 {
     const double round_magic = 6755399441055744.0;     /* 1.5 x 2^52: x + it - it rounds x */
-    double xs[4] = {0.0}, ss[4], cs[4];
+    double xs[4] = {0.0}, ss[4], cs[4], big = 0.0;
     int i;
     memcpy(xs, x, sizeof(double) * 3);
     for (i = 0; i < 4; ++i) {
@@ -153,6 +153,9 @@ static void planar3_line_le_desired_sincos(const double *restrict x, double *res
     }
     memcpy(s, ss, sizeof(double) * 3);
     memcpy(c, cs, sizeof(double) * 3);
+    /* one test of the largest angle (a max that vectorises; NaN gives NaN on either path) */
+    for (i = 0; i < 4; ++i) big = fabs(xs[i]) > big ? fabs(xs[i]) : big;
+    if (big <= 1000000.0) return;
     for (i = 0; i < 3; ++i) {
         if (!(fabs(x[i]) <= 1000000.0)) {
             s[i] = sin(x[i]);
