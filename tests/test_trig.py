@@ -11,7 +11,7 @@ from fractions import Fraction
 import pytest
 
 from codegen.emit import render, trig
-from codegen.emit.manifest import BUILD_PROFILES
+from codegen.toolchain import BUILD_PROFILES
 from harness.compiled.build import WARNINGS
 
 MAIN = r"""

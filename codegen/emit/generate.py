@@ -14,12 +14,13 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from .. import __version__, estimates, limits
+from .. import __version__, estimates, limits, toolchain
 from ..errors import SpecError
 from ..laws import Law, build_law, update_tables
 from ..model import Model, build
 from ..spec import Spec, desired_steps, load, parse  # noqa: F401 (desired_steps re-exported)
 from ..status import DIAGNOSTICS
+from ..toolchain import BUILD_SUBDIR
 from . import casadi_c, cformat, manifest, render, trig
 from .cformat import comment
 from .table import (REAL_BYTES, Desired, TableData, build_table, row_length, segments,
@@ -112,8 +113,8 @@ def _context(law: Law, table: TableData, work: dict) -> dict:
         "row_len": 0 if table.rows is None else int(table.rows.shape[1]),
         "storage": sp["table.storage"],
         "upd": update_tables(law), "trig": trig.context(mdl.n),
-        "profile": sp["build.profile"], "opt_flags": " ".join(manifest.BUILD_PROFILES[
-            sp["build.profile"]]), "strict_warnings": " ".join(manifest.STRICT_WARNINGS),
+        "profile": sp["build.profile"], "opt_flags": " ".join(toolchain.BUILD_PROFILES[
+            sp["build.profile"]]), "strict_warnings": " ".join(toolchain.STRICT_WARNINGS),
         "dep_index": list(mdl.part.dep),
         # le-desired: the kernels read the table row in place at decimation 1, else the
         # interpolated (double) row; each row of Yd as [(lo, len, offset) of its runs] and its
@@ -164,8 +165,6 @@ def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
     return files
 
 
-# What `ahc build` adds inside a generated directory; it is ours to replace too.
-BUILD_SUBDIR = "build"
 _TMP_SUFFIX = len(".") + len(".tmp-") + 8      # write_atomic's mkdtemp name around out.name
 
 

@@ -1,5 +1,5 @@
 """`ahc build DIR`: compile a generated directory with gcc (or clang): C99, -pedantic -Wall
--Wextra -Werror, the stricter warnings of codegen.emit.manifest.STRICT_WARNINGS (-Wconversion,
+-Wextra -Werror, the stricter warnings of codegen.toolchain.STRICT_WARNINGS (-Wconversion,
 -Wmissing-prototypes, ...) and the optimisation flags of the spec's build.profile (portable:
 -O2; native: -O3 -march=native -ffp-contract=fast; `--profile` overrides), never fast-math. Produces
 lib<NAME>.so (for ctypes), lib<NAME>.a and the loop executable in DIR/build (or another build
@@ -24,9 +24,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from codegen.emit.generate import BUILD_SUBDIR
-from codegen.emit.manifest import BUILD_PROFILES, STRICT_WARNINGS
 from codegen.errors import SpecError
+from codegen.toolchain import BUILD_PROFILES, BUILD_SUBDIR, STRICT_WARNINGS
 
 WARNINGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", *STRICT_WARNINGS)
 CFLAGS = (*WARNINGS, *BUILD_PROFILES["portable"])     # the portable profile (and cross builds)
