@@ -124,9 +124,10 @@ def _child_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def timed_run(cmd: list[str], cwd: Path, timeout: float) -> dict:
+def timed_run(cmd: list[str], cwd: Path, timeout: float, **env_extra: str) -> dict:
     """Run a child; {ok, wall_s, cpu_s (user + sys of the child: its cost on one core), error}."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               **env_extra)
     cpu0, t0 = _child_cpu(), time.perf_counter()
     try:
         proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True,
@@ -186,9 +187,14 @@ def generate_and_build(case: Case, scheme: str, work: Path, settings, config: st
     # the long chains' le-desired tables (tens of MB) are above generate-c's default budget;
     # the step is timed on fixed states, never in a loop, so the design-time check's refusal
     # (the paper's law on panda le-desired: 1.0004) does not apply
+    # cold: a cache of its own, empty, so that the design-time check runs as for a new spec
+    # (an earlier bench leaves the same specs checked in the user's cache)
+    cache = work / "cache" / name
+    shutil.rmtree(cache, ignore_errors=True)
     gen = timed_run([*cli, "generate-c", case.spec_arg, "-o", str(rel), "--name", name,
                      "--max-table-mb", str(BENCH_TABLE_MB), "--allow-unstable",
-                     *[a for s in sets for a in ("--set", s)]], work, limit)
+                     *[a for s in sets for a in ("--set", s)]], work, limit,
+                    AHC_CACHE=str(cache.resolve()))
     rec.update(generate_wall_s=gen["wall_s"], generate_cpu_s=gen["cpu_s"])
     if not gen["ok"]:
         rec.update(ok=False, skipped=f"generate-c: {gen['error']}")
