@@ -645,3 +645,19 @@ def test_a_run_that_saturates_most_steps_is_warned_about(capsys):
                                f"limits.effort=[{effort}, 200.0, 200.0]")
         assert bool(re.search(r"warning: the torque was saturated at limits.effort on \d+ of "
                               r"101 steps", err)) == warned, err
+
+
+def test_a_prismatic_joints_effort_is_in_newtons():
+    """simulate's effort check names a prismatic joint's limit in N, a revolute one's in N m
+    (pr2's torso was reported in N m)."""
+    from types import SimpleNamespace
+
+    from harness.sim.simulate import EFFORT_FACTOR, Diverged, physical_limits
+    robot = SimpleNamespace(theta=np.ones((2, 10)), effort_limit=np.array([10.0, 20.0]),
+                            gravity=np.array([0.0, 0.0, -9.81]), joint_names=["torso", "elbow"],
+                            kinds=["prismatic", "revolute"], n=2)
+    lim = physical_limits(spec.load("planar3-line"), robot)
+    with pytest.raises(Diverged, match=r"joint torso above .* limit of 10 N\)$"):
+        lim.check(0.0, tau=np.array([11.0 * EFFORT_FACTOR, 0.0]))
+    with pytest.raises(Diverged, match=r"joint elbow above .* limit of 20 N m\)$"):
+        lim.check(0.0, tau=np.array([0.0, 21.0 * EFFORT_FACTOR]))

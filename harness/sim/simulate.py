@@ -113,8 +113,9 @@ class Limits:
     """What the robot and the contact can physically do, for one run."""
     force_min: float          # N: below it the contact pulls harder than the task presses
     force_max: float          # N
-    tau_max: np.ndarray       # (n,) N m (inf where the URDF gives no effort limit)
+    tau_max: np.ndarray       # (n,) N m, N for a prismatic joint (inf where the URDF gives none)
     joint_names: tuple
+    units: tuple              # (n,) "N m" or "N", tau's unit at each joint
 
     def check(self, t: float, f=None, tau=None) -> None:
         if f is not None:
@@ -132,7 +133,8 @@ class Limits:
                 i = int(np.argmax(ratio))
                 raise Diverged(t, "tau", float(abs(tau[i])),
                                f"joint {self.joint_names[i]} above {EFFORT_FACTOR:g} x its URDF "
-                               f"effort limit of {self.tau_max[i] / EFFORT_FACTOR:.4g} N m")
+                               f"effort limit of {self.tau_max[i] / EFFORT_FACTOR:.4g} "
+                               f"{self.units[i]}")
 
 
 def force_scale(spec: Spec) -> float:
@@ -155,7 +157,8 @@ def physical_limits(spec: Spec, robot) -> Limits:
     effort = np.asarray(robot.effort_limit, float)
     tau_max = np.where(np.isfinite(effort) & (effort > 0), EFFORT_FACTOR * effort, np.inf)
     return Limits(-PULL_FACTOR * desired, FORCE_FACTOR * max(desired, weight), tau_max,
-                  tuple(robot.joint_names))
+                  tuple(robot.joint_names),
+                  tuple("N" if k == "prismatic" else "N m" for k in robot.kinds))
 
 
 def record_budget(spec: Spec, n: int, m: int, r: int, n_theta: int, ideal: bool,
