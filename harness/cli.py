@@ -51,18 +51,22 @@ def _model(args) -> int:
     from harness.compiled.generate import cached_check, sample_desired
     s = spec.load(args.spec).with_overrides(args.set)
     mdl = model.build(s)
-    print(model.summary(mdl))
+    # printed once complete: a spec refused further down (its trajectory, say) gets its one-line
+    # error and no half summary
+    out = [model.summary(mdl)]
     derivatives, geometric = laws.constraint_costs(mdl)
-    print(f"  constraint rates (operations): derivatives of phi {derivatives}, geometric "
-          f"Jacobian {geometric}; the step takes the "
-          f"{'geometric Jacobian' if geometric < derivatives else 'derivatives'}")
+    out.append(f"  constraint rates (operations): derivatives of phi {derivatives}, geometric "
+               f"Jacobian {geometric}; the step takes the "
+               f"{'geometric Jacobian' if geometric < derivatives else 'derivatives'}")
     law = laws.build_law(mdl)
     nnz = 0 if law.table_sparsity is None else law.table_sparsity.nnz()
     fl = laws.step_flops(law, nnz)
-    print(f"  the step: {fl['total']} operations a sample ({fl['casadi']} in its CasADi stages, "
-          f"{fl['update']} in the C update, {fl['table_products']} in the table products)")
+    out.append(f"  the step: {fl['total']} operations a sample ({fl['casadi']} in its CasADi "
+               f"stages, {fl['update']} in the C update, {fl['table_products']} in the table "
+               f"products)")
     # the design-time check generate-c applies (codegen.stability)
-    print(f"  {cached_check(mdl, sample_desired(mdl)).line()}")
+    out.append(f"  {cached_check(mdl, sample_desired(mdl)).line()}")
+    print("\n".join(out))
     return 0
 
 

@@ -70,6 +70,14 @@ def test_model_summary(capsys):
     assert m and tuple(map(int, m.groups())) == (man["total"], man["casadi"], man["update"])
 
 
+def test_model_refusing_a_spec_prints_no_half_summary(capsys):
+    """A spec refused past the summary (here its trajectory leaves the joint limits) gets the
+    one-line error and nothing on stdout."""
+    code, out, err = run_cli(capsys, "model", "planar3-line", "--set", "trajectory.amplitude=3.0")
+    assert code == 2 and out == ""
+    assert err.count("\n") == 1 and "trajectory.amplitude" in err
+
+
 BAD = [
     # (description, edit of the planar2 spec text, field the message must name)
     ("missing urdf", ('urdf = "planar2"', 'urdf = "no/such.urdf"'), "robot.urdf"),
