@@ -43,6 +43,7 @@ import casadi as ca
 from . import spatial as sp
 from .dynamics import forward_pass
 from .kinematics import joint_poses
+from .memo import Kept
 from .robot import Robot
 
 SX = ca.SX
@@ -57,15 +58,14 @@ def state_size(robot: Robot, dep: list) -> int:
 def sparsity(robot: Robot, dep: list) -> tuple[ca.Sparsity, ca.Sparsity]:
     """The structural patterns of Y_P and Y_R (r, 10 n). Kept by robot and dep: the law, the
     stability check and the manifest each ask (80 ms a time for Panda)."""
-    key = (robot.digest(), tuple(dep))
-    if key not in _SPARSITY:
+    def make():
         q, dq = SX.sym("q", robot.n), SX.sym("dq", robot.n)
         Y_P, Y_R = energy_regressors(robot, list(dep), q, dq)
-        _SPARSITY[key] = (Y_P.sparsity(), Y_R.sparsity())
-    return _SPARSITY[key]
+        return Y_P.sparsity(), Y_R.sparsity()
+    return _SPARSITY.get((robot.digest(), tuple(dep)), make)
 
 
-_SPARSITY: dict = {}
+_SPARSITY = Kept(16)
 
 
 def energy_coefficients(robot: Robot, q: SX, dq: SX) -> tuple[SX, SX]:

@@ -44,6 +44,7 @@ import casadi as ca
 import numpy as np
 
 from . import adaptation, composite, constraint, dynamics, estimates, limits, ne
+from .memo import Kept
 from .model import Model, flops
 
 SX = ca.SX
@@ -421,16 +422,11 @@ def step_function(model: Model, name: str) -> Step:
 def law_stages(model: Model) -> Step:
     """step_function(model, NAME_law), built once for a spec and robot: the C's stages and
     codegen.stability's composed step are the same graphs (half a second for Panda)."""
-    key = (model.spec.digest, model.spec.name, model.robot.digest())
-    if key not in _STAGES:
-        if len(_STAGES) >= _STAGES_KEPT:
-            _STAGES.pop(next(iter(_STAGES)))
-        _STAGES[key] = step_function(model, model.spec.name + "_law")
-    return _STAGES[key]
+    return _STAGES.get((model.spec.digest, model.spec.name, model.robot.digest()),
+                       lambda: step_function(model, model.spec.name + "_law"))
 
 
-_STAGES: dict = {}
-_STAGES_KEPT = 4
+_STAGES = Kept(4)
 
 
 def composed_step(model: Model, explicit: bool = False) -> tuple[ca.Function, ca.Sparsity | None]:

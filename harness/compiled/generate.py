@@ -18,6 +18,7 @@ from codegen import spec as spec_mod
 from codegen.emit import Desired, generate_all, generate_c
 from codegen.emit.generate import MAX_TABLE_MB, desired_steps, renamed, resolve_output
 from codegen.errors import SpecError
+from codegen.memo import Kept
 from codegen.model import Model, build
 from harness.oracle.reference import OMEGA_TOL, Reference
 from harness.oracle.trajectory import Trajectory, check_limits
@@ -49,16 +50,10 @@ def sample_desired(model: Model, duration: float | None = None) -> Desired:
     (tests/test_generate.py compares). Cached by spec, robot and duration."""
     sp = model.spec
     T = sp["trajectory.duration"] if duration is None else duration
-    key = (sp.digest, model.robot.digest(), float(T))
-    if key not in _SAMPLES:
-        if len(_SAMPLES) >= _SAMPLES_KEPT:
-            _SAMPLES.pop(next(iter(_SAMPLES)))
-        _SAMPLES[key] = _sample(model, T)
-    return _SAMPLES[key]
+    return _SAMPLES.get((sp.digest, model.robot.digest(), float(T)), lambda: _sample(model, T))
 
 
-_SAMPLES: dict = {}     # (spec hash, robot, duration) -> Desired; a few, for regen, the bench
-_SAMPLES_KEPT = 8
+_SAMPLES = Kept(8)     # (spec, robot, duration) -> Desired; a few, for regen, the bench
 
 
 NEWTON_STEPS = 6        # at most, per sample from the previous one's q1 (2 or 3 are taken)
