@@ -89,6 +89,35 @@ def _plant(model: Model):
     return ca.Function("plant", [x, tau, g], [ca.vertcat(x[m:], ddq2_x), f_x, q, dq_x])
 
 
+# Pade [13/13] coefficients of e^x (Higham 2005, "The scaling and squaring method for the
+# matrix exponential revisited"): with ||M||_1 <= THETA_13 its error is below the unit roundoff.
+PADE_13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+           129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+           40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+THETA_13 = 5.371920351148152
+
+
+def expm(M: np.ndarray) -> np.ndarray:
+    """e^M by scaling and squaring with the [13/13] Pade approximant. Ours, not scipy's: the
+    check needs it for one small matrix a point, and importing scipy.linalg costs generate-c a
+    quarter of a second."""
+    norm = np.linalg.norm(M, 1)
+    s = int(np.ceil(np.log2(norm / THETA_13))) if norm > THETA_13 else 0
+    A = M / 2.0 ** s
+    b, eye = PADE_13, np.eye(M.shape[0])
+    A2 = A @ A
+    A4 = A2 @ A2
+    A6 = A4 @ A2
+    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2) + b[7] * A6 + b[5] * A4 + b[3] * A2
+             + b[1] * eye)
+    V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 \
+        + b[0] * eye
+    E = np.linalg.solve(V - U, V + U)
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
 class Check:
     """The map's pieces for one model, built once (the CasADi graphs), evaluated per point."""
 
@@ -102,31 +131,42 @@ class Check:
         self.comp_n = (composite.state_size(model.robot, model.part.dep)
                        if spec["gains.gamma_f"] > 0 else 0)
         self.sizes = dict(q2=m, dq2=m, tau_prev=n, theta=P, z=r, comp=self.comp_n)
-        # the closed-loop tick as one graph in the state xi and the time-dependent data
-        xi = SX.sym("xi", sum(self.sizes.values()))
+        # The tick's Jacobian by the chain rule, taken numerically: the sensor (q, dq, f from the
+        # plant state and the held torque) and the step differentiated apart, their Jacobians
+        # multiplied at each point. Differentiating the composed graph instead, through the
+        # Newton iterations of Omega for every column, costs twice as much.
+        x, tau, g = SX.sym("x", 2 * m), SX.sym("tau", n), SX.sym("q1_guess", r)
+        xdot, f, q, dq = self.plant(x, tau, g)
+        read = ca.vertcat(q, dq, f)
+        self.sense = ca.Function("sense", [x, tau, g],
+                                 [q, dq, f, ca.jacobian(read, ca.vertcat(x, tau))])
+        self.lin = ca.Function("lin", [x, tau, g], [ca.jacobian(xdot, x), ca.jacobian(xdot, tau)])
+        ins = [SX.sym(self.step.name_in(i), self.step.sparsity_in(i))
+               for i in range(self.step.n_in())]
+        own = [ins[4], ins[5]] + ([ins[-1]] if self.comp_n else [])   # theta, z[, comp]
+        nxt = self._next(self.step(*ins))
+        self.tick = ca.Function("tick", ins, [nxt, ca.jacobian(nxt, ca.vertcat(*ins[:3], *own))])
+
+    def _next(self, outs: list):
+        """The state the step hands on: (tau, theta_next, z_next[, comp_next])."""
+        return ca.vertcat(outs[0], outs[1], outs[4], *([outs[5]] if self.comp_n else []))
+
+    def _inputs(self, xi: np.ndarray, data: list) -> tuple[list, np.ndarray]:
+        """The step's inputs at the state xi (q, dq, f the sensor reads off the plant), and the
+        Jacobian of (q, dq, f) with respect to (q2, dq2, tau_prev)."""
         parts, k = {}, 0
         for name in PARTS:
             parts[name] = xi[k:k + self.sizes[name]]
             k += self.sizes[name]
-        g, ref = SX.sym("q1_guess", r), SX.sym("ref", 3 * m + r)
-        extra = [SX.sym("Yd", self.table_sp), SX.sym("Ed", r, m)] if self.table_sp else []
-        x = ca.vertcat(parts["q2"], parts["dq2"])
-        _, f, q, dq = self.plant(x, parts["tau_prev"], g)
+        g, ref, *extra = data
+        q, dq, f, J_read = self.sense(np.concatenate([parts["q2"], parts["dq2"]]),
+                                      parts["tau_prev"], g)
         ins = [q, dq, f, ref, parts["theta"], parts["z"], *extra]
-        if self.comp_n:
-            ins.append(parts["comp"])
-        outs = self.step(*ins)
-        tau, theta_n, z_n = outs[0], outs[1], outs[4]
-        nxt = [tau, theta_n, z_n] + ([outs[5]] if self.comp_n else [])
-        xs, taus, gs = SX.sym("x", 2 * m), SX.sym("tau", n), SX.sym("g", r)
-        xdot = self.plant(xs, taus, gs)[0]
-        lin = ca.Function("lin", [xs, taus, gs],
-                          [ca.jacobian(xdot, xs), ca.jacobian(xdot, taus)])
-        A, B = lin(x, tau, g)
-        data = [g, ref, *extra]
-        self.tick = ca.Function("tick", [xi, *data], [ca.jacobian(ca.vertcat(*nxt), xi), A, B])
-        # the tick itself, without its derivatives, for finding the operating point
-        self.advance = ca.Function("advance", [xi, *data], [ca.vertcat(*nxt)])
+        return ins + ([parts["comp"]] if self.comp_n else []), J_read.full()
+
+    def advance(self, xi: np.ndarray, data: list) -> np.ndarray:
+        """The tick's next (tau, theta, z[, comp]) at the state xi."""
+        return self._next(self.step(*self._inputs(xi, data)[0])).full().reshape(-1)
 
     def state(self, d: dict, table_row=None) -> tuple[np.ndarray, list]:
         """(xi, data) at a desired sample d (q, dq2, ...): the nominal operating point."""
@@ -141,7 +181,7 @@ class Check:
         # a steady operating point: the torque held is the law's at this point (two passes)
         # and the composite filters sit at their inputs
         for _ in range(3):
-            nxt = np.array(self.advance(xi, g, ref, *extra)).reshape(-1)
+            nxt = self.advance(xi, [g, ref, *extra])
             k = 2 * m
             xi[k:k + model.n] = nxt[:model.n]
             if self.comp_n:
@@ -152,9 +192,13 @@ class Check:
     def transition(self, xi: np.ndarray, data: list) -> np.ndarray:
         """T: the linear map of one control period at the operating point (xi, data)."""
         m, n = self.model.m, self.model.n
-        J_nxt, A, B = (np.array(v) for v in self.tick(xi, *data))
+        ins, J_read = self._inputs(xi, data)
+        nxt, J = (v.full() for v in self.tick(*ins))
+        nxt = nxt.reshape(-1)
+        # through the sensor for (q2, dq2, tau_prev), directly for the step's own state
+        J_nxt = np.hstack([J[:, :J_read.shape[0]] @ J_read, J[:, J_read.shape[0]:]])
+        A, B = (v.full() for v in self.lin(xi[:2 * m], nxt[:n], data[0]))
         J_tau = J_nxt[:n]                  # tau leads the next state (the torque held)
-        from scipy.linalg import expm   # here: 0.35 s to import, and a cached check needs none
         # the plant over one period, torque held: exact ZOH of the linearisation
         ns = 2 * m
         big = np.zeros((ns + n, ns + n))
@@ -167,9 +211,10 @@ class Check:
         T[ns:] = J_nxt
         return T
 
-    def radius(self, xi: np.ndarray, data: list) -> tuple[float, str, complex]:
+    def radius(self, xi: np.ndarray, data: list, mode: bool = True
+               ) -> tuple[float, str, complex]:
         """(spectral radius without the neutral modes, the block its mode lives in, the
-        eigenvalue)."""
+        eigenvalue). mode=False: no eigenvectors (a third less time), no block ("")."""
         T = self.transition(xi, data)
         N = xi.size
         # a state component the tick leaves as it is (a row e_i: the parameters of a link no
@@ -177,11 +222,14 @@ class Check:
         # = (1 - lam) det of the minor): dropped before the eigendecomposition, exactly
         fixed = np.all(T == np.eye(N), axis=1)
         keep = np.flatnonzero(~fixed)
-        lam, V = np.linalg.eig(T[np.ix_(keep, keep)])
+        minor = T[np.ix_(keep, keep)]
+        lam, V = np.linalg.eig(minor) if mode else (np.linalg.eigvals(minor), None)
         live = np.abs(lam - 1.0) > NEUTRAL
         if not np.any(live):
             return 0.0, "none", 0j
         k = int(np.argmax(np.where(live, np.abs(lam), -1.0)))
+        if not mode:
+            return float(np.abs(lam[k])), "", complex(lam[k])
         weight, start = {}, 0
         v = np.zeros(N)
         v[keep] = np.abs(V[:, k])
@@ -198,21 +246,17 @@ def check(model: Model, desired, points: int = POINTS, explicit: bool = False) -
     chk = Check(model, explicit)
     N = len(desired)
     idx = np.unique(np.linspace(0, N - 1, points).round().astype(int))
-    radii, modes = [], []
     row_fn = laws.table_regressor(model) if chk.table_sp else None
-    for i in idx:
+
+    def at(i: int):
         row = None
         if row_fn is not None:      # le-desired: the table row of the sample, as the C stores it
             Yd, Ed = row_fn(desired.q_d[i], desired.dq_d[i], desired.ddq_d[i])
             row = [ca.project(Yd, chk.table_sp), Ed]
-        d = {"q": desired.q_d[i], "q2": desired.q2d[i], "dq2": desired.dq2d[i],
-             "ddq2": desired.ddq2d[i], "force": desired.f_d[i]}
-        xi, data = chk.state(d, row)
-        rho, mode, lam = chk.radius(xi, data)
-        radii.append(rho)
-        modes.append((mode, lam))
-    radii = np.array(radii)
+        return chk.state({"q": desired.q_d[i], "q2": desired.q2d[i], "dq2": desired.dq2d[i],
+                          "ddq2": desired.ddq2d[i], "force": desired.f_d[i]}, row)
+    radii = np.array([chk.radius(*at(i), mode=False)[0] for i in idx])
     k = int(np.argmax(radii))
+    radii[k], mode, lam = chk.radius(*at(idx[k]))        # the worst point's mode
     times = idx / model.spec["controller.rate"]
-    return Result(float(radii[k]), float(times[k]), modes[k][0], modes[k][1], chk.dt, radii,
-                  times)
+    return Result(float(radii[k]), float(times[k]), mode, lam, chk.dt, radii, times)

@@ -5,11 +5,12 @@ unstable mode that update-then-use removes (planar3-line, the paper's law: 1.017
 measured; the Panda case, 1.09-1.23 against 0.995, is in docs/paper-claims.md)."""
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
+from codegen import laws, stability
 from codegen import spec as specmod
-from codegen import stability
 from codegen.model import build
 from harness.cli import main
 from harness.compiled.generate import sample_desired
@@ -86,3 +87,54 @@ def test_dropping_the_rows_the_tick_leaves_alone_keeps_the_spectrum():
     rho, mode, ev = chk.radius(xi, data)
     assert rho == pytest.approx(np.abs(live).max(), rel=1e-12)
     assert np.min(np.abs(live - ev)) < 1e-10 and mode in stability.PARTS
+
+
+def test_transition_is_the_derivative_of_the_sampled_loop():
+    """T (the chain rule through the sensor and the step's Jacobian, then the ZOH of the
+    linearised plant) against central differences of the nonlinear sampled loop: the step at xi,
+    then the plant integrated over the period (RK4) with the new torque held. The step's rows
+    must match to the differences' own error; the plant's to O(dt |dx/dt|), as the ZOH takes
+    the plant's linearisation at the start of the period, not along it (2e-6 of max |T|
+    here). planar3-line as shipped (composite filters included) and le-desired (the table row
+    as data)."""
+    for sets in ([], ['controller.scheme="le-desired"']):
+        mdl = build(specmod.load("planar3-line").with_overrides(["trajectory.duration=0.5",
+                                                                  *sets]))
+        des = sample_desired(mdl)
+        chk = stability.Check(mdl)
+        i, m, n = 250, mdl.m, mdl.n
+        row = None
+        if chk.table_sp:
+            Yd, Ed = laws.table_regressor(mdl)(des.q_d[i], des.dq_d[i], des.ddq_d[i])
+            row = [ca.project(Yd, chk.table_sp), Ed]
+        xi, data = chk.state({"q": des.q_d[i], "q2": des.q2d[i], "dq2": des.dq2d[i],
+                              "ddq2": des.ddq2d[i], "force": des.f_d[i]}, row)
+
+        def loop(v):
+            nxt = chk.advance(v, data)
+            x, h = v[:2 * m], chk.dt / 20
+            f = lambda y: np.array(chk.plant(y, nxt[:n], data[0])[0]).reshape(-1)
+            for _ in range(20):
+                k1 = f(x)
+                k2 = f(x + h / 2 * k1)
+                k3 = f(x + h / 2 * k2)
+                k4 = f(x + h * k3)
+                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            return np.concatenate([x, nxt])
+        T = chk.transition(xi, data)
+        fd = np.empty_like(T)
+        for j in range(xi.size):
+            e = np.zeros(xi.size)
+            e[j] = 1e-6 * max(1.0, abs(xi[j]))
+            fd[:, j] = (loop(xi + e) - loop(xi - e)) / (2 * e[j])
+        err, ns = np.abs(T - fd) / np.max(np.abs(T)), 2 * m
+        assert np.max(err[ns:]) <= 1e-8 and np.max(err[:ns]) <= 2e-5, sets
+
+
+def test_expm_against_scipy():
+    from scipy.linalg import expm
+    rng = np.random.default_rng(3)
+    for n, scale in [(1, 0.5), (4, 1e-4), (14, 0.3), (14, 8.0), (26, 40.0)]:
+        M = rng.standard_normal((n, n)) * scale / np.sqrt(n)
+        ref = expm(M)
+        assert np.max(np.abs(stability.expm(M) - ref)) <= 1e-13 * np.max(np.abs(ref))
