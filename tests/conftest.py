@@ -6,13 +6,18 @@ Import plain helpers with `from conftest import ...` (tests/ has no __init__.py)
 from __future__ import annotations
 
 import functools
+import os
 
-import numpy as np
-import pinocchio as pin
-import pytest
+# as harness.cli does for `ahc`: before numpy loads, OpenBLAS single-threaded (the matrices are
+# small, and two test workers share two cores)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from codegen import spec
-from codegen.robot import Robot, load_robot
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
+import pytest  # noqa: E402
+
+from codegen import spec  # noqa: E402
+from codegen.robot import Robot, load_robot  # noqa: E402
 
 # Robot name -> the built-in spec its load_robot arguments come from.
 ROBOT_SPECS = {"planar2": "planar2-line", "planar3": "planar3-line", "ur5": "ur5-plane",
