@@ -68,8 +68,7 @@ def _sample(model: Model, T: float) -> Desired:
     force = traj.force_d(t)                                       # (N, r)
     q2, dq2, ddq2 = d[:, 0], d[:, 1], d[:, 2]
     guess = np.asarray(sp["robot.nominal_q"], float)[model.part.dep]
-    q1, q, dq, ddq, phi = (np.array(x) for x in _completion(model, N)(guess, q2.T, dq2.T,
-                                                                      ddq2.T))
+    q1, q, dq, ddq, phi = _complete(_completion(model), guess, q2.T, dq2.T, ddq2.T)
     worst = float(np.max(np.abs(phi))) if N else 0.0
     if not worst <= 1e-10:
         # a q2d outside the joint limits is the likelier cause, and names the field to change
@@ -85,9 +84,28 @@ def _sample(model: Model, T: float) -> Desired:
     return Desired(q2d=q2, dq2d=dq2, ddq2d=ddq2, f_d=force, q_d=q.T, dq_d=dq.T, ddq_d=ddq.T)
 
 
-def _completion(model: Model, N: int):
-    """CasADi mapaccum over N samples: (q1 guess (r,), q2d, dq2d, ddq2d (m, N)) -> (q1 (r, N),
-    q_d, dq_d, ddq_d (n, N), phi (r, N)), Newton warm-started along the samples."""
+CHUNK = 1000    # samples a mapaccum: CasADi builds 10 x 10 x 10 nested loops at once, and
+#                 1e4 + 1 samples (a 10 s trajectory at 1 kHz) seven times slower (0.29 s)
+
+
+def _complete(one: ca.Function, guess, *inputs) -> list[np.ndarray]:
+    """`one` over all the samples (columns of inputs), its first output fed back as the next
+    sample's first input: mapaccum, CHUNK samples a call."""
+    N = inputs[0].shape[1]
+    outs, acc, fns = [], guess, {}
+    for a in range(0, N, CHUNK):
+        k = min(CHUNK, N - a)
+        if k not in fns:
+            fns[k] = one.mapaccum("complete_all", k, 1)
+        res = [x.full() for x in fns[k](acc, *(x[:, a:a + k] for x in inputs))]
+        acc = res[0][:, -1]
+        outs.append(res)
+    return [np.hstack(col) for col in zip(*outs)]
+
+
+def _completion(model: Model) -> ca.Function:
+    """One sample: (q1 guess (r,), q2d, dq2d, ddq2d (m,)) -> (q1 (r,), q_d, dq_d, ddq_d (n,),
+    phi (r,)), Newton from the guess (the sample before's q1)."""
     from codegen import constraint
     rob, part, m, r = model.robot, model.part, model.m, model.r
     q1, q2, dq2, ddq2 = (ca.SX.sym(k, x) for k, x in (("q1", r), ("q2", m), ("dq2", m),
@@ -106,8 +124,7 @@ def _completion(model: Model, N: int):
         phi_k, step = res(q1n, q2)
         q1n = q1n - ca.if_else(ca.mmax(ca.fabs(phi_k)) > OMEGA_TOL, step, ca.SX.zeros(r))
     q = constraint.scatter_rows(part, q1n, q2)
-    one = ca.Function("complete", [q1, q2, dq2, ddq2], [q1n, q, *at_q(q, dq2, ddq2)])
-    return one.mapaccum("complete_all", N, 1)
+    return ca.Function("complete", [q1, q2, dq2, ddq2], [q1n, q, *at_q(q, dq2, ddq2)])
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
