@@ -37,6 +37,7 @@ import numpy as np
 from .errors import SpecError
 from .kinematics import contact_point, contact_point_numeric, joint_transforms
 from .robot import Robot
+from .spatial import cross
 from .spec import Surface
 
 SX = ca.SX
@@ -167,14 +168,9 @@ def inv_small(A: SX) -> SX:
         return ca.vertcat(ca.horzcat(A[1, 1], -A[0, 1]), ca.horzcat(-A[1, 0], A[0, 0])) / det
     if r == 3:
         c0, c1, c2 = A[:, 0], A[:, 1], A[:, 2]
-        adj = ca.vertcat(_cross(c1, c2).T, _cross(c2, c0).T, _cross(c0, c1).T)
-        return adj / ca.dot(c0, _cross(c1, c2))
+        adj = ca.vertcat(cross(c1, c2).T, cross(c2, c0).T, cross(c0, c1).T)
+        return adj / ca.dot(c0, cross(c1, c2))
     raise SpecError(f"spec field constraint: at most 3 constraints, got {r}")
-
-
-def _cross(a: SX, b: SX) -> SX:
-    return ca.vertcat(a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                      a[0] * b[1] - a[1] * b[0])
 
 
 def _det(A: SX) -> SX:
@@ -183,7 +179,7 @@ def _det(A: SX) -> SX:
         return A[0, 0]
     if r == 2:
         return A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-    return ca.dot(A[:, 0], _cross(A[:, 1], A[:, 2]))
+    return ca.dot(A[:, 0], cross(A[:, 1], A[:, 2]))
 
 
 # --- the constraint quantities ---------------------------------------------------------------
@@ -209,22 +205,22 @@ def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
     pis = ca.vertcat(*[surface_pi(s, ps) for s in surfaces])
     Gt = ca.substitute(ca.jacobian(pis, ps), ps, pc)
     Hs = [ca.substitute(ca.hessian(pis[j], ps)[0], ps, pc) for j in range(len(surfaces))]
-    cols = [_cross(z, pc - oi) if rev else z for rev, z, oi in axes] + [SX.zeros(3)] * (n - k - 1)
+    cols = [cross(z, pc - oi) if rev else z for rev, z, oi in axes] + [SX.zeros(3)] * (n - k - 1)
     J = ca.horzcat(*cols)
 
     def dPhi(dq: SX) -> SX:
         w, do, o_prev, rates = SX.zeros(3), SX.zeros(3), SX.zeros(3), []
         for i, (rev, z, oi) in enumerate(axes):
-            do = do + _cross(w, oi - o_prev)      # w: the parent's rate here
+            do = do + cross(w, oi - o_prev)      # w: the parent's rate here
             if rev:
                 w = w + dq[i] * z
             else:
                 do = do + dq[i] * z
             rates.append((rev, z, oi, w, do))
             o_prev = oi
-        dpc = do + _cross(w, pc - o_prev)
-        dJ = ca.horzcat(*[_cross(_cross(wi, z), pc - oi) + _cross(z, dpc - doi) if rev
-                          else _cross(wi, z) for rev, z, oi, wi, doi in rates],
+        dpc = do + cross(w, pc - o_prev)
+        dJ = ca.horzcat(*[cross(cross(wi, z), pc - oi) + cross(z, dpc - doi) if rev
+                          else cross(wi, z) for rev, z, oi, wi, doi in rates],
                         SX.zeros(3, n - k - 1))
         dGt = ca.vertcat(*[(H @ dpc).T for H in Hs])
         return Gt @ dJ + dGt @ J
@@ -292,7 +288,7 @@ def phi1_min_sv(Phi1: SX) -> SX:
     # l1 l2 + l1 l3 + l2 l3 = sum of the squared 2x2 minors of Phi1 (no cancellation when two
     # singular values are small, unlike tr(B) - l1).
     c0, c1, c2 = Phi1[:, 0], Phi1[:, 1], Phi1[:, 2]
-    minors2 = ca.sumsqr(_cross(c0, c1)) + ca.sumsqr(_cross(c1, c2)) + ca.sumsqr(_cross(c2, c0))
+    minors2 = ca.sumsqr(cross(c0, c1)) + ca.sumsqr(cross(c1, c2)) + ca.sumsqr(cross(c2, c0))
     prod = det2 / ca.fmax(l1, TINY)
     s = (minors2 - prod) / ca.fmax(l1, TINY)
     l2 = (s + ca.sqrt(ca.fmax(s ** 2 - 4 * prod, 0))) / 2

@@ -13,8 +13,7 @@ SX = ca.SX
 
 
 def cross(a: SX, b: SX) -> SX:
-    return ca.vertcat(a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                      a[0] * b[1] - a[1] * b[0])
+    return ca.cross(a, b)
 
 
 def skew(a: SX) -> SX:
