@@ -14,6 +14,7 @@ c-ne-paper-native.
 """
 from __future__ import annotations
 
+import compileall
 import os
 import re
 import resource
@@ -122,6 +123,14 @@ def _frequency_sets(sp: spec_mod.Spec, robot: str) -> tuple[str, ...]:
 def _child_cpu() -> float:
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     return ru.ru_utime + ru.ru_stime
+
+
+def compile_sources() -> None:
+    """The package's bytecode, as pip writes it at install time, so that no timed child
+    compiles Python (under PYTHONDONTWRITEBYTECODE, as on the bench machine, each generate-c
+    would spend 0.1 s doing it)."""
+    for pkg in ("codegen", "harness", "templates"):
+        compileall.compile_dir(ROOT / pkg, quiet=1)
 
 
 def timed_run(cmd: list[str], cwd: Path, timeout: float, **env_extra: str) -> dict:

@@ -169,6 +169,7 @@ def run(robots: list[str], st: Settings, work: Path, peer_mode: str | None,
         peer_dir: Path, schemes: tuple[str, ...] = SCHEMES, progress=None) -> list[dict]:
     """Every robot in turn; `progress(records)` (if given) after each, e.g. to save them."""
     work.mkdir(parents=True, exist_ok=True)
+    cases.compile_sources()
     peer, counter, missing = _peer(peer_mode, peer_dir, st.count)
     flags = {p: " ".join(cbuild.flags_of(p)) for p in PROFILES}
     records = [machine_record(peer, missing, flags)]
