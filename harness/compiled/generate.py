@@ -84,8 +84,8 @@ def _sample(model: Model, T: float) -> Desired:
     return Desired(q2d=q2, dq2d=dq2, ddq2d=ddq2, f_d=force, q_d=q.T, dq_d=dq.T, ddq_d=ddq.T)
 
 
-CHUNK = 1000    # samples a mapaccum: CasADi builds 10 x 10 x 10 nested loops at once, and
-#                 1e4 + 1 samples (a 10 s trajectory at 1 kHz) seven times slower (0.29 s)
+CHUNK = 1000    # samples a mapaccum call: CasADi builds one over 1000 (loops of 10 nested) in
+#                 0.03 s, one over 10,001 (a 10 s trajectory at 1 kHz) in 0.29 s
 
 
 def _complete(one: ca.Function, guess, *inputs) -> list[np.ndarray]:
