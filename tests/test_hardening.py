@@ -554,6 +554,20 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_elsewhere():
             assert len(text.splitlines()) == 11 and text.splitlines()[-1].startswith("run: 100%")
 
 
+def test_a_rejected_sample_stops_the_run_and_is_not_called_divergence():
+    """A sample the envelope rejects (dq above limits.velocity_factor x the URDF limit) stops the
+    run on the controller's status: stop_cause "controller", and the stderr line says so
+    instead of "diverged". A real divergence keeps its wording (below)."""
+    from harness.sim import simulate
+    res = simulate.run(planar3("limits.velocity_factor=0.01"), sensor="sampled", duration=0.5,
+                       progress=False, diagnostics=False)
+    s = res.summary
+    assert s["diverged"] and s["stop_cause"] == "controller" and s["diverged_at"] < 0.1
+    line, = simulate.after_run(s)
+    assert "stopped" in line and "controller error (status -10" in line
+    assert "diverged" not in line and "sample rejected" in line
+
+
 def test_pulling_and_unphysical_values_are_divergence(capsys):
     """A force loop just past its boundary (K_f = 2.02) swings to +-100 N and pulls on the
     surface within 0.5 s; the bounds of 1e6 N and 1e5 N m never saw it."""
@@ -564,6 +578,7 @@ def test_pulling_and_unphysical_values_are_divergence(capsys):
                        duration=0.5, progress=False, diagnostics=False)
     s = res.summary
     assert s["diverged"] and s["diverged_quantity"] == "force" and "pulls" in s["diverged_reason"]
+    assert s["stop_cause"] == "diverged" and "diverged at" in simulate.after_run(s)[-1]
     assert s["force_min"] >= -10.0 * 1.0001 and 0 < s["diverged_at"] < 0.5
     lim = simulate.physical_limits(planar3(), load_robot("planar3", {}, "tip", [0, 0, 0]))
     # 10 x the weight: 4.5 kg of links (true masses x plant.mass_scale) and the payload

@@ -83,7 +83,7 @@ def figure(result, title: str | None = None):
     who = "C controller" if result.meta.get("controller") == "c" else "Python reference"
     fig.suptitle(title or f"{result.meta['name']}: {result.meta['scheme']} "
                  f"({result.meta['estimates']}), {who}, {result.meta['sensor']} sensor"
-                 + (f" - diverged at {result.summary['diverged_at']:.3f} s"
+                 + (f" - {_stop_word(result.summary)} at {result.summary['diverged_at']:.3f} s"
                     if result.summary["diverged"] else ""))
     fig.tight_layout()
     return fig
@@ -141,3 +141,9 @@ def plot_contact(result, path: str | Path, title: str | None = None) -> Path:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _stop_word(summary: dict) -> str:
+    """How a title names an early stop (harness.sim.simulate.Diverged.cause)."""
+    return {"controller": "stopped on a controller error",
+            "state": "stopped on the plant's state"}.get(summary.get("stop_cause"), "diverged")

@@ -93,10 +93,17 @@ class Result:
 
 
 class Diverged(Exception):
-    def __init__(self, t: float, quantity: str, value: float, reason: str | None = None):
+    """The run stops at t. cause: "diverged" (a quantity beyond its bound or not finite),
+    "controller" (the step returned an error status: the envelope refused a sample, the
+    constraint failed its check), "state" (the plant's state: a singular Phi1 or Mbar, Omega
+    not converging)."""
+
+    def __init__(self, t: float, quantity: str, value: float, reason: str | None = None,
+                 cause: str = "diverged"):
         super().__init__(f"diverged at t = {t:.4f} s: |{quantity}| = {value:.3g}"
                          + (f" ({reason})" if reason else ""))
         self.t, self.quantity, self.value, self.reason = t, quantity, value, reason
+        self.cause = cause
 
 
 def check_bounds(t: float, **values) -> None:
@@ -336,9 +343,9 @@ def _run(spec, scheme, sensor, duration, controller, progress, formulation, q2_o
         # controller's error status (C or reference), e.g. |phi| above controller.phi_tol when a
         # one-sided contact lets go, or a rejected sample, stops the run there
         t_last = float(rec.rows["t"][-1]) if rec.rows.get("t") else 0.0
-        what = (f"controller {e}" if isinstance(e, ControllerFault)
-                else f"state ({str(e).splitlines()[0][:80]})")
-        div = Diverged(t_last, what, float("nan"))
+        fault = isinstance(e, ControllerFault)
+        what = f"controller {e}" if fault else f"state ({str(e).splitlines()[0][:80]})"
+        div = Diverged(t_last, what, float("nan"), cause="controller" if fault else "state")
     bar.close()
 
     n, m, r = ref.n, ref.m, ref.r
@@ -482,6 +489,7 @@ def summarise(res: Result, div: Diverged | None) -> dict:
         diverged=div is not None, diverged_at=None if div is None else div.t,
         diverged_quantity=None if div is None else div.quantity,
         diverged_reason=None if div is None else getattr(div, "reason", None),
+        stop_cause=None if div is None else div.cause,
         controller=res.meta.get("controller"),
         simulated_s=end, samples=int(t.size), wall_time_s=res.meta.get("wall_time_s"),
         nonphysical_fraction=(float(np.mean([not physical(th) for th in res.theta]))
@@ -716,6 +724,13 @@ def after_run(s: dict) -> list[str]:
                    f"the errors above are the saturation's, not the law's")
     if s["diverged"]:
         why = f": {s['diverged_reason']}" if s["diverged_reason"] else ""
-        out.append(f"the run diverged at t = {s['diverged_at']:.4f} s "
-                   f"({s['diverged_quantity']}{why})")
+        at, what = f"at t = {s['diverged_at']:.4f} s", s["diverged_quantity"]
+        cause = s.get("stop_cause")
+        if cause == "controller":        # what: "controller status -9: ..."
+            out.append(f"the run stopped {at} on a controller error "
+                       f"({what.removeprefix('controller ')})")
+        elif cause == "state":
+            out.append(f"the run stopped {at}: the plant's {what}")
+        else:
+            out.append(f"the run diverged {at} ({what}{why})")
     return out
