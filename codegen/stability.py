@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from . import composite, constraint, dynamics, laws
+from .errors import SpecError
 from .model import Model
 from .reduced import reduced_dynamics
 
@@ -198,6 +199,9 @@ class Check:
         # through the sensor for (q2, dq2, tau_prev), directly for the step's own state
         J_nxt = np.hstack([J[:, :J_read.shape[0]] @ J_read, J[:, J_read.shape[0]:]])
         A, B = (v.full() for v in self.lin(xi[:2 * m], nxt[:n], data[0]))
+        if not all(np.all(np.isfinite(v)) for v in (J_nxt, A, B)):
+            raise SpecError("the linearised closed loop is not finite there (a singular Phi1 or "
+                            "Mbar on the desired trajectory, or gains that overflow)")
         J_tau = J_nxt[:n]                  # tau leads the next state (the torque held)
         # the plant over one period, torque held: exact ZOH of the linearisation
         ns = 2 * m
@@ -255,8 +259,14 @@ def check(model: Model, desired, points: int = POINTS, explicit: bool = False) -
             row = [ca.project(Yd, chk.table_sp), Ed]
         return chk.state({"q": desired.q_d[i], "q2": desired.q2d[i], "dq2": desired.dq2d[i],
                           "ddq2": desired.ddq2d[i], "force": desired.f_d[i]}, row)
-    radii = np.array([chk.radius(*at(i), mode=False)[0] for i in idx])
-    k = int(np.argmax(radii))
-    radii[k], mode, lam = chk.radius(*at(idx[k]))        # the worst point's mode
     times = idx / model.spec["controller.rate"]
+
+    def radius(k: int, mode: bool):
+        try:
+            return chk.radius(*at(idx[k]), mode=mode)
+        except SpecError as e:
+            raise SpecError(f"stability check at t = {times[k]:.3f} s: {e}") from None
+    radii = np.array([radius(k, False)[0] for k in range(idx.size)])
+    k = int(np.argmax(radii))
+    radii[k], mode, lam = radius(k, True)        # the worst point's mode
     return Result(float(radii[k]), float(times[k]), mode, lam, chk.dt, radii, times)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from codegen import laws, stability
+from codegen.errors import SpecError
 from codegen import spec as specmod
 from codegen.model import build
 from harness.cli import main
@@ -138,3 +139,20 @@ def test_expm_against_scipy():
         M = rng.standard_normal((n, n)) * scale / np.sqrt(n)
         ref = expm(M)
         assert np.max(np.abs(stability.expm(M) - ref)) <= 1e-13 * np.max(np.abs(ref))
+
+
+def test_a_non_finite_linearisation_is_a_one_line_error(monkeypatch):
+    """A plant linearisation that is not finite at a point (unreachable with a physical URDF and
+    a regular Phi1, so forced here) is a SpecError naming the time, not a LAPACK traceback."""
+    mdl = build(specmod.load("planar3-line").with_overrides(["trajectory.duration=0.5"]))
+    des = sample_desired(mdl)
+    init = stability.Check.__init__
+
+    def broken(self, *a, **k):
+        init(self, *a, **k)
+        real = self.lin
+        self.lin = lambda *v: [x * np.inf for x in real(*v)]
+    monkeypatch.setattr(stability.Check, "__init__", broken)
+    with pytest.raises(SpecError, match=r"^stability check at t = 0\.000 s: the "
+                                                   r"linearised closed loop is not finite"):
+        stability.check(mdl, des, points=3)
