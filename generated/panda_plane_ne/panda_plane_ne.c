@@ -186,10 +186,6 @@ static void panda_plane_ne_sincos(const double *restrict x, double *restrict s, 
  * over the 11 links whose adaptation vector is not structurally zero; the
  * others keep theta (their update is the identity). */
 #define panda_plane_ne_UPD_LINKS 11
-/* The span of theta the listed links cover, [UPD_LO, UPD_HI): outside it theta_next keeps the
- * values init or set_theta checked, so the step's finite check of theta_next reads only this. */
-#define panda_plane_ne_UPD_LO 30
-#define panda_plane_ne_UPD_HI 140
 
 static const int panda_plane_ne_upd_link[11] = {
     3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13
@@ -200,14 +196,17 @@ static const double panda_plane_ne_step_bound2[11] = {
     0.6667391236679909, 0.8169924915926557, 0.0944127388333533, 0.18557328085788224, 0.14131760304137136
 };
 
-/* y shortened to the link's step bound; returns whether it was. */
-static int panda_plane_ne_bound(double y[10], int k)
+/* y shortened to the link's step bound; returns whether it was. *n2: |y|^2 before, which is
+ * finite only if every y[i] is (a NaN or an infinity makes it one; so does an overflow, which
+ * no estimate survives either): the step's finite check of theta_next reads these. */
+static int panda_plane_ne_bound(double y[10], int k, double *n2)
 {
-    double n2 = 0.0, c;
+    double c;
     int i;
-    for (i = 0; i < 10; ++i) n2 += y[i] * y[i];
-    if (!(n2 > panda_plane_ne_step_bound2[k])) return 0;
-    c = sqrt(panda_plane_ne_step_bound2[k] / n2);
+    *n2 = 0.0;
+    for (i = 0; i < 10; ++i) *n2 += y[i] * y[i];
+    if (!(*n2 > panda_plane_ne_step_bound2[k])) return 0;
+    c = sqrt(panda_plane_ne_step_bound2[k] / *n2);
     for (i = 0; i < 10; ++i) y[i] *= c;
     return 1;
 }
@@ -328,11 +327,12 @@ static void panda_plane_ne_project(const double gain[10][12], const double *t, d
  * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
  * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
  * pivots, else it keeps theta. Writes theta_next and its dets on the listed links only (the
- * others are already equal there: the controller's double buffer); returns the number of links
- * refused (a diagnostic; not always 0, codegen/adaptation.py says when). */
+ * others are already equal there: the controller's double buffer), and n2, each step's |y|^2;
+ * returns the number of links refused (a diagnostic; not always 0, codegen/adaptation.py says
+ * when). */
 static int panda_plane_ne_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
-                             double *restrict det_next, int *shortened)
+                             double *restrict det_next, int *shortened, double *restrict n2)
 {
     int k, i, j, refused = 0;
     for (k = 0; k < panda_plane_ne_UPD_LINKS; ++k) {
@@ -361,7 +361,7 @@ static int panda_plane_ne_update(const double *restrict theta, const double *res
             panda_plane_ne_project(panda_plane_ne_gain[k], t, panda_plane_ne_upd_floor[k],
                                (panda_plane_ne_logdet_in[k] - log(det[k])) / panda_plane_ne_WIDTH, y);
         }
-        *shortened += panda_plane_ne_bound(y, k);
+        *shortened += panda_plane_ne_bound(y, k, n2 + k);
         for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
         if (panda_plane_ne_pseudo_ldl(cand, panda_plane_ne_upd_floor[k], l, d)) {
             memcpy(out, cand, sizeof(cand));
@@ -497,7 +497,7 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
                         const double force[panda_plane_ne_NC], const double *ref, double tau[panda_plane_ne_NQ])
 {
     const double *r = ref;
-    double *theta, *theta_next;
+    double *theta, *theta_next, n2[panda_plane_ne_UPD_LINKS];
     double *det, *det_next;
     int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = panda_plane_ne_OK;
     if (tau == NULL) return panda_plane_ne_ERR_NULL;
@@ -552,14 +552,15 @@ static int step_checked(panda_plane_ne_state *s, const double q[panda_plane_ne_N
     if (status == panda_plane_ne_OK && !(s->sv[0] >= panda_plane_ne_PHI1_MIN_SV)) status = panda_plane_ne_ERR_PHI1_SINGULAR;
     if (status != panda_plane_ne_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    refused = panda_plane_ne_update(theta, s->g, det, theta_next, det_next, &shortened);
+    refused = panda_plane_ne_update(theta, s->g, det, theta_next, det_next, &shortened, n2);
     /* stage 2: the torque */
     s->arg[0] = theta_next;
     s->arg[1] = s->mid;
     s->res[0] = s->tau;
     if (panda_plane_ne_law_tau(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_ne_ERR_CASADI;
-    if (!all_finite(s->tau, panda_plane_ne_NQ) || !all_finite(theta_next + panda_plane_ne_UPD_LO,
-                                                        panda_plane_ne_UPD_HI - panda_plane_ne_UPD_LO)
+    /* theta_next is finite when every moved link's step is: theta is (init and set_theta check
+     * it, and a step moves it by at most the step bound) */
+    if (!all_finite(s->tau, panda_plane_ne_NQ) || !all_finite(n2, panda_plane_ne_UPD_LINKS)
         || !all_finite(s->z_next, panda_plane_ne_NC)) {
         return panda_plane_ne_ERR_NONFINITE_OUTPUT;
     }

@@ -168,10 +168,6 @@ static void planar3_line_le_online_sincos(const double *restrict x, double *rest
  * over the 5 links whose adaptation vector is not structurally zero; the
  * others keep theta (their update is the identity). */
 #define planar3_line_le_online_UPD_LINKS 5
-/* The span of theta the listed links cover, [UPD_LO, UPD_HI): outside it theta_next keeps the
- * values init or set_theta checked, so the step's finite check of theta_next reads only this. */
-#define planar3_line_le_online_UPD_LO 0
-#define planar3_line_le_online_UPD_HI 60
 
 static const int planar3_line_le_online_upd_link[5] = {
     0, 1, 2, 4, 5
@@ -181,14 +177,17 @@ static const double planar3_line_le_online_step_bound2[5] = {
     0.26909747361111125, 0.147050140625, 0.0640188125, 0.147050140625, 0.0640188125
 };
 
-/* y shortened to the link's step bound; returns whether it was. */
-static int planar3_line_le_online_bound(double y[10], int k)
+/* y shortened to the link's step bound; returns whether it was. *n2: |y|^2 before, which is
+ * finite only if every y[i] is (a NaN or an infinity makes it one; so does an overflow, which
+ * no estimate survives either): the step's finite check of theta_next reads these. */
+static int planar3_line_le_online_bound(double y[10], int k, double *n2)
 {
-    double n2 = 0.0, c;
+    double c;
     int i;
-    for (i = 0; i < 10; ++i) n2 += y[i] * y[i];
-    if (!(n2 > planar3_line_le_online_step_bound2[k])) return 0;
-    c = sqrt(planar3_line_le_online_step_bound2[k] / n2);
+    *n2 = 0.0;
+    for (i = 0; i < 10; ++i) *n2 += y[i] * y[i];
+    if (!(*n2 > planar3_line_le_online_step_bound2[k])) return 0;
+    c = sqrt(planar3_line_le_online_step_bound2[k] / *n2);
     for (i = 0; i < 10; ++i) y[i] *= c;
     return 1;
 }
@@ -300,11 +299,12 @@ static void planar3_line_le_online_project(const double gain[10][12], const doub
  * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
  * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
  * pivots, else it keeps theta. Writes theta_next and its dets on the listed links only (the
- * others are already equal there: the controller's double buffer); returns the number of links
- * refused (a diagnostic; not always 0, codegen/adaptation.py says when). */
+ * others are already equal there: the controller's double buffer), and n2, each step's |y|^2;
+ * returns the number of links refused (a diagnostic; not always 0, codegen/adaptation.py says
+ * when). */
 static int planar3_line_le_online_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
-                             double *restrict det_next, int *shortened)
+                             double *restrict det_next, int *shortened, double *restrict n2)
 {
     int k, i, j, refused = 0;
     for (k = 0; k < planar3_line_le_online_UPD_LINKS; ++k) {
@@ -333,7 +333,7 @@ static int planar3_line_le_online_update(const double *restrict theta, const dou
             planar3_line_le_online_project(planar3_line_le_online_gain[k], t, planar3_line_le_online_upd_floor[k],
                                (planar3_line_le_online_logdet_in[k] - log(det[k])) / planar3_line_le_online_WIDTH, y);
         }
-        *shortened += planar3_line_le_online_bound(y, k);
+        *shortened += planar3_line_le_online_bound(y, k, n2 + k);
         for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
         if (planar3_line_le_online_pseudo_ldl(cand, planar3_line_le_online_upd_floor[k], l, d)) {
             memcpy(out, cand, sizeof(cand));
@@ -469,7 +469,7 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
                         const double force[planar3_line_le_online_NC], const double *ref, double tau[planar3_line_le_online_NQ])
 {
     const double *r = ref;
-    double *theta, *theta_next;
+    double *theta, *theta_next, n2[planar3_line_le_online_UPD_LINKS];
     double *det, *det_next;
     int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = planar3_line_le_online_OK;
     if (tau == NULL) return planar3_line_le_online_ERR_NULL;
@@ -524,14 +524,15 @@ static int step_checked(planar3_line_le_online_state *s, const double q[planar3_
     if (status == planar3_line_le_online_OK && !(s->sv[0] >= planar3_line_le_online_PHI1_MIN_SV)) status = planar3_line_le_online_ERR_PHI1_SINGULAR;
     if (status != planar3_line_le_online_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    refused = planar3_line_le_online_update(theta, s->g, det, theta_next, det_next, &shortened);
+    refused = planar3_line_le_online_update(theta, s->g, det, theta_next, det_next, &shortened, n2);
     /* stage 2: the torque */
     s->arg[0] = theta_next;
     s->arg[1] = s->mid;
     s->res[0] = s->tau;
     if (planar3_line_le_online_law_tau(s->arg, s->res, 0, 0, 0) != 0) return planar3_line_le_online_ERR_CASADI;
-    if (!all_finite(s->tau, planar3_line_le_online_NQ) || !all_finite(theta_next + planar3_line_le_online_UPD_LO,
-                                                        planar3_line_le_online_UPD_HI - planar3_line_le_online_UPD_LO)
+    /* theta_next is finite when every moved link's step is: theta is (init and set_theta check
+     * it, and a step moves it by at most the step bound) */
+    if (!all_finite(s->tau, planar3_line_le_online_NQ) || !all_finite(n2, planar3_line_le_online_UPD_LINKS)
         || !all_finite(s->z_next, planar3_line_le_online_NC)) {
         return planar3_line_le_online_ERR_NONFINITE_OUTPUT;
     }
