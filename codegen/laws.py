@@ -96,9 +96,9 @@ def constraint_costs(model: Model) -> tuple[int, int]:
 def _geometric(model: Model) -> bool:
     """Whether phi, Phi and dPhi/dt come from the geometric Jacobian rather than from the
     derivatives of phi: the form with fewer operations (`constraint_costs`). The derivatives fold
-    a joint frame's zeros that the geometric products keep (panda-plane: 259 against 336); on
-    curved surfaces and dense frames the geometric form takes fewer (panda-sphere 962 against
-    641, planar3-line 138 against 61; tests/test_constraint.py checks these choices)."""
+    a joint frame's zeros that the geometric products keep (panda-plane: 249 against 324); on
+    curved surfaces and dense frames the geometric form takes fewer (panda-sphere 950 against
+    629, planar3-line 132 against 55; tests/test_constraint.py checks these choices)."""
     derivatives, geometric = constraint_costs(model)
     return geometric < derivatives
 

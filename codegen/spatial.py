@@ -8,6 +8,7 @@ zeros, and the emitted C then holds only the operations that are really needed.
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 SX = ca.SX
 
@@ -22,9 +23,27 @@ def skew(a: SX) -> SX:
 
 
 def axis_rotation(axis, angle: SX) -> SX:
-    """Rodrigues: rotation by `angle` about the constant unit `axis` (numbers)."""
-    K = ca.DM([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return ca.DM.eye(3) + ca.sin(angle) * K + (1 - ca.cos(angle)) * (K @ K)
+    """Rodrigues: rotation by `angle` about the constant unit `axis` (numbers), as
+    c 1 + s K + (1 - c) a a^T entry by entry, so that a coordinate axis gives c, +-s, 0 and 1
+    exactly (the form 1 + s K + (1 - c) K^2 leaves 1 - (1 - c) on the diagonal: two operations
+    and a rounding that SX does not simplify)."""
+    a = np.asarray(axis, float)
+    c, s = ca.cos(angle), ca.sin(angle)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    A = np.outer(a, a)
+    R = ca.SX.zeros(3, 3)                        # dense, as the product it replaces
+    for i in range(3):
+        for j in range(3):
+            if i == j and A[i, i] == 1.0:
+                R[i, j] = 1.0                    # c + (1 - c): the axis itself
+                continue
+            e = c if i == j else 0
+            if K[i, j] != 0:
+                e = e + s * K[i, j]
+            if A[i, j] != 0:
+                e = e + (1 - c) * A[i, j]
+            R[i, j] = e
+    return R
 
 
 # A motion or force is a pair of 3-vectors: (linear, angular).

@@ -204,9 +204,9 @@ def test_geometric_rates_match_the_derivatives_of_phi(name, request):
             assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max()), name
 
 
-@pytest.mark.parametrize("example, costs", [("panda-plane", (259, 336)),
-                                            ("panda-sphere", (962, 641)),
-                                            ("planar3-line", (138, 61))])
+@pytest.mark.parametrize("example, costs", [("panda-plane", (249, 324)),
+                                            ("panda-sphere", (950, 629)),
+                                            ("planar3-line", (132, 55))])
 def test_the_step_takes_the_cheaper_constraint_form(example, costs):
     """laws.constraint_costs (what `ahc model` prints and laws._geometric's docstring quotes):
     the derivatives of phi win on Panda's plane, the geometric Jacobian on a sphere and on

@@ -2,13 +2,13 @@
  * for spec panda_plane_le_desired (sha256 6310408185057fc5). Do not edit: regenerate instead. */
 /* panda_plane_le_desired: the checked control step around the CasADi function panda_plane_le_desired_law.
  * Functions exported by panda_plane_le_desired_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_desired_law (1671)
+ *   step        panda_plane_le_desired_law (1657)
  *   step_tau    panda_plane_le_desired_law_tau (28)
- *   regressor   panda_plane_le_desired_regressor (2182)
- *   constraint  panda_plane_le_desired_constraint (67)
- *   E           panda_plane_le_desired_E (119)
- *   ne_torque   panda_plane_le_desired_ne_torque (1177)
- *   omega       panda_plane_le_desired_omega (623)
+ *   regressor   panda_plane_le_desired_regressor (2164)
+ *   constraint  panda_plane_le_desired_constraint (54)
+ *   E           panda_plane_le_desired_E (106)
+ *   ne_torque   panda_plane_le_desired_ne_torque (1159)
+ *   omega       panda_plane_le_desired_omega (526)
  */
 #include <math.h>
 #include <stdint.h>

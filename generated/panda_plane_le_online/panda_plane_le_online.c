@@ -2,13 +2,13 @@
  * for spec panda_plane_le_online (sha256 8bfe481d7c7ebd50). Do not edit: regenerate instead. */
 /* panda_plane_le_online: the checked control step around the CasADi function panda_plane_le_online_law.
  * Functions exported by panda_plane_le_online_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_online_law (3141)
- *   step_tau    panda_plane_le_online_law_tau (871)
- *   regressor   panda_plane_le_online_regressor (2182)
- *   constraint  panda_plane_le_online_constraint (67)
- *   E           panda_plane_le_online_E (119)
- *   ne_torque   panda_plane_le_online_ne_torque (1177)
- *   omega       panda_plane_le_online_omega (623)
+ *   step        panda_plane_le_online_law (3122)
+ *   step_tau    panda_plane_le_online_law_tau (866)
+ *   regressor   panda_plane_le_online_regressor (2164)
+ *   constraint  panda_plane_le_online_constraint (54)
+ *   E           panda_plane_le_online_E (106)
+ *   ne_torque   panda_plane_le_online_ne_torque (1159)
+ *   omega       panda_plane_le_online_omega (526)
  */
 #include <math.h>
 #include <stdint.h>

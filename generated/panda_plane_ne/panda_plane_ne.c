@@ -2,13 +2,13 @@
  * for spec panda_plane_ne (sha256 efce79cca073eab8). Do not edit: regenerate instead. */
 /* panda_plane_ne: the checked control step around the CasADi function panda_plane_ne_law.
  * Functions exported by panda_plane_ne_casadi.c (role, symbol, instructions):
- *   step        panda_plane_ne_law (3131)
- *   step_tau    panda_plane_ne_law_tau (867)
- *   regressor   panda_plane_ne_regressor (2182)
- *   constraint  panda_plane_ne_constraint (67)
- *   E           panda_plane_ne_E (119)
- *   ne_torque   panda_plane_ne_ne_torque (1177)
- *   omega       panda_plane_ne_omega (623)
+ *   step        panda_plane_ne_law (3112)
+ *   step_tau    panda_plane_ne_law_tau (862)
+ *   regressor   panda_plane_ne_regressor (2164)
+ *   constraint  panda_plane_ne_constraint (54)
+ *   E           panda_plane_ne_E (106)
+ *   ne_torque   panda_plane_ne_ne_torque (1159)
+ *   omega       panda_plane_ne_omega (526)
  */
 #include <math.h>
 #include <stdint.h>

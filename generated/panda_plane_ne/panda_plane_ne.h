@@ -64,7 +64,7 @@ extern "C" {
  * in panda_plane_ne_casadi.c report it (checked at init); their intermediates are locals, on the
  * stack (`ahc build` reports panda_plane_ne_step's worst case), and a kind of size 0 has no member. */
 #define panda_plane_ne_NCOMP 76   /* the composite filters' state (1: unused) */
-#define panda_plane_ne_NMID 202   /* what stage 1 hands to stage 2 */
+#define panda_plane_ne_NMID 197   /* what stage 1 hands to stage 2 */
 #define panda_plane_ne_NUPDATED 11   /* links the parameter update moves */
 #define panda_plane_ne_WORK_ARG 8
 #define panda_plane_ne_WORK_RES 6
@@ -100,7 +100,7 @@ typedef struct panda_plane_ne_state {
     int cur;
 } panda_plane_ne_state;
 
-/* sizeof(panda_plane_ne_state): 6984 bytes on LP64. */
+/* sizeof(panda_plane_ne_state): 6944 bytes on LP64. */
 size_t panda_plane_ne_state_size(void);
 
 /* theta0: NP initial estimates, or NULL for the spec's (controller.theta0). Also checks the

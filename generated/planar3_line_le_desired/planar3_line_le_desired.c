@@ -2,13 +2,13 @@
  * for spec planar3_line_le_desired (sha256 716fd497b7b68212). Do not edit: regenerate instead. */
 /* planar3_line_le_desired: the checked control step around the CasADi function planar3_line_le_desired_law.
  * Functions exported by planar3_line_le_desired_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_desired_law (433)
+ *   step        planar3_line_le_desired_law (426)
  *   step_tau    planar3_line_le_desired_law_tau (12)
- *   regressor   planar3_line_le_desired_regressor (157)
- *   constraint  planar3_line_le_desired_constraint (38)
- *   E           planar3_line_le_desired_E (65)
- *   ne_torque   planar3_line_le_desired_ne_torque (159)
- *   omega       planar3_line_le_desired_omega (377)
+ *   regressor   planar3_line_le_desired_regressor (148)
+ *   constraint  planar3_line_le_desired_constraint (30)
+ *   E           planar3_line_le_desired_E (57)
+ *   ne_torque   planar3_line_le_desired_ne_torque (150)
+ *   omega       planar3_line_le_desired_omega (320)
  */
 #include <math.h>
 #include <stdint.h>

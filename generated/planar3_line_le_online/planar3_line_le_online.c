@@ -2,13 +2,13 @@
  * for spec planar3_line_le_online (sha256 14470fa4724dd0d6). Do not edit: regenerate instead. */
 /* planar3_line_le_online: the checked control step around the CasADi function planar3_line_le_online_law.
  * Functions exported by planar3_line_le_online_casadi.c (role, symbol, instructions):
- *   step        planar3_line_le_online_law (589)
+ *   step        planar3_line_le_online_law (582)
  *   step_tau    planar3_line_le_online_law_tau (93)
- *   regressor   planar3_line_le_online_regressor (157)
- *   constraint  planar3_line_le_online_constraint (38)
- *   E           planar3_line_le_online_E (65)
- *   ne_torque   planar3_line_le_online_ne_torque (159)
- *   omega       planar3_line_le_online_omega (377)
+ *   regressor   planar3_line_le_online_regressor (148)
+ *   constraint  planar3_line_le_online_constraint (30)
+ *   E           planar3_line_le_online_E (57)
+ *   ne_torque   planar3_line_le_online_ne_torque (150)
+ *   omega       planar3_line_le_online_omega (320)
  */
 #include <math.h>
 #include <stdint.h>

@@ -2,13 +2,13 @@
  * for spec planar3_line_ne (sha256 c0b0870f1c82ecc7). Do not edit: regenerate instead. */
 /* planar3_line_ne: the checked control step around the CasADi function planar3_line_ne_law.
  * Functions exported by planar3_line_ne_casadi.c (role, symbol, instructions):
- *   step        planar3_line_ne_law (586)
+ *   step        planar3_line_ne_law (579)
  *   step_tau    planar3_line_ne_law_tau (93)
- *   regressor   planar3_line_ne_regressor (157)
- *   constraint  planar3_line_ne_constraint (38)
- *   E           planar3_line_ne_E (65)
- *   ne_torque   planar3_line_ne_ne_torque (159)
- *   omega       planar3_line_ne_omega (377)
+ *   regressor   planar3_line_ne_regressor (148)
+ *   constraint  planar3_line_ne_constraint (30)
+ *   E           planar3_line_ne_E (57)
+ *   ne_torque   planar3_line_ne_ne_torque (150)
+ *   omega       planar3_line_ne_omega (320)
  */
 #include <math.h>
 #include <stdint.h>
