@@ -100,8 +100,14 @@ class Diverged(Exception):
 
     def __init__(self, t: float, quantity: str, value: float, reason: str | None = None,
                  cause: str = "diverged"):
-        super().__init__(f"diverged at t = {t:.4f} s: |{quantity}| = {value:.3g}"
-                         + (f" ({reason})" if reason else ""))
+        at = f"at t = {t:.4f} s"
+        if cause == "controller":        # quantity: "controller status -9: ..."
+            text = f"stopped {at} on a controller error ({quantity.removeprefix('controller ')})"
+        elif cause == "state":
+            text = f"stopped {at}: the plant's {quantity}"
+        else:
+            text = f"diverged {at}: |{quantity}| = {value:.3g}" + (f" ({reason})" if reason else "")
+        super().__init__(text)
         self.t, self.quantity, self.value, self.reason = t, quantity, value, reason
         self.cause = cause
 
