@@ -282,8 +282,15 @@ static void panda_plane_le_online_dets(const double *theta, double *det)
 
 /* The projection's correction inside the boundary layer (0 < f): df = -T*(J'^{-1}) / WIDTH, and
  * when the rate y points outwards (df . y > 0), y -= f (df . y) / (df . R df) R df (in the
- * metric dt R, which scales y, df . y and df . R df alike). t: the link's parameters. */
-static void panda_plane_le_online_project(const double gain[10][12], const double *t, double floor, double f,
+ * metric dt R, which scales y, df . y and df . R df alike). t: the link's parameters.
+ * Called out of line where the compiler allows it: inlined, this rare path took registers from
+ * the update's loop on every step (UR5 le-desired: 13 % more instructions a step). */
+#if defined(__GNUC__)
+#define panda_plane_le_online_NOINLINE __attribute__((noinline))
+#else
+#define panda_plane_le_online_NOINLINE
+#endif
+panda_plane_le_online_NOINLINE static void panda_plane_le_online_project(const double gain[10][12], const double *t, double floor, double f,
                                double y[10])
 {
     double l[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0}, d[4] = {1.0, 1.0, 1.0, 1.0};
