@@ -201,12 +201,12 @@ static const double panda_plane_ne_step_bound2[11] = {
  * no estimate survives either): the step's finite check of theta_next reads these. */
 static int panda_plane_ne_bound(double y[10], int k, double *n2)
 {
-    double c;
+    double s2 = 0.0, c;
     int i;
-    *n2 = 0.0;
-    for (i = 0; i < 10; ++i) *n2 += y[i] * y[i];
-    if (!(*n2 > panda_plane_ne_step_bound2[k])) return 0;
-    c = sqrt(panda_plane_ne_step_bound2[k] / *n2);
+    for (i = 0; i < 10; ++i) s2 += y[i] * y[i];
+    *n2 = s2;
+    if (!(s2 > panda_plane_ne_step_bound2[k])) return 0;
+    c = sqrt(panda_plane_ne_step_bound2[k] / s2);
     for (i = 0; i < 10; ++i) y[i] *= c;
     return 1;
 }
