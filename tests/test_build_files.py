@@ -133,8 +133,10 @@ def test_host_build_reports_code_size_and_stack(source, tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["target"] == "host" and report["total"]["code"] > 1000
     st = report["stack"]
-    # the deepest chain below the step: through the CasADi stage or, on x86, the projection
-    assert st["deepest_path"][0] == f"{NAME}_step" and len(st["deepest_path"]) >= 3
+    # the deepest chain runs below the checked step: through the CasADi stage or, on x86, the
+    # update's projection
+    path = st["deepest_path"]
+    assert path[0] == f"{NAME}_step" and path[1].endswith(":step_checked") and len(path) >= 3
     assert st["worst_case_bytes"] > st["frame_bytes"] > 0
     assert st["qualifiers"] == ["static"]
 

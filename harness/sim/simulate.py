@@ -100,16 +100,19 @@ class Diverged(Exception):
 
     def __init__(self, t: float, quantity: str, value: float, reason: str | None = None,
                  cause: str = "diverged"):
-        at = f"at t = {t:.4f} s"
-        if cause == "controller":        # quantity: "controller status -9: ..."
-            text = f"stopped {at} on a controller error ({quantity.removeprefix('controller ')})"
-        elif cause == "state":
-            text = f"stopped {at}: the plant's {quantity}"
-        else:
-            text = f"diverged {at}: |{quantity}| = {value:.3g}" + (f" ({reason})" if reason else "")
-        super().__init__(text)
+        super().__init__(stop_text(cause, t, quantity, reason))
         self.t, self.quantity, self.value, self.reason = t, quantity, value, reason
         self.cause = cause
+
+
+def stop_text(cause: str | None, t: float, quantity: str, reason: str | None = None) -> str:
+    """How an early stop reads (the exception, the stderr line after the run)."""
+    at = f"at t = {t:.4f} s"
+    if cause == "controller":        # quantity: "controller status -9: ..."
+        return f"stopped {at} on a controller error ({quantity.removeprefix('controller ')})"
+    if cause == "state":
+        return f"stopped {at}: the plant's {quantity}"
+    return f"diverged {at} ({quantity}{f': {reason}' if reason else ''})"
 
 
 def check_bounds(t: float, **values) -> None:
@@ -729,14 +732,6 @@ def after_run(s: dict) -> list[str]:
                    f"{steps} steps: the arm cannot do the task within its effort limits, and "
                    f"the errors above are the saturation's, not the law's")
     if s["diverged"]:
-        why = f": {s['diverged_reason']}" if s["diverged_reason"] else ""
-        at, what = f"at t = {s['diverged_at']:.4f} s", s["diverged_quantity"]
-        cause = s.get("stop_cause")
-        if cause == "controller":        # what: "controller status -9: ..."
-            out.append(f"the run stopped {at} on a controller error "
-                       f"({what.removeprefix('controller ')})")
-        elif cause == "state":
-            out.append(f"the run stopped {at}: the plant's {what}")
-        else:
-            out.append(f"the run diverged {at} ({what}{why})")
+        out.append("the run " + stop_text(s.get("stop_cause"), s["diverged_at"],
+                                          s["diverged_quantity"], s["diverged_reason"]))
     return out
