@@ -84,16 +84,17 @@ def tables(data: dict, updated: list, dt: float) -> dict:
     """The constants of the C update (templates/update.c.j2) for the links `updated` (blocks of
     10 of the estimate vector; `data` is laws.adaptation_data, one entry a link of the whole
     vector): mode, links, width = C_OUT - C_IN, step_bound2 (the square of each link's
-    limits.theta_step bound), and
-    - gradient: step_rate (links, 10) = dt x rate;
+    limits.theta_step bound), runs (the links as runs of consecutive ones: (k0, k1, shift), link
+    k + shift for k0 <= k < k1), and
+    - gradient: step_rate (links, 10) = -dt x rate (y = step_rate g);
     - physical: gain_cols (links, 10, 12) = the columns of dt R_j padded with zeros to 12
       (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN and det_in, its exp
       (one a link)."""
     links = [int(j) for j in updated]
-    out = {"mode": data["mode"], "links": links, "width": C_OUT - C_IN,
+    out = {"mode": data["mode"], "links": links, "runs": runs(links), "width": C_OUT - C_IN,
            "step_bound2": np.array([data["step_bound"][j] for j in links], float) ** 2}
     if data["mode"] == "gradient":
-        out["step_rate"] = np.array([dt * np.asarray(data["rate"][10 * j:10 * j + 10], float)
+        out["step_rate"] = np.array([-dt * np.asarray(data["rate"][10 * j:10 * j + 10], float)
                                      for j in links]).reshape(len(links), 10)
     else:
         cols = np.zeros((len(links), 10, 12))
@@ -106,6 +107,19 @@ def tables(data: dict, updated: list, dt: float) -> dict:
     return out
 
 
+def runs(links: list) -> list:
+    """The increasing `links` as runs of consecutive ones, (k0, k1, shift): links[k] = k + shift
+    for k0 <= k < k1. The C update loops over each run with the link's offset k + shift, a
+    constant plus the counter, where reading it from a table cost registers in the step."""
+    out = []
+    for k, j in enumerate(links):
+        if out and out[-1][1] == k and out[-1][2] == j - k:
+            out[-1][1] = k + 1
+        else:
+            out.append([k, k + 1, j - k])
+    return [tuple(r) for r in out]
+
+
 # Floating-point operations of the C update a link, on the path every step takes (outside the
 # boundary layer: no projection, the step within its bound), counted from
 # templates/update.c.j2: y = -(dt R) g (100 mul, 100 sub), the projection test (1 compare),
@@ -114,7 +128,7 @@ def tables(data: dict, updated: list, dt: float) -> dict:
 # (3 mul).
 BOUND_FLOPS = 21
 PHYSICAL_FLOPS = 200 + 1 + BOUND_FLOPS + 10 + 10 + 31 + 3
-GRADIENT_FLOPS = 20 + BOUND_FLOPS + 10   # y = -step_rate g (10 mul, 10 neg), bound, theta + y
+GRADIENT_FLOPS = 10 + BOUND_FLOPS + 10   # y = step_rate g (10 mul), bound, theta + y
 
 
 def flops(tab: dict) -> int:
