@@ -84,14 +84,16 @@ def tables(data: dict, updated: list, dt: float) -> dict:
     """The constants of the C update (templates/update.c.j2) for the links `updated` (blocks of
     10 of the estimate vector; `data` is laws.adaptation_data, one entry a link of the whole
     vector): mode, links, width = C_OUT - C_IN, step_bound2 (the square of each link's
-    limits.theta_step bound), runs (the links as runs of consecutive ones: (k0, k1, shift), link
-    k + shift for k0 <= k < k1), and
+    limits.theta_step bound), shift (links[0] when the links are consecutive: link k is k +
+    shift; else None), and
     - gradient: step_rate (links, 10) = -dt x rate (y = step_rate g);
     - physical: gain_cols (links, 10, 12) = the columns of dt R_j padded with zeros to 12
       (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN and det_in, its exp
       (one a link)."""
     links = [int(j) for j in updated]
-    out = {"mode": data["mode"], "links": links, "runs": runs(links), "width": C_OUT - C_IN,
+    consecutive = links == list(range(links[0], links[0] + len(links)))
+    out = {"mode": data["mode"], "links": links, "shift": links[0] if consecutive else None,
+           "width": C_OUT - C_IN,
            "step_bound2": np.array([data["step_bound"][j] for j in links], float) ** 2}
     if data["mode"] == "gradient":
         out["step_rate"] = np.array([-dt * np.asarray(data["rate"][10 * j:10 * j + 10], float)
@@ -105,19 +107,6 @@ def tables(data: dict, updated: list, dt: float) -> dict:
         out["logdet_in"] = np.array([data["logdet0"][j] - C_IN for j in links], float)
         out["det_in"] = np.exp(out["logdet_in"])
     return out
-
-
-def runs(links: list) -> list:
-    """The increasing `links` as runs of consecutive ones, (k0, k1, shift): links[k] = k + shift
-    for k0 <= k < k1. The C update loops over each run with the link's offset k + shift, a
-    constant plus the counter, where reading it from a table cost registers in the step."""
-    out = []
-    for k, j in enumerate(links):
-        if out and out[-1][1] == k and out[-1][2] == j - k:
-            out[-1][1] = k + 1
-        else:
-            out.append([k, k + 1, j - k])
-    return [tuple(r) for r in out]
 
 
 # Floating-point operations of the C update a link, on the path every step takes (outside the

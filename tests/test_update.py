@@ -119,14 +119,3 @@ def test_refusals_in_a_sequence_keep_the_current_theta(setup):
         assert st == 0
         assert verify.rel(c.theta, py.theta) < 1e-9 and verify.rel(tau_c, tau_py) < 1e-9, i
     assert 20 <= refused <= 180, refused
-
-
-def test_updated_links_as_runs():
-    """codegen.adaptation.runs gives the C update's loops their offsets: link k + shift on each
-    run (planar3's links 0 .. 2, 4 .. 5 take two runs, which the tests above and verify step)."""
-    from codegen.adaptation import runs
-    for links in ([3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13], [0, 1, 2, 4, 5], [2], [1, 3, 5, 6]):
-        got = runs(links)
-        assert [k + shift for k0, k1, shift in got for k in range(k0, k1)] == links
-        assert all(a[1] == b[0] and a[2] != b[2] for a, b in zip(got, got[1:]))
-    assert runs([0, 1, 2, 4, 5]) == [(0, 3, 0), (3, 5, 1)]

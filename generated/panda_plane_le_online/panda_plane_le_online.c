@@ -184,11 +184,12 @@ static void panda_plane_le_online_sincos(const double *restrict x, double *restr
 
 /* The parameter update theta_next = update(theta, g) (controller.adaptation = "physical"),
  * over the 11 links whose adaptation vector is not structurally zero; the
- * others keep theta (their update is the identity). The k-th updated link's parameters start at
- * 10 (k + shift), with shift constant on each run of consecutive links (3 .. 13):
- * a loop over each run, where reading the offsets from a table cost registers in the step. */
+ * others keep theta (their update is the identity). UPD_OFFSET(k): where the k-th updated
+ * link's parameters start. */
 #define panda_plane_le_online_UPD_LINKS 11
-
+/* links 3 .. 13: a constant plus the counter, where a table's reads cost
+ * registers in the step */
+#define panda_plane_le_online_UPD_OFFSET(k) (10 * ((k) + 3))
 /* The envelope's bound on a link's step (limits.theta_step x |theta0_j|), squared. */
 static const double panda_plane_le_online_step_bound2[11] = {
     0.8169924915926557, 0.0944127388333533, 0.18557328085788224, 0.14131760304137136, 1.6119338783853037, 0.027985672784894777,
@@ -266,20 +267,17 @@ static int panda_plane_le_online_pseudo_ldl(const double *t, double floor, doubl
     return d[3] > 0.0;
 }
 
-/* det J' (the product of its pivots) of one link's parameters t (physical: the caller checked). */
-static double panda_plane_le_online_det(const double *t, double floor)
-{
-    double l[6], d[4] = {1.0, 1.0, 1.0, 1.0};
-    (void)panda_plane_le_online_pseudo_ldl(t, floor, l, d);
-    return d[0] * d[1] * d[2] * d[3];
-}
-
-/* det J' of every updated link of theta: the state's cache, which each step's certificate then
- * keeps up to date. The projection's test needs no log: log det < log det0 - C_IN is det < det_in. */
+/* det J' (the product of its pivots) of every updated link of theta (physical: the caller
+ * checked): the state's cache, which each step's certificate then keeps up to date. The
+ * projection's test needs no log: log det < log det0 - C_IN is det < det_in. */
 static void panda_plane_le_online_dets(const double *theta, double *det)
 {
     int k;
-    for (k = 0; k < 11; ++k) det[k] = panda_plane_le_online_det(theta + 10 * (k + 3), panda_plane_le_online_upd_floor[k]);
+    for (k = 0; k < panda_plane_le_online_UPD_LINKS; ++k) {
+        double l[6], d[4] = {1.0, 1.0, 1.0, 1.0};
+        (void)panda_plane_le_online_pseudo_ldl(theta + panda_plane_le_online_UPD_OFFSET(k), panda_plane_le_online_upd_floor[k], l, d);
+        det[k] = d[0] * d[1] * d[2] * d[3];
+    }
 }
 
 /* The projection's correction inside the boundary layer (0 < f): df = -T*(J'^{-1}) / WIDTH, and
@@ -332,63 +330,55 @@ panda_plane_le_online_NOINLINE static void panda_plane_le_online_project(const d
     for (i = 0; i < 10; ++i) y[i] -= c * rdf[i];
 }
 
-/* The physical update of the k-th updated link (its parameters from o): y = -dt R g, projected
- * in the boundary layer of the log-det set (det: the cache of det J'(theta)), shortened to the
- * step bound (counted in *shortened; n2[k]: the step's |y|^2), then the certificate: the link
- * takes theta + y only if J'(theta + y) has positive pivots, else it keeps theta. Writes its
- * theta_next and det_next; returns whether it was refused. */
-static int panda_plane_le_online_link_update(const double *restrict theta, const double *restrict g,
-                                 const double *restrict det, double *restrict theta_next,
-                                 double *restrict det_next, int *shortened, double *restrict n2,
-                                 int k, int o)
-{
-    const double *t = theta + o, *gk = g + o;
-    double y[10], cand[10], l[6], d[4];
-    int i, j;
-    /* y = -dt R g, the ten sums kept in registers (pairs and quads of them vectorise) */
-    double y0 = 0.0, y1 = 0.0, y2 = 0.0, y3 = 0.0, y4 = 0.0, y5 = 0.0, y6 = 0.0, y7 = 0.0, y8 = 0.0, y9 = 0.0;
-    for (j = 0; j < 10; ++j) {
-        const double *c = panda_plane_le_online_gain[k][j], gj = gk[j];
-        y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
-        y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
-    }
-    y[0] = y0;
-    y[1] = y1;
-    y[2] = y2;
-    y[3] = y3;
-    y[4] = y4;
-    y[5] = y5;
-    y[6] = y6;
-    y[7] = y7;
-    y[8] = y8;
-    y[9] = y9;
-    if (det[k] < panda_plane_le_online_det_in[k]) {
-        /* f = (-(log det - log det0) - C_IN) / WIDTH > 0 */
-        panda_plane_le_online_project(panda_plane_le_online_gain[k], t, panda_plane_le_online_upd_floor[k],
-                           (panda_plane_le_online_logdet_in[k] - log(det[k])) / panda_plane_le_online_WIDTH, y);
-    }
-    *shortened += panda_plane_le_online_bound(y, k, n2 + k);
-    for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
-    if (panda_plane_le_online_pseudo_ldl(cand, panda_plane_le_online_upd_floor[k], l, d)) {
-        memcpy(theta_next + o, cand, sizeof(cand));
-        det_next[k] = d[0] * d[1] * d[2] * d[3];
-        return 0;
-    }
-    memcpy(theta_next + o, t, sizeof(cand));
-    det_next[k] = det[k];
-    return 1;
-}
-
-/* The update of the listed links; it writes theta_next and its dets only there (the others are
- * already equal: the controller's double buffer). Returns the number of links refused (a
- * diagnostic; not always 0, codegen/adaptation.py says when). */
+/* The physical update of every listed link: y = -dt R g, projected in the boundary layer of the
+ * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
+ * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
+ * pivots, else it keeps theta. Writes theta_next and its dets on the listed links only (the
+ * others are already equal there: the controller's double buffer), and n2, each step's |y|^2;
+ * returns the number of links refused (a diagnostic; not always 0, codegen/adaptation.py says
+ * when). */
 static int panda_plane_le_online_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
                              double *restrict det_next, int *shortened, double *restrict n2)
 {
-    int k, refused = 0;
-    for (k = 0; k < 11; ++k) {
-        refused += panda_plane_le_online_link_update(theta, g, det, theta_next, det_next, shortened, n2, k, 10 * (k + 3));
+    int k, i, j, refused = 0;
+    for (k = 0; k < panda_plane_le_online_UPD_LINKS; ++k) {
+        const int o = panda_plane_le_online_UPD_OFFSET(k);
+        const double *t = theta + o, *gk = g + o;
+        double *out = theta_next + o;
+        double y[10], cand[10], l[6], d[4];
+        /* y = -dt R g, the ten sums kept in registers (pairs and quads of them vectorise) */
+        double y0 = 0.0, y1 = 0.0, y2 = 0.0, y3 = 0.0, y4 = 0.0, y5 = 0.0, y6 = 0.0, y7 = 0.0, y8 = 0.0, y9 = 0.0;
+        for (j = 0; j < 10; ++j) {
+            const double *c = panda_plane_le_online_gain[k][j], gj = gk[j];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        y[0] = y0;
+        y[1] = y1;
+        y[2] = y2;
+        y[3] = y3;
+        y[4] = y4;
+        y[5] = y5;
+        y[6] = y6;
+        y[7] = y7;
+        y[8] = y8;
+        y[9] = y9;
+        if (det[k] < panda_plane_le_online_det_in[k]) {
+            /* f = (-(log det - log det0) - C_IN) / WIDTH > 0 */
+            panda_plane_le_online_project(panda_plane_le_online_gain[k], t, panda_plane_le_online_upd_floor[k],
+                               (panda_plane_le_online_logdet_in[k] - log(det[k])) / panda_plane_le_online_WIDTH, y);
+        }
+        *shortened += panda_plane_le_online_bound(y, k, n2 + k);
+        for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
+        if (panda_plane_le_online_pseudo_ldl(cand, panda_plane_le_online_upd_floor[k], l, d)) {
+            memcpy(out, cand, sizeof(cand));
+            det_next[k] = d[0] * d[1] * d[2] * d[3];
+        } else {
+            memcpy(out, t, sizeof(cand));
+            det_next[k] = det[k];
+            refused += 1;
+        }
     }
     return refused;
 }
