@@ -91,7 +91,7 @@ def tables(data: dict, updated: list, dt: float) -> dict:
       (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN and det_in, its exp
       (one a link)."""
     links = [int(j) for j in updated]
-    consecutive = links == list(range(links[0], links[0] + len(links)))
+    consecutive = bool(links) and links == list(range(links[0], links[0] + len(links)))
     out = {"mode": data["mode"], "links": links, "shift": links[0] if consecutive else None,
            "width": C_OUT - C_IN,
            "step_bound2": np.array([data["step_bound"][j] for j in links], float) ** 2}
