@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from harness.cli import main
-from harness.compiled.build import CFLAGS
+from harness.compiled.build import CFLAGS, call_graph, worst_stack
 from harness.compiled.generate import example_dir
 
 NAME = "planar3_line_ne"
@@ -119,7 +119,13 @@ def test_cortex_m7_cross_build_reports_size_and_stack(source, tmp_path, capsys):
         and report["total"]["bss"] == 0                 # no globals: the state is the caller's
     st = report["stack"]
     assert st["function"] == f"{NAME}_step" and st["deepest_path"][0] == st["function"]
-    assert f"{NAME}_law" in st["deepest_path"]
+    # the CasADi stage, in the other object, is counted below the checked step, whichever
+    # chain (it, or the update's projection) is the deepest
+    frame, _, calls = call_graph([out / f"{s}.ci" for s in (NAME, f"{NAME}_casadi")])
+    checked = st["deepest_path"][1]
+    assert checked.endswith(":step_checked") and f"{NAME}_law" in calls[checked]
+    law = worst_stack(f"{NAME}_law", frame, calls)[0]
+    assert law > 0 and st["worst_case_bytes"] >= frame[st["function"]] + frame[checked] + law
     assert st["worst_case_bytes"] > st["frame_bytes"] > 0
     assert st["qualifiers"] == ["static"]               # no dynamic stack (VLA, alloca)
 

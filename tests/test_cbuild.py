@@ -219,6 +219,47 @@ def test_casadi_truth_values_compile_under_the_strict_warnings(tmp_path, real):
         assert [float(v) for v in out.stdout.split()] == expected, out.stdout
 
 
+
+def test_stage_stores_early_and_reads_in_place(tmp_path):
+    """codegen.emit.casadi_c moves each result's store up to its value's assignment and reads
+    each argument where it is used (the step's spill pressure). On a graph with a value two
+    outputs share, an argument read in several places and CasADi's reused variables, the C
+    must compute exactly what CasADi computes, with no argument held in a variable and no
+    store apart from its assignment."""
+    import casadi as ca
+    from codegen.emit import casadi_c
+    x, z = ca.SX.sym("x", 4), ca.SX.sym("z", 2)
+    w = [x[i] * x[(i + 1) % 4] + z[i % 2] for i in range(4)]       # shared by both outputs
+    g = ca.vertcat(*[w[i] * w[(i + 2) % 4] - x[0] * z[1] for i in range(4)])
+    mid = ca.vertcat(w[3], w[1] / x[2], x[0], ca.fabs(w[0] - z[0]))
+    f = ca.Function("es_f", [x, z], [g, mid])
+    c, h = casadi_c.export("es", [f])
+    body = c[c.index("static int"):]
+    body = body[:body.index("\n}\n")].split("\n")
+    assert not any(re.match(r"  a\d+=arg\[", ln) for ln in body), body
+    for i, ln in enumerate(body):
+        if m := re.match(r"  res\[\d+\]\[\d+\]=(a\d+);$", ln):
+            j = i - 1
+            while re.match(r"  res\[", body[j]):
+                j -= 1
+            assert body[j].startswith(f"  {m.group(1)}="), (ln, body[j])
+    (tmp_path / "es_casadi.c").write_text(c)
+    (tmp_path / "es_casadi.h").write_text(h)
+    (tmp_path / "main.c").write_text(
+        '#include <stdio.h>\n#include "es_casadi.h"\n'
+        "int main(void) {\n  static const casadi_real x[4] = {0.3, -1.7, 2.5, 0.9}, "
+        "z[2] = {-0.4, 1.1};\n  casadi_real g[4], mid[4];\n  const casadi_real *arg[2];\n"
+        "  casadi_real *res[2];\n  int i;\n  arg[0] = x; arg[1] = z; res[0] = g; res[1] = mid;\n"
+        "  if (es_f(arg, res, 0, 0, 0)) return 1;\n"
+        '  for (i = 0; i < 4; ++i) printf("%.17g %.17g ", g[i], mid[i]);\n  return 0;\n}\n')
+    exe = tmp_path / "es"
+    res = _run(["gcc", *CFLAGS, "-I", str(tmp_path), str(tmp_path / "es_casadi.c"),
+                str(tmp_path / "main.c"), "-o", str(exe), "-lm"])
+    assert res.returncode == 0, res.stderr
+    got = np.array(_run([str(exe)]).stdout.split(), dtype=float).reshape(4, 2)
+    want = np.hstack([np.array(v) for v in f([0.3, -1.7, 2.5, 0.9], [-0.4, 1.1])])
+    np.testing.assert_array_equal(got, want)
+
 _FUZZ = r"""
 #include <stdio.h>
 #include <stdlib.h>

@@ -29,6 +29,22 @@ and a branch for each of Panda ne's 346 reads and 352 writes, about 6 % of its s
 directly, NAME_law and NAME_law_tau need every pointer non-null (the header says so). The roles
 keep CasADi's convention: verify passes NULL for outputs it does not read.
 
+The stages also store each result as soon as it is computed (`early_stores`). CasADi writes a
+result where its output instruction sits in the sorted algorithm, after the whole output
+before it: mid's values (each link's W, its transform), which g uses too, are computed inside
+g's part and stored only after it, so each stays live across the rest of g, and gcc spills
+them (Panda le-online: 349 of its stores; 275 fewer instructions a step, callgrind). Moving a
+store up to its value's assignment computes the same expressions: CasADi reuses its variables,
+but not between that assignment and the store; its C already interleaves the writes with the
+reads, so it assumes, as the controller does, that no result overlaps an argument. The
+portable build's results are bit for bit the same; with -ffp-contract=fast (native) gcc may
+fuse other products into multiply-adds, which moves results by rounding (1e-16).
+
+And they read each argument where it is used (`inline_inputs`): `a7=arg[6][3];` early, then a7
+in a dozen places, keeps a7 live (spilled) across the function; `arg[6][3]` at each use is a
+memory operand of the instruction that uses it (Panda le-online: 121 fewer instructions a
+step). The same expressions again: nothing writes the arguments.
+
 `work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
 function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
 Python's Function.sz_w() counts them (about 410 for Panda). With `avoid_stack` they would live
@@ -76,6 +92,78 @@ def dense_io(c: str) -> str:
     return c
 
 
+_ASSIGN = re.compile(r"^  (a\d+)=.*;$")
+_STORE = re.compile(r"^  res\[\d+\]\[\d+\]=(a\d+);$")
+
+
+def early_stores(c: str) -> str:
+    """Every `res[i][k]=aN;` of the stages' bodies moved up to just after the assignment of aN
+    that it reads (module docstring). Their bodies are straight-line code, one statement a line;
+    a store whose variable is assigned nowhere before it in its function stays where it is."""
+    lines = c.split("\n")
+    after: list[list[str]] = [[] for _ in lines]     # the stores moved behind line i
+    kept, last = [True] * len(lines), {}            # variable -> line of its latest assignment
+    for i, line in enumerate(lines):
+        if line.startswith("static int ") or line == "}":
+            last = {}
+        elif (m := _STORE.match(line)) and m.group(1) in last:
+            after[last[m.group(1)]].append(line)
+            kept[i] = False
+        elif m := _ASSIGN.match(line):
+            last[m.group(1)] = i
+    return "\n".join(x for i, line in enumerate(lines)
+                     for x in ([line] if kept[i] else []) + after[i])
+
+
+_STATEMENT = re.compile(r"^  (a\d+|res\[\d+\]\[\d+\])=(.*);$")
+_READ = re.compile(r"^arg\[\d+\]\[\d+\]$")
+_VARIABLE = re.compile(r"\ba\d+\b")
+_DECLARATION = re.compile(r"^  casadi_real (a\d+(?:, a\d+)*);$")
+
+
+def inline_inputs(c: str) -> str:
+    """The stages' `aN=arg[i][k];` dropped and arg[i][k] read where aN was, until aN is
+    assigned again (module docstring); each function declares the variables it still uses."""
+    out, fn = [], None                               # fn: the lines of a function's body
+    for line in c.split("\n"):
+        if line.startswith("static int "):
+            out.append(line)
+            fn = []
+        elif fn is None:
+            out.append(line)
+        elif line != "}":
+            fn.append(line)
+        else:
+            out += _inlined(fn) + [line]
+            fn = None
+    return "\n".join(out)
+
+
+def _inlined(lines: list[str]) -> list[str]:
+    body, reads = [], {}                             # variable -> the argument it holds
+    for line in lines:
+        if not (m := _STATEMENT.match(line)):
+            body.append(line)
+            continue
+        lhs, rhs = m.group(1), _VARIABLE.sub(lambda v: reads.get(v.group(0), v.group(0)),
+                                             m.group(2))
+        reads.pop(lhs, None)
+        if lhs[0] == "a" and _READ.match(rhs):
+            reads[lhs] = rhs
+        else:
+            body.append(f"  {lhs}={rhs};")
+    used = set(_VARIABLE.findall("\n".join(x for x in body if not _DECLARATION.match(x))))
+    out = []
+    for line in body:
+        if m := _DECLARATION.match(line):
+            keep = [v for v in m.group(1).split(", ") if v in used]
+            if not keep:
+                continue
+            line = f"  casadi_real {', '.join(keep)};"
+        out.append(line)
+    return out
+
+
 _CONFIG_C = re.compile(r"^/\* Configuration this file was compiled with \*/\n"
                        r"CASADI_SYMBOL_EXPORT void \w+_casadi_version\(.*?\n}\n"
                        r"CASADI_SYMBOL_EXPORT int \w+_casadi_int_size.*?\n"
@@ -110,7 +198,7 @@ def export(name: str, functions: list[ca.Function], roles: bool = False,
     c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
     c = c.replace("#include <math.h>\n", f'#include <math.h>\n#include "{stem}.h"\n\n' + _PRAGMA, 1)
     if not roles:
-        c, h = dense_io(c), _DENSE_NOTE + h
+        c, h = inline_inputs(early_stores(dense_io(c))), _DENSE_NOTE + h
     if real == "float":
         c = single_precision(c)
     return _tidy(c), _tidy(h)
