@@ -216,8 +216,9 @@ static const double planar3_line_ne_det_in[5] = {
 /* J' = [[tr(I)/2 1 - I, h], [h^T, m - floor]] of one link's parameters t, as L diag(d) L^T,
  * unrolled; l: the strictly lower L by rows (l10, l20, l30, l21, l31, l32). Returns whether
  * every pivot is positive (the body is physical above its floor); stops at the first that is
- * not. */
-static int planar3_line_ne_pseudo_ldl(const double *t, double floor, double l[6], double d[4])
+ * not. Inline: called out of line from the update's loop, its call clobbered the vector
+ * registers holding y, and l and d went through memory (Panda ne: 6 % of the step). */
+static inline int planar3_line_ne_pseudo_ldl(const double *t, double floor, double l[6], double d[4])
 {
     const double tr = 0.5 * (t[4] + t[6] + t[9]);
     const double a10 = -t[5], a20 = -t[7], a21 = -t[8], a30 = t[1], a31 = t[2], a32 = t[3];
@@ -314,16 +315,63 @@ static int planar3_line_ne_update(const double *restrict theta, const double *re
                              const double *restrict det, double *restrict theta_next,
                              double *restrict det_next, int *shortened, double *restrict n2)
 {
-    int k, i, j, refused = 0;
+    int k, i, refused = 0;
     for (k = 0; k < planar3_line_ne_UPD_LINKS; ++k) {
         const int o = planar3_line_ne_UPD_OFFSET(k);
         const double *t = theta + o, *gk = g + o;
         double *out = theta_next + o;
         double y[10], cand[10], l[6], d[4];
-        /* y = -dt R g, the ten sums kept in registers (pairs and quads of them vectorise) */
+        /* y = -dt R g, the ten sums kept in registers (pairs and quads of them vectorise), over
+         * R's columns unrolled: a loop over them cost a broadcast and the counter a column,
+         * 100 instructions a link where this takes about 50 */
         double y0 = 0.0, y1 = 0.0, y2 = 0.0, y3 = 0.0, y4 = 0.0, y5 = 0.0, y6 = 0.0, y7 = 0.0, y8 = 0.0, y9 = 0.0;
-        for (j = 0; j < 10; ++j) {
-            const double *c = planar3_line_ne_gain[k][j], gj = gk[j];
+        {
+            const double *c = planar3_line_ne_gain[k][0], gj = gk[0];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][1], gj = gk[1];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][2], gj = gk[2];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][3], gj = gk[3];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][4], gj = gk[4];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][5], gj = gk[5];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][6], gj = gk[6];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][7], gj = gk[7];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][8], gj = gk[8];
+            y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
+            y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
+        }
+        {
+            const double *c = planar3_line_ne_gain[k][9], gj = gk[9];
             y0 -= c[0] * gj; y1 -= c[1] * gj; y2 -= c[2] * gj; y3 -= c[3] * gj; y4 -= c[4] * gj;
             y5 -= c[5] * gj; y6 -= c[6] * gj; y7 -= c[7] * gj; y8 -= c[8] * gj; y9 -= c[9] * gj;
         }
