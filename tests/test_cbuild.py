@@ -219,7 +219,6 @@ def test_casadi_truth_values_compile_under_the_strict_warnings(tmp_path, real):
         assert [float(v) for v in out.stdout.split()] == expected, out.stdout
 
 
-
 def test_stage_stores_early_and_reads_in_place(tmp_path):
     """codegen.emit.casadi_c moves each result's store up to its value's assignment and reads
     each argument where it is used (the step's spill pressure). On a graph with a value two
@@ -259,6 +258,7 @@ def test_stage_stores_early_and_reads_in_place(tmp_path):
     got = np.array(_run([str(exe)]).stdout.split(), dtype=float).reshape(4, 2)
     want = np.hstack([np.array(v) for v in f([0.3, -1.7, 2.5, 0.9], [-0.4, 1.1])])
     np.testing.assert_array_equal(got, want)
+
 
 _FUZZ = r"""
 #include <stdio.h>
