@@ -183,6 +183,18 @@ def test_clang_compiles_warning_free(sources, cache):
         cached_build(sources[d], cache, cc="clang")
 
 
+def _exported_output(tmp_path, stem, c, h, main_c, cc="gcc"):
+    """stdout of main_c run against the exported stem_casadi.c/.h, compiled with cc under
+    CFLAGS (-Werror and the strict warnings)."""
+    for name, text in ((f"{stem}_casadi.c", c), (f"{stem}_casadi.h", h), ("main.c", main_c)):
+        (tmp_path / name).write_text(text)
+    exe = tmp_path / f"{stem}_{cc}"
+    res = _run([cc, *CFLAGS, "-I", str(tmp_path), str(tmp_path / f"{stem}_casadi.c"),
+                str(tmp_path / "main.c"), "-o", str(exe), "-lm"])
+    assert res.returncode == 0, res.stderr
+    return _run([str(exe)]).stdout
+
+
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_casadi_truth_values_compile_under_the_strict_warnings(tmp_path, real):
     """CasADi's C uses reals as truth values (if_else, not, and, or) and omits its own header;
@@ -197,9 +209,7 @@ def test_casadi_truth_values_compile_under_the_strict_warnings(tmp_path, real):
     f = ca.Function("tv_f", [x], [y])
     c, h = casadi_c.export("tv", [f], real=real)
     assert not re.search(r"\(a\d+\?|\(!a\d+\)|\(a\d+(&&|\|\|)a\d+\)", c), c
-    (tmp_path / "tv_casadi.c").write_text(c)
-    (tmp_path / "tv_casadi.h").write_text(h)
-    (tmp_path / "main.c").write_text(
+    main_c = (
         '#include <stdio.h>\n#include "tv_casadi.h"\n'
         "int main(void) {\n  static const casadi_real xs[4][3] = {{1, 2, 0}, {0, 3, 0}, "
         "{-1, 0, 0}, {0, 0, 0}};\n  casadi_real out[4];\n  int i, k;\n"
@@ -209,15 +219,31 @@ def test_casadi_truth_values_compile_under_the_strict_warnings(tmp_path, real):
     expected = [float(v) for xs in ([1, 2, 0], [0, 3, 0], [-1, 0, 0], [0, 0, 0])
                 for v in np.array(f(xs)).ravel()]     # CasADi's own evaluation
     for cc in ("gcc", "clang"):
-        if shutil.which(cc) is None:
-            continue
-        exe = tmp_path / f"tv_{cc}"
-        res = _run([cc, *CFLAGS, "-I", str(tmp_path), str(tmp_path / "tv_casadi.c"),
-                    str(tmp_path / "main.c"), "-o", str(exe), "-lm"])
-        assert res.returncode == 0, res.stderr
-        out = _run([str(exe)])
-        assert [float(v) for v in out.stdout.split()] == expected, out.stdout
+        if shutil.which(cc) is not None:
+            out = _exported_output(tmp_path, "tv", c, h, main_c, cc)
+            assert [float(v) for v in out.split()] == expected, out
 
+
+_SIG = ("static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
+        "casadi_real* w, int mem) {")
+
+
+def test_stage_passes_follow_reused_variables():
+    """early_stores puts a store behind the latest assignment of its variable before it (a0
+    and a1 are each assigned three times); inline_inputs replaces a read variable until it is
+    assigned again, and drops what is no longer declared; a line no pass can read raises."""
+    from codegen.emit import casadi_c
+    body = ["  casadi_real a0, a1, a2;", "  a0=arg[0][0];", "  a2=arg[1][0];",
+            "  a1=(a0*a2);", "  a0=(a1+a0);", "  a1=(a0*a1);", "  a0=(a1-a0);",
+            "  res[1][0]=a1;", "  res[0][0]=a0;", "  res[0][1]=a2;", "  return 0;"]
+    c = "\n".join(["/* before */", _SIG, *body, "}", "/* after */"])
+    assert casadi_c.inline_inputs(casadi_c.early_stores(c)).split("\n") == [
+        "/* before */", _SIG, "  casadi_real a0, a1;", "  res[0][1]=arg[1][0];",
+        "  a1=(arg[0][0]*arg[1][0]);", "  a0=(a1+arg[0][0]);", "  a1=(a0*a1);",
+        "  res[1][0]=a1;", "  a0=(a1-a0);", "  res[0][0]=a0;", "  return 0;", "}",
+        "/* after */"]
+    with pytest.raises(AssertionError, match="cannot rewrite"):
+        casadi_c.early_stores(c.replace("  return 0;", "  if (a0) return 1;\n  return 0;"))
 
 def test_stage_stores_early_and_reads_in_place(tmp_path):
     """codegen.emit.casadi_c moves each result's store up to its value's assignment and reads
@@ -242,20 +268,15 @@ def test_stage_stores_early_and_reads_in_place(tmp_path):
             while re.match(r"  res\[", body[j]):
                 j -= 1
             assert body[j].startswith(f"  {m.group(1)}="), (ln, body[j])
-    (tmp_path / "es_casadi.c").write_text(c)
-    (tmp_path / "es_casadi.h").write_text(h)
-    (tmp_path / "main.c").write_text(
+    main_c = (
         '#include <stdio.h>\n#include "es_casadi.h"\n'
         "int main(void) {\n  static const casadi_real x[4] = {0.3, -1.7, 2.5, 0.9}, "
         "z[2] = {-0.4, 1.1};\n  casadi_real g[4], mid[4];\n  const casadi_real *arg[2];\n"
         "  casadi_real *res[2];\n  int i;\n  arg[0] = x; arg[1] = z; res[0] = g; res[1] = mid;\n"
         "  if (es_f(arg, res, 0, 0, 0)) return 1;\n"
         '  for (i = 0; i < 4; ++i) printf("%.17g %.17g ", g[i], mid[i]);\n  return 0;\n}\n')
-    exe = tmp_path / "es"
-    res = _run(["gcc", *CFLAGS, "-I", str(tmp_path), str(tmp_path / "es_casadi.c"),
-                str(tmp_path / "main.c"), "-o", str(exe), "-lm"])
-    assert res.returncode == 0, res.stderr
-    got = np.array(_run([str(exe)]).stdout.split(), dtype=float).reshape(4, 2)
+    out = _exported_output(tmp_path, "es", c, h, main_c)
+    got = np.array(out.split(), dtype=float).reshape(4, 2)
     want = np.hstack([np.array(v) for v in f([0.3, -1.7, 2.5, 0.9], [-0.4, 1.1])])
     np.testing.assert_array_equal(got, want)
 

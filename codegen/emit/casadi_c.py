@@ -81,7 +81,8 @@ def options(name: str, real: str = "double") -> dict:
 _ARG_READ = re.compile(r"\barg\[(\d+)\]\? (arg\[\1\]\[\d+\]) : 0")
 _RES_WRITE = re.compile(r"\bif \(res\[(\d+)\]!=0\) (res\[\1\]\[\d+\]=)")
 _DENSE_NOTE = ("/* The step's stages read every argument and write every result: unlike CasADi's\n"
-               " * usual convention, no pointer of arg or res may be NULL. */\n")
+               " * usual convention, no pointer of arg or res may be NULL, and no result may\n"
+               " * overlap an argument (results are written as soon as they are computed). */\n")
 
 
 def dense_io(c: str) -> str:
@@ -92,51 +93,59 @@ def dense_io(c: str) -> str:
     return c
 
 
-_ASSIGN = re.compile(r"^  (a\d+)=.*;$")
-_STORE = re.compile(r"^  res\[\d+\]\[\d+\]=(a\d+);$")
+# a stage's body: CasADi's signature, straight-line statements one a line, `return 0;`, `}`
+_STAGE = re.compile(r"^static int \w+\(const casadi_real\*\* arg, casadi_real\*\* res, "
+                    r"casadi_int\* iw, casadi_real\* w, int mem\) \{$")
+_STATEMENT = re.compile(r"^  (a\d+|res\[\d+\]\[\d+\])=(.*);$")
+_DECLARATION = re.compile(r"^  casadi_real (a\d+(?:, a\d+)*);$")
+_READ = re.compile(r"^arg\[\d+\]\[\d+\]$")
+_VARIABLE = re.compile(r"\ba\d+\b")
+
+
+def _rewrite_stages(c: str, rewrite) -> str:
+    """c with the body of every stage function replaced by rewrite(its lines). The passes
+    below hold for straight-line code only, so any other line in a body raises."""
+    out, body = [], None
+    for line in c.split("\n"):
+        if body is None:
+            out.append(line)
+            body = [] if _STAGE.match(line) else None
+        elif line == "}":
+            out += rewrite(body) + [line]
+            body = None
+        elif _STATEMENT.match(line) or _DECLARATION.match(line) or line == "  return 0;":
+            body.append(line)
+        else:
+            raise AssertionError(f"a line of CasADi's C this export cannot rewrite: {line!r}")
+    if body is not None:
+        raise AssertionError("a stage of CasADi's C has no closing brace")
+    return "\n".join(out)
 
 
 def early_stores(c: str) -> str:
-    """Every `res[i][k]=aN;` of the stages' bodies moved up to just after the assignment of aN
-    that it reads (module docstring). Their bodies are straight-line code, one statement a line;
-    a store whose variable is assigned nowhere before it in its function stays where it is."""
-    lines = c.split("\n")
-    after: list[list[str]] = [[] for _ in lines]     # the stores moved behind line i
-    kept, last = [True] * len(lines), {}            # variable -> line of its latest assignment
-    for i, line in enumerate(lines):
-        if line.startswith("static int ") or line == "}":
-            last = {}
-        elif (m := _STORE.match(line)) and m.group(1) in last:
-            after[last[m.group(1)]].append(line)
-            kept[i] = False
-        elif m := _ASSIGN.match(line):
-            last[m.group(1)] = i
-    return "\n".join(x for i, line in enumerate(lines)
-                     for x in ([line] if kept[i] else []) + after[i])
+    """Every `res[i][k]=aN;` of the stages moved up to just after the latest assignment of aN
+    before it (module docstring); a store of a variable not assigned before it stays."""
+    return _rewrite_stages(c, _early)
 
 
-_STATEMENT = re.compile(r"^  (a\d+|res\[\d+\]\[\d+\])=(.*);$")
-_READ = re.compile(r"^arg\[\d+\]\[\d+\]$")
-_VARIABLE = re.compile(r"\ba\d+\b")
-_DECLARATION = re.compile(r"^  casadi_real (a\d+(?:, a\d+)*);$")
+def _early(body: list[str]) -> list[str]:
+    after: list[list[str]] = [[] for _ in body]      # the stores moved behind line i
+    kept, last = [True] * len(body), {}             # variable -> line of its latest assignment
+    for i, line in enumerate(body):
+        if m := _STATEMENT.match(line):
+            lhs, rhs = m.groups()
+            if lhs[0] == "a":
+                last[lhs] = i
+            elif rhs in last:
+                after[last[rhs]].append(line)
+                kept[i] = False
+    return [x for i, line in enumerate(body) for x in ([line] if kept[i] else []) + after[i]]
 
 
 def inline_inputs(c: str) -> str:
     """The stages' `aN=arg[i][k];` dropped and arg[i][k] read where aN was, until aN is
-    assigned again (module docstring); each function declares the variables it still uses."""
-    out, fn = [], None                               # fn: the lines of a function's body
-    for line in c.split("\n"):
-        if line.startswith("static int "):
-            out.append(line)
-            fn = []
-        elif fn is None:
-            out.append(line)
-        elif line != "}":
-            fn.append(line)
-        else:
-            out += _inlined(fn) + [line]
-            fn = None
-    return "\n".join(out)
+    assigned again (module docstring); each stage declares the variables it still uses."""
+    return _rewrite_stages(c, _inlined)
 
 
 def _inlined(lines: list[str]) -> list[str]:

@@ -322,8 +322,8 @@ static int planar3_line_le_online_update(const double *restrict theta, const dou
         double *out = theta_next + o;
         double y[10], cand[10], l[6], d[4];
         /* y = -dt R g, the ten sums kept in registers (pairs and quads of them vectorise), over
-         * R's columns unrolled: a loop over them cost a broadcast and the counter a column,
-         * 100 instructions a link where this takes about 50 */
+         * R's columns unrolled: a loop over them cost a load, two broadcasts and the counter a
+         * column, 100 instructions a link where this takes about 50 */
         double y0 = 0.0, y1 = 0.0, y2 = 0.0, y3 = 0.0, y4 = 0.0, y5 = 0.0, y6 = 0.0, y7 = 0.0, y8 = 0.0, y9 = 0.0;
         {
             const double *c = planar3_line_le_online_gain[k][0], gj = gk[0];
