@@ -245,6 +245,7 @@ def test_stage_passes_follow_reused_variables():
     with pytest.raises(AssertionError, match="cannot rewrite"):
         casadi_c.early_stores(c.replace("  return 0;", "  if (a0) return 1;\n  return 0;"))
 
+
 def test_stage_stores_early_and_reads_in_place(tmp_path):
     """codegen.emit.casadi_c moves each result's store up to its value's assignment and reads
     each argument where it is used (the step's spill pressure). On a graph with a value two

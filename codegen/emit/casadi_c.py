@@ -30,20 +30,21 @@ directly, NAME_law and NAME_law_tau need every pointer non-null (the header says
 keep CasADi's convention: verify passes NULL for outputs it does not read.
 
 The stages also store each result as soon as it is computed (`early_stores`). CasADi writes a
-result where its output instruction sits in the sorted algorithm, after the whole output
-before it: mid's values (each link's W, its transform), which g uses too, are computed inside
-g's part and stored only after it, so each stays live across the rest of g, and gcc spills
-them (Panda le-online: 349 of its stores; 275 fewer instructions a step, callgrind). Moving a
-store up to its value's assignment computes the same expressions: CasADi reuses its variables,
-but not between that assignment and the store; its C already interleaves the writes with the
-reads, so it assumes, as the controller does, that no result overlaps an argument. The
-portable build's results are bit for bit the same; with -ffp-contract=fast (native) gcc may
-fuse other products into multiply-adds, which moves results by rounding (1e-16).
+result where its output instruction sits in the sorted algorithm, after the whole output before
+it: mid's values (each link's W, its transform), which g uses too, are computed inside g's part
+and stored only after it, so each stays live across the rest of g, and gcc spills them (Panda
+le-online: 349 of its stores). Moving a store up to its value's assignment computes the same
+expressions: CasADi reuses its variables, but not between that assignment and the store; its C
+already interleaves the writes with the reads, so it assumes, as the controller does, that no
+result overlaps an argument. The portable build's results are bit for bit the same; with
+-ffp-contract=fast (native) gcc may fuse other products into multiply-adds, which moves results
+by rounding (1e-16).
 
 And they read each argument where it is used (`inline_inputs`): `a7=arg[6][3];` early, then a7
 in a dozen places, keeps a7 live (spilled) across the function; `arg[6][3]` at each use is a
-memory operand of the instruction that uses it (Panda le-online: 121 fewer instructions a
-step). The same expressions again: nothing writes the arguments.
+memory operand of the instruction that uses it. The same expressions again: nothing writes
+the arguments. Both together: Panda le-online's step (paper's law, native) 4,261 -> 3,865
+instructions (`ahc bench` counts, docs/benchmarks.md "Stop 23").
 
 `work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
 function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
