@@ -51,7 +51,9 @@ mass floor, J' = J - floor e4 e4^T must be. Three things keep the estimate there
 
 In both modes a link's step dt y is shortened to the envelope's bound (limits.theta_step x
 |theta0_j|, codegen.limits) before the certificate, so that one bad sample cannot move an
-estimate far; `shortened` counts those links.
+estimate far; `shortened` counts those links. The gradient update first tests every y_i against
+a cap, bound / sqrt(10) less CAP_MARGIN, in one vectorised pass over the links: within every cap
+no step can exceed its bound, and |y|^2 (a serial sum) is needed only when some y_i is not.
 
 Why not the natural adaptation itself (tried first): its gain J (x) J follows the estimate, so
 an estimate that grows adapts faster and faster. Matched to the gradient law's rate along the
@@ -78,6 +80,7 @@ import numpy as np
 
 C_IN = 4 * math.log(10.0)    # the projection acts once det J' shrank 10^4-fold from theta0
 C_OUT = 4 * math.log(100.0)  # and stops the shrinking at 10^8-fold (geometric mean: 1/100)
+CAP_MARGIN = 1e-5             # gradient step_cap under bound / sqrt(10): float's rounding of |y|^2
 
 
 def tables(data: dict, updated: list, dt: float) -> dict:
@@ -86,7 +89,9 @@ def tables(data: dict, updated: list, dt: float) -> dict:
     vector): mode, links, width = C_OUT - C_IN, step_bound2 (the square of each link's
     limits.theta_step bound), shift (links[0] when the links are consecutive: link k is k +
     shift; else None), and
-    - gradient: step_rate (links, 10) = -dt x rate (y = step_rate g);
+    - gradient: step_rate (links, 10) = -dt x rate (y = step_rate g); step_cap (links, 10),
+      bound / sqrt(10) x (1 - CAP_MARGIN) (module docstring), and cap_margin; runs, the runs of
+      consecutive links as (first link, its index in links, length);
     - physical: gain_cols (links, 10, 12) = the columns of dt R_j padded with zeros to 12
       (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN and det_in, its exp
       (one a link)."""
@@ -98,6 +103,9 @@ def tables(data: dict, updated: list, dt: float) -> dict:
     if data["mode"] == "gradient":
         out["step_rate"] = np.array([-dt * np.asarray(data["rate"][10 * j:10 * j + 10], float)
                                      for j in links]).reshape(len(links), 10)
+        cap = np.sqrt(out["step_bound2"] / 10.0) * (1.0 - CAP_MARGIN)
+        out["step_cap"], out["cap_margin"] = np.repeat(cap[:, None], 10, axis=1), CAP_MARGIN
+        out["runs"] = _runs(links)
     else:
         cols = np.zeros((len(links), 10, 12))
         for k, j in enumerate(links):
@@ -109,6 +117,17 @@ def tables(data: dict, updated: list, dt: float) -> dict:
     return out
 
 
+def _runs(links: list) -> list:
+    """The consecutive runs of `links`: (first link, its index in links, length) each."""
+    runs = []
+    for k, j in enumerate(links):
+        if runs and runs[-1][0] + runs[-1][2] == j:
+            runs[-1][2] += 1
+        else:
+            runs.append([j, k, 1])
+    return [tuple(r) for r in runs]
+
+
 # Floating-point operations of the C update a link, on the path every step takes (outside the
 # boundary layer: no projection, the step within its bound), counted from
 # templates/update.c.j2: y = -(dt R) g (100 mul, 100 sub), the projection test (1 compare),
@@ -117,7 +136,9 @@ def tables(data: dict, updated: list, dt: float) -> dict:
 # (3 mul).
 BOUND_FLOPS = 21
 PHYSICAL_FLOPS = 200 + 1 + BOUND_FLOPS + 10 + 10 + 31 + 3
-GRADIENT_FLOPS = 10 + BOUND_FLOPS + 10   # y = step_rate g (10 mul), bound, theta + y
+# gradient: y = step_rate g (10 mul) and theta + y (10 add); on the common path each y_i is
+# within its cap, an integer test of its bits, and the bound is not evaluated
+GRADIENT_FLOPS = 10 + 10
 
 
 def flops(tab: dict) -> int:

@@ -119,13 +119,14 @@ def test_cortex_m7_cross_build_reports_size_and_stack(source, tmp_path, capsys):
         and report["total"]["bss"] == 0                 # no globals: the state is the caller's
     st = report["stack"]
     assert st["function"] == f"{NAME}_step" and st["deepest_path"][0] == st["function"]
-    # the CasADi stage, in the other object, is counted below the checked step, whichever
-    # chain (it, or the update's projection) is the deepest
+    # the CasADi stage, in the other object, is counted below the step (through step_checked
+    # when gcc keeps that static function out of line), whichever chain (it, or the update's
+    # projection) is the deepest
     frame, _, calls = call_graph([out / f"{s}.ci" for s in (NAME, f"{NAME}_casadi")])
-    checked = st["deepest_path"][1]
-    assert checked.endswith(":step_checked") and f"{NAME}_law" in calls[checked]
+    via = [f for f in calls[st["function"]] if f.endswith(":step_checked")]
+    assert f"{NAME}_law" in calls[via[0] if via else st["function"]]
     law = worst_stack(f"{NAME}_law", frame, calls)[0]
-    assert law > 0 and st["worst_case_bytes"] >= frame[st["function"]] + frame[checked] + law
+    assert law > 0 and st["worst_case_bytes"] >= frame[st["function"]] + sum(frame[f] for f in via) + law
     assert st["worst_case_bytes"] > st["frame_bytes"] > 0
     assert st["qualifiers"] == ["static"]               # no dynamic stack (VLA, alloca)
 
@@ -139,10 +140,11 @@ def test_host_build_reports_code_size_and_stack(source, tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["target"] == "host" and report["total"]["code"] > 1000
     st = report["stack"]
-    # the deepest chain runs below the checked step: through the CasADi stage or, on x86, the
-    # update's projection
+    # the deepest chain runs below the step: through the CasADi stage or, on x86, the update's
+    # projection (and step_checked between, when gcc keeps it out of line)
     path = st["deepest_path"]
-    assert path[0] == f"{NAME}_step" and path[1].endswith(":step_checked") and len(path) >= 3
+    assert path[0] == f"{NAME}_step" and len(path) >= 2
+    assert any(f.endswith(("_law", "_law_tau", "_project")) for f in path[1:])
     assert st["worst_case_bytes"] > st["frame_bytes"] > 0
     assert st["qualifiers"] == ["static"]
 

@@ -94,6 +94,25 @@ def test_the_integral_clamp_is_counted_and_the_same(tmp_path, record):
     assert np.all(np.abs(py.z) <= 0.5 / 50.0 + 1e-15)
 
 
+def test_the_step_bound_is_counted_and_the_same(tmp_path, record):
+    """The gradient update's step bound (limits.theta_step) at 0.2: on the replayed run some
+    link steps are within every element's cap (the C's first pass), some above a cap but within
+    the bound, some shortened; C and reference give the same torques and the same count."""
+    sp = spec('controller.adaptation="gradient"', "gains.gamma_f=0.0", "limits.theta_step=0.2",
+              'name="stb"')
+    d = generate_c(build_model(sp), tmp_path / "stb", sample_desired(build_model(sp)))
+    ref = Reference.from_spec(sp)
+    traj = Trajectory(sp, ref)
+    py = make_controller(sp, ref, traj)
+    c = CLibrary(d, build(d).shared).controller(ref=ref, traj=traj)
+    t, q, dq, f = record
+    for k in range(len(t)):
+        np.testing.assert_allclose(c.step(t[k], q[k], dq[k], f[k]), py.step(t[k], q[k], dq[k], f[k]),
+                                   rtol=1e-9, atol=1e-9)
+    link_steps = len(t) * len(py.theta) // 10
+    assert 0.05 * link_steps < py.diag["theta_clamped"] < 0.95 * link_steps and py.diag == c.diag
+
+
 def test_an_overflowing_torque_is_an_error_not_a_saturation(tmp_path, record):
     """Estimates near the largest double (the paper's law: set_theta checks finiteness only)
     make the torque overflow. The C step returns ERR_NONFINITE_OUTPUT with tau zeroed, and the

@@ -196,15 +196,15 @@ static const double panda_plane_le_desired_step_bound2[11] = {
     0.6667391236679909, 0.8169924915926557, 0.0944127388333533, 0.18557328085788224, 0.14131760304137136
 };
 
-/* y shortened to the link's step bound; returns whether it was. *n2: |y|^2 before, which is
- * finite only if every y[i] is (a NaN or an infinity makes it one; so does an overflow, which
- * no estimate survives either): the step's finite check of theta_next reads these. */
+/* y shortened to the link's step bound; returns whether it was. Adds |y|^2 before to *n2,
+ * which stays finite only if every y[i] is (a NaN or an infinity makes it one; so does an
+ * overflow, which no estimate survives either): the step's finite check of theta_next. */
 static int panda_plane_le_desired_bound(double y[10], int k, double *n2)
 {
     double s2 = 0.0, c;
     int i;
     for (i = 0; i < 10; ++i) s2 += y[i] * y[i];
-    *n2 = s2;
+    *n2 += s2;
     if (!(s2 > panda_plane_le_desired_step_bound2[k])) return 0;
     c = sqrt(panda_plane_le_desired_step_bound2[k] / s2);
     for (i = 0; i < 10; ++i) y[i] *= c;
@@ -417,7 +417,7 @@ static int panda_plane_le_desired_update(const double *restrict theta, const dou
             panda_plane_le_desired_project(panda_plane_le_desired_gain[k], t, panda_plane_le_desired_upd_floor[k],
                                (panda_plane_le_desired_logdet_in[k] - log(det[k])) / panda_plane_le_desired_WIDTH, y);
         }
-        *shortened += panda_plane_le_desired_bound(y, k, n2 + k);
+        *shortened += panda_plane_le_desired_bound(y, k, n2);
         for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
         if (panda_plane_le_desired_pseudo_ldl(cand, panda_plane_le_desired_upd_floor[k], l, d)) {
             memcpy(out, cand, sizeof(cand));
@@ -706,7 +706,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
                         const double force[panda_plane_le_desired_NC], const double *ref, double tau[panda_plane_le_desired_NQ])
 {
     const double *r = ref;
-    double *theta, *theta_next, n2[panda_plane_le_desired_UPD_LINKS];
+    double *theta, *theta_next, n2 = 0.0;
     double *det, *det_next;
     const panda_plane_le_desired_table_real *row;
     int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = panda_plane_le_desired_OK;
@@ -764,7 +764,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
     if (status != panda_plane_le_desired_OK) return status;
     panda_plane_le_desired_table_g(row, s->e, s->g);       /* g += Yd^T e */
     /* update, then use: the torque is built with theta_next */
-    refused = panda_plane_le_desired_update(theta, s->g, det, theta_next, det_next, &shortened, n2);
+    refused = panda_plane_le_desired_update(theta, s->g, det, theta_next, det_next, &shortened, &n2);
     /* stage 2: the torque */
     panda_plane_le_desired_table_tau(row, theta_next, s->tau_y);     /* Yd theta_next, row by row */
     s->arg[0] = s->tau_y;
@@ -773,7 +773,7 @@ static int step_checked(panda_plane_le_desired_state *s, const double q[panda_pl
     if (panda_plane_le_desired_law_tau(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_le_desired_ERR_CASADI;
     /* theta_next is finite when every moved link's step is: theta is (init and set_theta check
      * it, and a step moves it by at most the step bound) */
-    if (!all_finite(s->tau, panda_plane_le_desired_NQ) || !all_finite(n2, panda_plane_le_desired_UPD_LINKS)
+    if (!all_finite(s->tau, panda_plane_le_desired_NQ) || !all_finite(&n2, 1)
         || !all_finite(s->z_next, panda_plane_le_desired_NC)) {
         return panda_plane_le_desired_ERR_NONFINITE_OUTPUT;
     }

@@ -178,15 +178,15 @@ static const double planar3_line_ne_step_bound2[5] = {
     0.26909747361111125, 0.147050140625, 0.0640188125, 0.147050140625, 0.0640188125
 };
 
-/* y shortened to the link's step bound; returns whether it was. *n2: |y|^2 before, which is
- * finite only if every y[i] is (a NaN or an infinity makes it one; so does an overflow, which
- * no estimate survives either): the step's finite check of theta_next reads these. */
+/* y shortened to the link's step bound; returns whether it was. Adds |y|^2 before to *n2,
+ * which stays finite only if every y[i] is (a NaN or an infinity makes it one; so does an
+ * overflow, which no estimate survives either): the step's finite check of theta_next. */
 static int planar3_line_ne_bound(double y[10], int k, double *n2)
 {
     double s2 = 0.0, c;
     int i;
     for (i = 0; i < 10; ++i) s2 += y[i] * y[i];
-    *n2 = s2;
+    *n2 += s2;
     if (!(s2 > planar3_line_ne_step_bound2[k])) return 0;
     c = sqrt(planar3_line_ne_step_bound2[k] / s2);
     for (i = 0; i < 10; ++i) y[i] *= c;
@@ -390,7 +390,7 @@ static int planar3_line_ne_update(const double *restrict theta, const double *re
             planar3_line_ne_project(planar3_line_ne_gain[k], t, planar3_line_ne_upd_floor[k],
                                (planar3_line_ne_logdet_in[k] - log(det[k])) / planar3_line_ne_WIDTH, y);
         }
-        *shortened += planar3_line_ne_bound(y, k, n2 + k);
+        *shortened += planar3_line_ne_bound(y, k, n2);
         for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
         if (planar3_line_ne_pseudo_ldl(cand, planar3_line_ne_upd_floor[k], l, d)) {
             memcpy(out, cand, sizeof(cand));
@@ -526,7 +526,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
                         const double force[planar3_line_ne_NC], const double *ref, double tau[planar3_line_ne_NQ])
 {
     const double *r = ref;
-    double *theta, *theta_next, n2[planar3_line_ne_UPD_LINKS];
+    double *theta, *theta_next, n2 = 0.0;
     double *det, *det_next;
     int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = planar3_line_ne_OK;
     if (tau == NULL) return planar3_line_ne_ERR_NULL;
@@ -581,7 +581,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     if (status == planar3_line_ne_OK && !(s->sv[0] >= planar3_line_ne_PHI1_MIN_SV)) status = planar3_line_ne_ERR_PHI1_SINGULAR;
     if (status != planar3_line_ne_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    refused = planar3_line_ne_update(theta, s->g, det, theta_next, det_next, &shortened, n2);
+    refused = planar3_line_ne_update(theta, s->g, det, theta_next, det_next, &shortened, &n2);
     /* stage 2: the torque */
     s->arg[0] = theta_next;
     s->arg[1] = s->mid;
@@ -589,7 +589,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     if (planar3_line_ne_law_tau(s->arg, s->res, 0, 0, 0) != 0) return planar3_line_ne_ERR_CASADI;
     /* theta_next is finite when every moved link's step is: theta is (init and set_theta check
      * it, and a step moves it by at most the step bound) */
-    if (!all_finite(s->tau, planar3_line_ne_NQ) || !all_finite(n2, planar3_line_ne_UPD_LINKS)
+    if (!all_finite(s->tau, planar3_line_ne_NQ) || !all_finite(&n2, 1)
         || !all_finite(s->z_next, planar3_line_ne_NC)) {
         return planar3_line_ne_ERR_NONFINITE_OUTPUT;
     }
