@@ -16,6 +16,7 @@ from harness.compiled.build import WARNINGS
 
 MAIN = r"""
 #include <math.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>

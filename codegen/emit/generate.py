@@ -83,6 +83,7 @@ def _context(law: Law, table: TableData, work: dict) -> dict:
     name = sp.name
     rob = mdl.robot
     layout = manifest.state_layout(law, table, work)
+    env = limits.limits(sp, rob, mdl.r, mdl.n_estimates // mdl.p)
     return {
         "name": name, "spec_hash": sp.hash, "tool_version": __version__,
         "casadi_version": ca.__version__, "scheme": sp["controller.scheme"],
@@ -94,7 +95,9 @@ def _context(law: Law, table: TableData, work: dict) -> dict:
         "k_fi": sp["gains.K_fi"],
         "n_comp": manifest.composite_size(mdl),
         "scalars": manifest.SCALARS,
-        "limits": limits.limits(sp, rob, mdl.r, mdl.n_estimates // mdl.p),
+        "limits": env,
+        # the largest |q - q_last| a sample, as the reference controller computes it
+        "q_step_max": 1.0 / sp["controller.rate"] * env.dq_max + env.q_jump,
         "diagnostics": [(i, k, v) for i, (k, v) in enumerate(DIAGNOSTICS)],
         "diag_index": {k: i for i, (k, _) in enumerate(DIAGNOSTICS)},
         "physical": sp["controller.adaptation"] == "physical",

@@ -65,7 +65,12 @@ static const double panda_plane_le_online_effort[7] = {
 static const double panda_plane_le_online_z_max[1] = {
     4.0
 };
-#define panda_plane_le_online_Q_JUMP 0.001
+static const double panda_plane_le_online_none = 0.0;      /* a limit of 0: all_within it is all zero */
+/* the largest |q - q_last| a sample: dt dq_max + limits.q_jump */
+static const double panda_plane_le_online_q_step_max[7] = {
+    0.0042625, 0.0042625, 0.0042625, 0.0042625, 0.004915, 0.004915,
+    0.004915
+};
 #define panda_plane_le_online_FORCE_MAX 200.0
 #define panda_plane_le_online_CONTACT_MIN 1.0
 #define panda_plane_le_online_STALE_SAMPLES 50L
@@ -114,6 +119,22 @@ static int all_finite(const double *x, int n)
     return (carry >> 63) == 0;
 }
 
+/* Whether |x_i| <= lim_i for all n (lim_0 for every i when step is 0; every lim >= 0), from the
+ * bits: |x| is within lim exactly when lim - |x| >= 0 as integers, and a NaN is above every
+ * limit. No early exit, so the loop vectorises. */
+static int all_within(const double *x, const double *lim, int step, int n)
+{
+    uint64_t over = 0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        uint64_t u, c;
+        memcpy(&u, x + i, sizeof u);
+        memcpy(&c, lim + i * step, sizeof c);
+        over |= c - (u & UINT64_C(0x7fffffffffffffff));
+    }
+    return (over >> 63) == 0;
+}
+
 static void zero(double *x, int n)
 {
     int i;
@@ -136,16 +157,18 @@ static const double panda_plane_le_online_floor[14] = {
 static void panda_plane_le_online_sincos(const double *restrict x, double *restrict s, double *restrict c)
 {
     const double round_magic = 6755399441055744.0;     /* 1.5 x 2^52: x + it - it rounds x */
-    double xs[8] = {0.0}, ss[8], cs[8], big = 0.0;
+    const double limit = 1000000.0;
+    double xs[8] = {0.0}, ss[8], cs[8];
+    uint64_t over = 0, lim;
     int i;
     memcpy(xs, x, sizeof(double) * 7);
+    memcpy(&lim, &limit, sizeof lim);
     for (i = 0; i < 8; ++i) {
-        const double k = (xs[i] * 0.6366197723675814 + round_magic) - round_magic;
+        const double t = xs[i] * 0.6366197723675814 + round_magic, k = t - round_magic;
         const double r = ((xs[i] - k * 1.5707963267341256) - k * 6.077100506303966e-11) - k * 2.0222662487959506e-21;
         const double z = r * r, h = 0.5 * z, w = 1.0 - h;
-        /* k mod 4 as -2 .. 2 */
-        const double q = k - 4.0 * ((k * 0.25 + round_magic) - round_magic);
-        double ps = 2.8114572543455206e-15, pc = -1.5619206968586225e-16, sr, cr, sq, cq;
+        double ps = 2.8114572543455206e-15, pc = -1.5619206968586225e-16, sr, cr;
+        uint64_t n, sb, cb, swap, sq, cq;
         ps = ps * z + -7.647163731819816e-13;
         ps = ps * z + 1.6059043836821613e-10;
         ps = ps * z + -2.505210838544172e-08;
@@ -162,18 +185,23 @@ static void panda_plane_le_online_sincos(const double *restrict x, double *restr
         pc = pc * z + 0.041666666666666664;
         sr = r + r * (z * ps);
         cr = w + (((1.0 - w) - h) + z * (z * pc));     /* 1 - z/2 + ..., 1 - w's rounding kept */
-        /* quadrant: 1, -1 (= 3) swap sin and cos; sin < 0 in 2, 3; cos < 0 in 1, 2 (selects of
-         * values, not conditional stores, so that they vectorise) */
-        sq = (q == 1.0 || q == -1.0) ? cr : sr;
-        cq = (q == 1.0 || q == -1.0) ? sr : cr;
-        ss[i] = (q == 2.0 || q == -2.0 || q == -1.0) ? -sq : sq;
-        cs[i] = (q == 1.0 || q == 2.0 || q == -2.0) ? -cq : cq;
+        /* the quadrant k mod 4 is the low two bits of t (whose mantissa holds 2^51 + k): 1 and 3
+         * swap sin and cos; sin < 0 in 2, 3; cos < 0 in 1, 2. Selects and sign flips of the bits,
+         * so that they vectorise */
+        memcpy(&n, xs + i, sizeof n);
+        over |= lim - (n & UINT64_C(0x7fffffffffffffff));     /* |x| within the limit, from its bits */
+        memcpy(&n, &t, sizeof n);
+        memcpy(&sb, &sr, sizeof sb);
+        memcpy(&cb, &cr, sizeof cb);
+        swap = (uint64_t)0 - (n & 1);
+        sq = ((sb & ~swap) | (cb & swap)) ^ ((n & 2) << 62);
+        cq = ((cb & ~swap) | (sb & swap)) ^ (((n + 1) & 2) << 62);
+        memcpy(ss + i, &sq, sizeof sq);
+        memcpy(cs + i, &cq, sizeof cq);
     }
     memcpy(s, ss, sizeof(double) * 7);
     memcpy(c, cs, sizeof(double) * 7);
-    /* one test of the largest angle (a max that vectorises; NaN gives NaN on either path) */
-    for (i = 0; i < 8; ++i) big = fabs(xs[i]) > big ? fabs(xs[i]) : big;
-    if (big <= 1000000.0) return;
+    if (!(over >> 63)) return;                     /* a NaN is beyond it, and gives NaN on either path */
     for (i = 0; i < 7; ++i) {
         if (!(fabs(x[i]) <= 1000000.0)) {
             s[i] = sin(x[i]);
@@ -516,15 +544,11 @@ static int implausible(const panda_plane_le_online_state *s, const double *q, co
                        const double *force)
 {
     int i;
-    for (i = 0; i < panda_plane_le_online_NQ; ++i) {
-        if (fabs(dq[i]) > panda_plane_le_online_dq_max[i]) return panda_plane_le_online_ERR_IMPLAUSIBLE_VELOCITY;
-    }
+    if (!all_within(dq, panda_plane_le_online_dq_max, 1, panda_plane_le_online_NQ)) return panda_plane_le_online_ERR_IMPLAUSIBLE_VELOCITY;
     if (s->have_last) {
-        for (i = 0; i < panda_plane_le_online_NQ; ++i) {
-            if (fabs(q[i] - s->q_last[i]) > panda_plane_le_online_DT * panda_plane_le_online_dq_max[i] + panda_plane_le_online_Q_JUMP) {
-                return panda_plane_le_online_ERR_IMPLAUSIBLE_JUMP;
-            }
-        }
+        double d[panda_plane_le_online_NQ];
+        for (i = 0; i < panda_plane_le_online_NQ; ++i) d[i] = q[i] - s->q_last[i];
+        if (!all_within(d, panda_plane_le_online_q_step_max, 1, panda_plane_le_online_NQ)) return panda_plane_le_online_ERR_IMPLAUSIBLE_JUMP;
     }
     for (i = 0; i < panda_plane_le_online_NC; ++i) {
         if (fabs(force[i]) > panda_plane_le_online_FORCE_MAX) return panda_plane_le_online_ERR_IMPLAUSIBLE_FORCE;
@@ -578,8 +602,7 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
         return status;
     }
     /* a frozen sensor: q bit-identical while the reference moves (dq2d != 0) */
-    moving = 0;
-    for (i = 0; i < panda_plane_le_online_NM; ++i) moving |= r[panda_plane_le_online_NM + i] != 0.0;
+    moving = !all_within(r + panda_plane_le_online_NM, &panda_plane_le_online_none, 0, panda_plane_le_online_NM);
     if (s->have_last && moving && memcmp(q, s->q_last, sizeof(s->q_last)) == 0) {
         if (++s->stale >= panda_plane_le_online_STALE_SAMPLES) return panda_plane_le_online_ERR_STALE_SENSOR;
     } else {
@@ -633,14 +656,12 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
             clamped = 1;
         }
     }
-    saturated = 0;
-    for (i = 0; i < panda_plane_le_online_NQ; ++i) {
+    saturated = !all_within(s->tau, panda_plane_le_online_effort, 1, panda_plane_le_online_NQ);
+    for (i = 0; saturated && i < panda_plane_le_online_NQ; ++i) {
         if (s->tau[i] > panda_plane_le_online_effort[i]) {
             s->tau[i] = panda_plane_le_online_effort[i];
-            saturated = 1;
         } else if (s->tau[i] < -panda_plane_le_online_effort[i]) {
             s->tau[i] = -panda_plane_le_online_effort[i];
-            saturated = 1;
         }
     }
     s->cur = 1 - s->cur;                       /* theta_next (and its dets) become theta */
