@@ -375,7 +375,7 @@ static int panda_plane_le_desired_update(const double *restrict theta, const dou
         const int o = panda_plane_le_desired_UPD_OFFSET(k);
         const double *t = theta + o, *gk = g + o;
         double *out = theta_next + o;
-        double y[10], cand[10], l[6], d[4];
+        double y[10], l[6], d[4];
         /* y = -dt R g, the ten sums kept in registers (pairs and quads of them vectorise), over
          * R's columns unrolled: a loop over them cost a load, two broadcasts and the counter a
          * column, 100 instructions a link where this takes about 50 */
@@ -446,12 +446,11 @@ static int panda_plane_le_desired_update(const double *restrict theta, const dou
                                (panda_plane_le_desired_logdet_in[k] - log(det[k])) / panda_plane_le_desired_WIDTH, y);
         }
         *shortened += panda_plane_le_desired_bound(y, k, n2);
-        for (i = 0; i < 10; ++i) cand[i] = t[i] + y[i];
-        if (panda_plane_le_desired_pseudo_ldl(cand, panda_plane_le_desired_upd_floor[k], l, d)) {
-            memcpy(out, cand, sizeof(cand));
+        for (i = 0; i < 10; ++i) out[i] = t[i] + y[i];      /* the candidate, in place */
+        if (panda_plane_le_desired_pseudo_ldl(out, panda_plane_le_desired_upd_floor[k], l, d)) {
             det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
-            memcpy(out, t, sizeof(cand));
+            memcpy(out, t, sizeof(y));
             det_next[k] = det[k];
             refused += 1;
         }
