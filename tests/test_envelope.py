@@ -96,8 +96,9 @@ def test_the_integral_clamp_is_counted_and_the_same(tmp_path, record):
 
 def test_the_step_bound_is_counted_and_the_same(tmp_path, record):
     """The gradient update's step bound (limits.theta_step) at 0.2: on the replayed run some
-    link steps are within every element's cap (the C's first pass), some above a cap but within
-    the bound, some shortened; C and reference give the same torques and the same count."""
+    link steps are within every element's cap (bound / sqrt(10), the C's first pass), some above
+    a cap but within the bound, some shortened; C and reference give the same torques and the
+    same count."""
     sp = spec('controller.adaptation="gradient"', "gains.gamma_f=0.0", "limits.theta_step=0.2",
               'name="stb"')
     d = generate_c(build_model(sp), tmp_path / "stb", sample_desired(build_model(sp)))
@@ -105,12 +106,23 @@ def test_the_step_bound_is_counted_and_the_same(tmp_path, record):
     traj = Trajectory(sp, ref)
     py = make_controller(sp, ref, traj)
     c = CLibrary(d, build(d).shared).controller(ref=ref, traj=traj)
+    upd, kinds = py.update, np.zeros(3, int)
+    step = upd.step
+
+    def recorded(theta, g, dt):
+        y = (dt * upd.rate_of(theta, g)).reshape(-1, 10)
+        size, over = np.linalg.norm(y, axis=1), np.abs(y).max(axis=1) > upd.step_bound / np.sqrt(10)
+        kinds[:] += [np.sum(~over), np.sum(over & (size <= upd.step_bound)),
+                     np.sum(size > upd.step_bound)]
+        return step(theta, g, dt)
+
+    upd.step = recorded
     t, q, dq, f = record
     for k in range(len(t)):
         np.testing.assert_allclose(c.step(t[k], q[k], dq[k], f[k]), py.step(t[k], q[k], dq[k], f[k]),
                                    rtol=1e-9, atol=1e-9)
-    link_steps = len(t) * len(py.theta) // 10
-    assert 0.05 * link_steps < py.diag["theta_clamped"] < 0.95 * link_steps and py.diag == c.diag
+    assert np.all(kinds > 0.05 * kinds.sum()), kinds
+    assert kinds[2] == py.diag["theta_clamped"] and py.diag == c.diag
 
 
 def test_an_overflowing_torque_is_an_error_not_a_saturation(tmp_path, record):

@@ -65,7 +65,6 @@ static const double panda_plane_le_online_effort[7] = {
 static const double panda_plane_le_online_z_max[1] = {
     4.0
 };
-static const double panda_plane_le_online_none = 0.0;      /* a limit of 0: all_within it is all zero */
 /* the largest |q - q_last| a sample: dt dq_max + limits.q_jump */
 static const double panda_plane_le_online_q_step_max[7] = {
     0.0042625, 0.0042625, 0.0042625, 0.0042625, 0.004915, 0.004915,
@@ -119,20 +118,33 @@ static int all_finite(const double *x, int n)
     return (carry >> 63) == 0;
 }
 
-/* Whether |x_i| <= lim_i for all n (lim_0 for every i when step is 0; every lim >= 0), from the
- * bits: |x| is within lim exactly when lim - |x| >= 0 as integers, and a NaN is above every
- * limit. No early exit, so the loop vectorises. */
-static int all_within(const double *x, const double *lim, int step, int n)
+/* Whether |x_i| <= lim_i for all n (every lim >= 0), from the bits: |x| is within lim exactly
+ * when lim - |x| >= 0 as integers, and a NaN is above every limit. No early exit, so the loop
+ * vectorises. */
+static int all_within(const double *x, const double *lim, int n)
 {
     uint64_t over = 0;
     int i;
     for (i = 0; i < n; ++i) {
         uint64_t u, c;
         memcpy(&u, x + i, sizeof u);
-        memcpy(&c, lim + i * step, sizeof c);
+        memcpy(&c, lim + i, sizeof c);
         over |= c - (u & UINT64_C(0x7fffffffffffffff));
     }
     return (over >> 63) == 0;
+}
+
+/* Whether some x_i is not zero (of either sign), from the bits, as above. */
+static int any_nonzero(const double *x, int n)
+{
+    uint64_t any = 0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        uint64_t u;
+        memcpy(&u, x + i, sizeof u);
+        any |= u & UINT64_C(0x7fffffffffffffff);
+    }
+    return any != 0;
 }
 
 static void zero(double *x, int n)
@@ -203,7 +215,7 @@ static void panda_plane_le_online_sincos(const double *restrict x, double *restr
     memcpy(c, cs, sizeof(double) * 7);
     if (!(over >> 63)) return;                     /* a NaN is beyond it, and gives NaN on either path */
     for (i = 0; i < 7; ++i) {
-        if (!(fabs(x[i]) <= 1000000.0)) {
+        if (!(fabs(x[i]) <= limit)) {
             s[i] = sin(x[i]);
             c[i] = cos(x[i]);
         }
@@ -224,15 +236,15 @@ static const double panda_plane_le_online_step_bound2[11] = {
     0.6667391236679909, 0.8169924915926557, 0.0944127388333533, 0.18557328085788224, 0.14131760304137136
 };
 
-/* y shortened to the link's step bound; returns whether it was. Adds |y|^2 before to *n2,
- * which stays finite only if every y[i] is (a NaN or an infinity makes it one; so does an
- * overflow, which no estimate survives either): the step's finite check of theta_next. */
-static int panda_plane_le_online_bound(double y[10], int k, double *n2)
+/* y shortened to the link's step bound; returns whether it was. Adds 0 x |y|^2 to *probe: 0, or
+ * NaN when |y|^2 is not finite (a NaN or an infinity in y makes it so; so does an overflow,
+ * which no estimate survives either), for the step's finite check of theta_next. */
+static int panda_plane_le_online_bound(double y[10], int k, double *probe)
 {
     double s2 = 0.0, c;
     int i;
     for (i = 0; i < 10; ++i) s2 += y[i] * y[i];
-    *n2 += s2;
+    *probe += 0.0 * s2;
     if (!(s2 > panda_plane_le_online_step_bound2[k])) return 0;
     c = sqrt(panda_plane_le_online_step_bound2[k] / s2);
     for (i = 0; i < 10; ++i) y[i] *= c;
@@ -363,12 +375,12 @@ panda_plane_le_online_NOINLINE static void panda_plane_le_online_project(const d
  * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
  * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
  * pivots, else it keeps theta. Writes theta_next and its dets on the listed links only (the
- * others are already equal there: the controller's double buffer), and n2, each step's |y|^2;
+ * others are already equal there: the controller's double buffer), and *probe (see bound);
  * returns the number of links refused (a diagnostic; not always 0, codegen/adaptation.py says
  * when). */
 static int panda_plane_le_online_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
-                             double *restrict det_next, int *shortened, double *restrict n2)
+                             double *restrict det_next, int *shortened, double *restrict probe)
 {
     int k, i, refused = 0;
     for (k = 0; k < panda_plane_le_online_UPD_LINKS; ++k) {
@@ -445,12 +457,12 @@ static int panda_plane_le_online_update(const double *restrict theta, const doub
             panda_plane_le_online_project(panda_plane_le_online_gain[k], t, panda_plane_le_online_upd_floor[k],
                                (panda_plane_le_online_logdet_in[k] - log(det[k])) / panda_plane_le_online_WIDTH, y);
         }
-        *shortened += panda_plane_le_online_bound(y, k, n2);
+        *shortened += panda_plane_le_online_bound(y, k, probe);
         for (i = 0; i < 10; ++i) out[i] = t[i] + y[i];      /* the candidate, in place */
         if (panda_plane_le_online_pseudo_ldl(out, panda_plane_le_online_upd_floor[k], l, d)) {
             det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
-            memcpy(out, t, sizeof(y));
+            memcpy(out, t, 10 * sizeof *out);
             det_next[k] = det[k];
             refused += 1;
         }
@@ -543,11 +555,11 @@ static int implausible(const panda_plane_le_online_state *s, const double *q, co
                        const double *force)
 {
     int i;
-    if (!all_within(dq, panda_plane_le_online_dq_max, 1, panda_plane_le_online_NQ)) return panda_plane_le_online_ERR_IMPLAUSIBLE_VELOCITY;
+    if (!all_within(dq, panda_plane_le_online_dq_max, panda_plane_le_online_NQ)) return panda_plane_le_online_ERR_IMPLAUSIBLE_VELOCITY;
     if (s->have_last) {
         double d[panda_plane_le_online_NQ];
         for (i = 0; i < panda_plane_le_online_NQ; ++i) d[i] = q[i] - s->q_last[i];
-        if (!all_within(d, panda_plane_le_online_q_step_max, 1, panda_plane_le_online_NQ)) return panda_plane_le_online_ERR_IMPLAUSIBLE_JUMP;
+        if (!all_within(d, panda_plane_le_online_q_step_max, panda_plane_le_online_NQ)) return panda_plane_le_online_ERR_IMPLAUSIBLE_JUMP;
     }
     for (i = 0; i < panda_plane_le_online_NC; ++i) {
         if (fabs(force[i]) > panda_plane_le_online_FORCE_MAX) return panda_plane_le_online_ERR_IMPLAUSIBLE_FORCE;
@@ -576,7 +588,7 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
                         const double force[panda_plane_le_online_NC], const double *ref, double tau[panda_plane_le_online_NQ])
 {
     const double *r = ref;
-    double *theta, *theta_next, n2 = 0.0;
+    double *theta, *theta_next, probe = 0.0;   /* NaN once a step of theta is not finite */
     double *det, *det_next;
     int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = panda_plane_le_online_OK;
     if (tau == NULL) return panda_plane_le_online_ERR_NULL;
@@ -601,7 +613,7 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
         return status;
     }
     /* a frozen sensor: q bit-identical while the reference moves (dq2d != 0) */
-    moving = !all_within(r + panda_plane_le_online_NM, &panda_plane_le_online_none, 0, panda_plane_le_online_NM);
+    moving = any_nonzero(r + panda_plane_le_online_NM, panda_plane_le_online_NM);
     if (s->have_last && moving && memcmp(q, s->q_last, sizeof(s->q_last)) == 0) {
         if (++s->stale >= panda_plane_le_online_STALE_SAMPLES) return panda_plane_le_online_ERR_STALE_SENSOR;
     } else {
@@ -630,7 +642,7 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
     if (status == panda_plane_le_online_OK && !(s->sv[0] >= panda_plane_le_online_PHI1_MIN_SV)) status = panda_plane_le_online_ERR_PHI1_SINGULAR;
     if (status != panda_plane_le_online_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    refused = panda_plane_le_online_update(theta, s->g, det, theta_next, det_next, &shortened, &n2);
+    refused = panda_plane_le_online_update(theta, s->g, det, theta_next, det_next, &shortened, &probe);
     /* stage 2: the torque */
     s->arg[0] = theta_next;
     s->arg[1] = s->mid;
@@ -638,7 +650,7 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
     if (panda_plane_le_online_law_tau(s->arg, s->res, 0, 0, 0) != 0) return panda_plane_le_online_ERR_CASADI;
     /* theta_next is finite when every moved link's step is: theta is (init and set_theta check
      * it, and a step moves it by at most the step bound) */
-    if (!all_finite(s->tau, panda_plane_le_online_NQ) || !all_finite(&n2, 1)
+    if (!all_finite(s->tau, panda_plane_le_online_NQ) || !all_finite(&probe, 1)
         || !all_finite(s->z_next, panda_plane_le_online_NC)) {
         return panda_plane_le_online_ERR_NONFINITE_OUTPUT;
     }
@@ -655,12 +667,14 @@ static int step_checked(panda_plane_le_online_state *s, const double q[panda_pla
             clamped = 1;
         }
     }
-    saturated = !all_within(s->tau, panda_plane_le_online_effort, 1, panda_plane_le_online_NQ);
-    for (i = 0; saturated && i < panda_plane_le_online_NQ; ++i) {
-        if (s->tau[i] > panda_plane_le_online_effort[i]) {
-            s->tau[i] = panda_plane_le_online_effort[i];
-        } else if (s->tau[i] < -panda_plane_le_online_effort[i]) {
-            s->tau[i] = -panda_plane_le_online_effort[i];
+    saturated = !all_within(s->tau, panda_plane_le_online_effort, panda_plane_le_online_NQ);
+    if (saturated) {
+        for (i = 0; i < panda_plane_le_online_NQ; ++i) {
+            if (s->tau[i] > panda_plane_le_online_effort[i]) {
+                s->tau[i] = panda_plane_le_online_effort[i];
+            } else if (s->tau[i] < -panda_plane_le_online_effort[i]) {
+                s->tau[i] = -panda_plane_le_online_effort[i];
+            }
         }
     }
     s->cur = 1 - s->cur;                       /* theta_next (and its dets) become theta */

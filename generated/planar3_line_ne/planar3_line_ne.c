@@ -49,7 +49,6 @@ static const double planar3_line_ne_effort[3] = {
 static const double planar3_line_ne_z_max[1] = {
     1e+300
 };
-static const double planar3_line_ne_none = 0.0;      /* a limit of 0: all_within it is all zero */
 /* the largest |q - q_last| a sample: dt dq_max + limits.q_jump */
 static const double planar3_line_ne_q_step_max[3] = {
     0.0085, 0.0085, 0.0085
@@ -102,20 +101,33 @@ static int all_finite(const double *x, int n)
     return (carry >> 63) == 0;
 }
 
-/* Whether |x_i| <= lim_i for all n (lim_0 for every i when step is 0; every lim >= 0), from the
- * bits: |x| is within lim exactly when lim - |x| >= 0 as integers, and a NaN is above every
- * limit. No early exit, so the loop vectorises. */
-static int all_within(const double *x, const double *lim, int step, int n)
+/* Whether |x_i| <= lim_i for all n (every lim >= 0), from the bits: |x| is within lim exactly
+ * when lim - |x| >= 0 as integers, and a NaN is above every limit. No early exit, so the loop
+ * vectorises. */
+static int all_within(const double *x, const double *lim, int n)
 {
     uint64_t over = 0;
     int i;
     for (i = 0; i < n; ++i) {
         uint64_t u, c;
         memcpy(&u, x + i, sizeof u);
-        memcpy(&c, lim + i * step, sizeof c);
+        memcpy(&c, lim + i, sizeof c);
         over |= c - (u & UINT64_C(0x7fffffffffffffff));
     }
     return (over >> 63) == 0;
+}
+
+/* Whether some x_i is not zero (of either sign), from the bits, as above. */
+static int any_nonzero(const double *x, int n)
+{
+    uint64_t any = 0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        uint64_t u;
+        memcpy(&u, x + i, sizeof u);
+        any |= u & UINT64_C(0x7fffffffffffffff);
+    }
+    return any != 0;
 }
 
 static void zero(double *x, int n)
@@ -184,7 +196,7 @@ static void planar3_line_ne_sincos(const double *restrict x, double *restrict s,
     memcpy(c, cs, sizeof(double) * 3);
     if (!(over >> 63)) return;                     /* a NaN is beyond it, and gives NaN on either path */
     for (i = 0; i < 3; ++i) {
-        if (!(fabs(x[i]) <= 1000000.0)) {
+        if (!(fabs(x[i]) <= limit)) {
             s[i] = sin(x[i]);
             c[i] = cos(x[i]);
         }
@@ -205,15 +217,15 @@ static const double planar3_line_ne_step_bound2[5] = {
     0.26909747361111125, 0.147050140625, 0.0640188125, 0.147050140625, 0.0640188125
 };
 
-/* y shortened to the link's step bound; returns whether it was. Adds |y|^2 before to *n2,
- * which stays finite only if every y[i] is (a NaN or an infinity makes it one; so does an
- * overflow, which no estimate survives either): the step's finite check of theta_next. */
-static int planar3_line_ne_bound(double y[10], int k, double *n2)
+/* y shortened to the link's step bound; returns whether it was. Adds 0 x |y|^2 to *probe: 0, or
+ * NaN when |y|^2 is not finite (a NaN or an infinity in y makes it so; so does an overflow,
+ * which no estimate survives either), for the step's finite check of theta_next. */
+static int planar3_line_ne_bound(double y[10], int k, double *probe)
 {
     double s2 = 0.0, c;
     int i;
     for (i = 0; i < 10; ++i) s2 += y[i] * y[i];
-    *n2 += s2;
+    *probe += 0.0 * s2;
     if (!(s2 > planar3_line_ne_step_bound2[k])) return 0;
     c = sqrt(planar3_line_ne_step_bound2[k] / s2);
     for (i = 0; i < 10; ++i) y[i] *= c;
@@ -335,12 +347,12 @@ planar3_line_ne_NOINLINE static void planar3_line_ne_project(const double gain[1
  * log-det set (det: the cache of det J'(theta)), shortened to the step bound (counted in
  * *shortened), then the certificate: the link takes theta + y only if J'(theta + y) has positive
  * pivots, else it keeps theta. Writes theta_next and its dets on the listed links only (the
- * others are already equal there: the controller's double buffer), and n2, each step's |y|^2;
+ * others are already equal there: the controller's double buffer), and *probe (see bound);
  * returns the number of links refused (a diagnostic; not always 0, codegen/adaptation.py says
  * when). */
 static int planar3_line_ne_update(const double *restrict theta, const double *restrict g,
                              const double *restrict det, double *restrict theta_next,
-                             double *restrict det_next, int *shortened, double *restrict n2)
+                             double *restrict det_next, int *shortened, double *restrict probe)
 {
     int k, i, refused = 0;
     for (k = 0; k < planar3_line_ne_UPD_LINKS; ++k) {
@@ -417,12 +429,12 @@ static int planar3_line_ne_update(const double *restrict theta, const double *re
             planar3_line_ne_project(planar3_line_ne_gain[k], t, planar3_line_ne_upd_floor[k],
                                (planar3_line_ne_logdet_in[k] - log(det[k])) / planar3_line_ne_WIDTH, y);
         }
-        *shortened += planar3_line_ne_bound(y, k, n2);
+        *shortened += planar3_line_ne_bound(y, k, probe);
         for (i = 0; i < 10; ++i) out[i] = t[i] + y[i];      /* the candidate, in place */
         if (planar3_line_ne_pseudo_ldl(out, planar3_line_ne_upd_floor[k], l, d)) {
             det_next[k] = d[0] * d[1] * d[2] * d[3];
         } else {
-            memcpy(out, t, sizeof(y));
+            memcpy(out, t, 10 * sizeof *out);
             det_next[k] = det[k];
             refused += 1;
         }
@@ -515,11 +527,11 @@ static int implausible(const planar3_line_ne_state *s, const double *q, const do
                        const double *force)
 {
     int i;
-    if (!all_within(dq, planar3_line_ne_dq_max, 1, planar3_line_ne_NQ)) return planar3_line_ne_ERR_IMPLAUSIBLE_VELOCITY;
+    if (!all_within(dq, planar3_line_ne_dq_max, planar3_line_ne_NQ)) return planar3_line_ne_ERR_IMPLAUSIBLE_VELOCITY;
     if (s->have_last) {
         double d[planar3_line_ne_NQ];
         for (i = 0; i < planar3_line_ne_NQ; ++i) d[i] = q[i] - s->q_last[i];
-        if (!all_within(d, planar3_line_ne_q_step_max, 1, planar3_line_ne_NQ)) return planar3_line_ne_ERR_IMPLAUSIBLE_JUMP;
+        if (!all_within(d, planar3_line_ne_q_step_max, planar3_line_ne_NQ)) return planar3_line_ne_ERR_IMPLAUSIBLE_JUMP;
     }
     for (i = 0; i < planar3_line_ne_NC; ++i) {
         if (fabs(force[i]) > planar3_line_ne_FORCE_MAX) return planar3_line_ne_ERR_IMPLAUSIBLE_FORCE;
@@ -548,7 +560,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
                         const double force[planar3_line_ne_NC], const double *ref, double tau[planar3_line_ne_NQ])
 {
     const double *r = ref;
-    double *theta, *theta_next, n2 = 0.0;
+    double *theta, *theta_next, probe = 0.0;   /* NaN once a step of theta is not finite */
     double *det, *det_next;
     int i, moving, contact = 0, shortened = 0, refused, saturated, clamped, status = planar3_line_ne_OK;
     if (tau == NULL) return planar3_line_ne_ERR_NULL;
@@ -573,7 +585,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
         return status;
     }
     /* a frozen sensor: q bit-identical while the reference moves (dq2d != 0) */
-    moving = !all_within(r + planar3_line_ne_NM, &planar3_line_ne_none, 0, planar3_line_ne_NM);
+    moving = any_nonzero(r + planar3_line_ne_NM, planar3_line_ne_NM);
     if (s->have_last && moving && memcmp(q, s->q_last, sizeof(s->q_last)) == 0) {
         if (++s->stale >= planar3_line_ne_STALE_SAMPLES) return planar3_line_ne_ERR_STALE_SENSOR;
     } else {
@@ -602,7 +614,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     if (status == planar3_line_ne_OK && !(s->sv[0] >= planar3_line_ne_PHI1_MIN_SV)) status = planar3_line_ne_ERR_PHI1_SINGULAR;
     if (status != planar3_line_ne_OK) return status;
     /* update, then use: the torque is built with theta_next */
-    refused = planar3_line_ne_update(theta, s->g, det, theta_next, det_next, &shortened, &n2);
+    refused = planar3_line_ne_update(theta, s->g, det, theta_next, det_next, &shortened, &probe);
     /* stage 2: the torque */
     s->arg[0] = theta_next;
     s->arg[1] = s->mid;
@@ -610,7 +622,7 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
     if (planar3_line_ne_law_tau(s->arg, s->res, 0, 0, 0) != 0) return planar3_line_ne_ERR_CASADI;
     /* theta_next is finite when every moved link's step is: theta is (init and set_theta check
      * it, and a step moves it by at most the step bound) */
-    if (!all_finite(s->tau, planar3_line_ne_NQ) || !all_finite(&n2, 1)
+    if (!all_finite(s->tau, planar3_line_ne_NQ) || !all_finite(&probe, 1)
         || !all_finite(s->z_next, planar3_line_ne_NC)) {
         return planar3_line_ne_ERR_NONFINITE_OUTPUT;
     }
@@ -627,12 +639,14 @@ static int step_checked(planar3_line_ne_state *s, const double q[planar3_line_ne
             clamped = 1;
         }
     }
-    saturated = !all_within(s->tau, planar3_line_ne_effort, 1, planar3_line_ne_NQ);
-    for (i = 0; saturated && i < planar3_line_ne_NQ; ++i) {
-        if (s->tau[i] > planar3_line_ne_effort[i]) {
-            s->tau[i] = planar3_line_ne_effort[i];
-        } else if (s->tau[i] < -planar3_line_ne_effort[i]) {
-            s->tau[i] = -planar3_line_ne_effort[i];
+    saturated = !all_within(s->tau, planar3_line_ne_effort, planar3_line_ne_NQ);
+    if (saturated) {
+        for (i = 0; i < planar3_line_ne_NQ; ++i) {
+            if (s->tau[i] > planar3_line_ne_effort[i]) {
+                s->tau[i] = planar3_line_ne_effort[i];
+            } else if (s->tau[i] < -planar3_line_ne_effort[i]) {
+                s->tau[i] = -planar3_line_ne_effort[i];
+            }
         }
     }
     s->cur = 1 - s->cur;                       /* theta_next (and its dets) become theta */
