@@ -96,8 +96,8 @@ def tables(data: dict, updated: list, dt: float) -> dict:
       (R_j is symmetric); floor; logdet_in = log det J'(theta0) - C_IN and det_in, its exp
       (one a link)."""
     links = [int(j) for j in updated]
-    consecutive = bool(links) and links == list(range(links[0], links[0] + len(links)))
-    out = {"mode": data["mode"], "links": links, "shift": links[0] if consecutive else None,
+    runs = _runs(links)
+    out = {"mode": data["mode"], "links": links, "shift": runs[0][0] if len(runs) == 1 else None,
            "width": C_OUT - C_IN,
            "step_bound2": np.array([data["step_bound"][j] for j in links], float) ** 2}
     if data["mode"] == "gradient":
@@ -105,7 +105,7 @@ def tables(data: dict, updated: list, dt: float) -> dict:
                                      for j in links]).reshape(len(links), 10)
         cap = np.sqrt(out["step_bound2"] / 10.0) * (1.0 - CAP_MARGIN)
         out["step_cap"], out["cap_margin"] = np.repeat(cap[:, None], 10, axis=1), CAP_MARGIN
-        out["runs"] = _runs(links)
+        out["runs"] = runs
     else:
         cols = np.zeros((len(links), 10, 12))
         for k, j in enumerate(links):

@@ -95,10 +95,10 @@ def test_the_integral_clamp_is_counted_and_the_same(tmp_path, record):
 
 
 def test_the_step_bound_is_counted_and_the_same(tmp_path, record):
-    """The gradient update's step bound (limits.theta_step) at 0.2: on the replayed run some
-    link steps are within every element's cap (bound / sqrt(10), the C's first pass), some above
-    a cap but within the bound, some shortened; C and reference give the same torques and the
-    same count."""
+    """The gradient update's step bound (limits.theta_step) at 0.2: on the replayed run each of
+    the C's three paths is taken by some steps (every link's y_i within its cap, bound /
+    sqrt(10): the first pass alone; some y_i above its cap but no link beyond its bound; some
+    link shortened); C and reference give the same torques and the same count."""
     sp = spec('controller.adaptation="gradient"', "gains.gamma_f=0.0", "limits.theta_step=0.2",
               'name="stb"')
     d = generate_c(build_model(sp), tmp_path / "stb", sample_desired(build_model(sp)))
@@ -106,14 +106,16 @@ def test_the_step_bound_is_counted_and_the_same(tmp_path, record):
     traj = Trajectory(sp, ref)
     py = make_controller(sp, ref, traj)
     c = CLibrary(d, build(d).shared).controller(ref=ref, traj=traj)
-    upd, kinds = py.update, np.zeros(3, int)
+    upd, paths, shortened = py.update, np.zeros(3, int), 0
     step = upd.step
 
     def recorded(theta, g, dt):
+        nonlocal shortened
         y = (dt * upd.rate_of(theta, g)).reshape(-1, 10)
-        size, over = np.linalg.norm(y, axis=1), np.abs(y).max(axis=1) > upd.step_bound / np.sqrt(10)
-        kinds[:] += [np.sum(~over), np.sum(over & (size <= upd.step_bound)),
-                     np.sum(size > upd.step_bound)]
+        over = np.abs(y).max(axis=1) > upd.step_bound / np.sqrt(10)
+        short = np.linalg.norm(y, axis=1) > upd.step_bound
+        paths[2 if short.any() else int(over.any())] += 1
+        shortened += int(short.sum())
         return step(theta, g, dt)
 
     upd.step = recorded
@@ -121,8 +123,8 @@ def test_the_step_bound_is_counted_and_the_same(tmp_path, record):
     for k in range(len(t)):
         np.testing.assert_allclose(c.step(t[k], q[k], dq[k], f[k]), py.step(t[k], q[k], dq[k], f[k]),
                                    rtol=1e-9, atol=1e-9)
-    assert np.all(kinds > 0.05 * kinds.sum()), kinds
-    assert kinds[2] == py.diag["theta_clamped"] and py.diag == c.diag
+    assert np.all(paths >= 10), paths                 # 16, 14 and 371 of the 401 steps
+    assert shortened == py.diag["theta_clamped"] and py.diag == c.diag
 
 
 def test_an_overflowing_torque_is_an_error_not_a_saturation(tmp_path, record):
