@@ -190,9 +190,9 @@ def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
     chain. With z_i joint i's axis, o_i its origin, w_i, do_i their rates and p the contact point:
     the Jacobian's column i is z_i x (p - o_i) (revolute) or z_i (prismatic), its rate
     (w_i x z_i) x (p - o_i) + z_i x (dp - do_i) or w_i x z_i; Phi = G^T J with G^T = dpi/dp at p,
-    whose rate is (H_s dp)^T a surface (H_s its Hessian; 0 for a plane). O(n), and on chains
-    whose joint frames fold few zeros about half the operations of the derivatives of phi
-    (laws picks the smaller form)."""
+    whose rate is (H_s dp)^T a surface (H_s its Hessian; 0 for a plane). O(n); on planar
+    chains, whose frames compose into plane rotations, the fewest operations of the three forms
+    (laws.constraint_form picks the form)."""
     n, k = robot.n, robot.contact_joint
     R0, o = ca.DM.eye(3), SX.zeros(3)
     axes = []                                     # (revolute, z_i, o_i) of joints 0..k
@@ -228,16 +228,75 @@ def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
     return ca.substitute(pis, ps, pc), Gt @ J, dPhi
 
 
+def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
+    """(phi, Phi, dPhi) as `contact_rates` returns them, from the joint frames themselves: every
+    vector stays in the frame it is built in, so no frame is composed into the base frame (the
+    nine products a joint of R0 R that `contact_rates` pays). With r_i the contact point in
+    frame i (inward: r_{i-1} = p_i + R_i r_i), g_i the surface gradient G^T rotated out to frame
+    i (g_i = R_i^T g_{i-1}), a_i joint i's axis and l_i = a_i x r_i (revolute) or a_i (prismatic)
+    its lever: Phi_i = g_i^T l_i. Along dq, with w_i frame i's angular velocity in frame i and
+    dr_i the rate of r_i (inward: dr_{i-1} = R_i (dr_i + dq_i l_i)), the lever's rate is
+    w_i x l_i + a_i x dr_i (revolute) or w_i x a_i, and the gradient's rate in the base frame
+    H dp (H the surface's Hessian, 0 for a plane), rotated out as g: dPhi_i = g_i^T (rate of
+    l_i) + h_i^T l_i."""
+    n, k = robot.n, robot.contact_joint
+    T = joint_transforms(robot, q)[:k + 1]
+    rev = [robot.kinds[i] == "revolute" for i in range(k + 1)]
+    ax = [ca.DM(robot.axes[i]) for i in range(k + 1)]
+    r, x = [None] * (k + 1), ca.DM(robot.contact_p)
+    for i in reversed(range(k + 1)):
+        r[i] = x
+        x = T[i][1] + T[i][0] @ x
+    pc = x
+    ps = SX.sym("p", 3)
+    pis = ca.vertcat(*[surface_pi(s, ps) for s in surfaces])
+    Gt = ca.substitute(ca.jacobian(pis, ps), ps, pc)
+    Hs = [ca.substitute(ca.hessian(pis[j], ps)[0], ps, pc) for j in range(len(surfaces))]
+
+    def outward(M: SX) -> list:
+        """M (3, r) in the base frame, then in each frame 0..k."""
+        out = []
+        for R, _, _ in T:
+            M = R.T @ M
+            out.append(M)
+        return out
+
+    g = outward(Gt.T)
+    lever = [cross(ax[i], r[i]) if rev[i] else ax[i] for i in range(k + 1)]
+    zeros = SX.zeros(len(surfaces), n - k - 1)
+    Phi = ca.horzcat(*[g[i].T @ lever[i] for i in range(k + 1)], zeros)
+
+    def dPhi(dq: SX) -> SX:
+        w, ws = SX.zeros(3), []
+        for i, (R, _, _) in enumerate(T):
+            w = (R.T @ w + dq[i] * ax[i]) if rev[i] else R.T @ w
+            ws.append(w)
+        dr, drs = SX.zeros(3), [None] * (k + 1)
+        for i in reversed(range(k + 1)):
+            drs[i] = dr
+            dr = T[i][0] @ (dr + dq[i] * lever[i])
+        h = outward(ca.horzcat(*[H @ dr for H in Hs]))        # dr is now the contact's rate
+        cols = [g[i].T @ (cross(ws[i], lever[i]) + (cross(ax[i], drs[i]) if rev[i] else 0))
+                + h[i].T @ lever[i] for i in range(k + 1)]
+        return ca.horzcat(*cols, zeros)
+
+    return ca.substitute(pis, ps, pc), Phi, dPhi
+
+
+RATES = {"geometric": contact_rates, "frames": frame_rates}
+
+
 def constraint_quantities(robot: Robot, surfaces: list, part: Partition, q: SX,
-                          dq2: SX, geometric: bool = False) -> dict:
+                          dq2: SX, form: str = "derivatives") -> dict:
     """SX expressions at (q (n,), dq2 (m,)), with r = len(surfaces), m = n - r:
     'phi' (r,), 'Phi' (r, n), 'Phi1' (r, r), 'Phi2' (r, m), 'Phi1_inv' (r, r),
     'E' (r, m) = -Phi1^{-1} Phi2, 'F' (r, m) = dE/dt along dq = X dq2,
     'A' (r, n) = Phi1^{-1} Phi, 'X' (n, m), 'dX' (n, m) = dX/dt, 'dq' (n,) = X dq2.
-    Full-length ones are in URDF order (module docstring). geometric: phi and Phi from
-    `contact_rates`, and 'dPhi' (r, n) = dPhi/dt along dq too."""
-    if geometric:
-        ph, Phi, rate = contact_rates(robot, surfaces, q)
+    Full-length ones are in URDF order (module docstring). form "geometric" or "frames": phi
+    and Phi from `contact_rates` or `frame_rates` (RATES), and 'dPhi' (r, n) = dPhi/dt along dq
+    too; "derivatives": from phi through the chain and CasADi's Jacobian."""
+    if form != "derivatives":
+        ph, Phi, rate = RATES[form](robot, surfaces, q)
     else:
         ph = phi(robot, surfaces, q)
         Phi = ca.jacobian(ph, q)
@@ -252,7 +311,7 @@ def constraint_quantities(robot: Robot, surfaces: list, part: Partition, q: SX,
     out = {"phi": ph, "Phi": Phi, "Phi1": Phi1, "Phi2": Phi2, "Phi1_inv": Phi1_inv,
            "E": E, "F": F, "A": Phi1_inv @ Phi, "X": X,
            "dX": scatter_rows(part, F, SX.zeros(m, m)), "dq": dq}
-    if geometric:
+    if form != "derivatives":
         out["dPhi"] = rate(dq)
     return out
 

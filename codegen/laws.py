@@ -78,29 +78,30 @@ def _dPhi_v(q: SX, cq: dict, v: SX) -> SX:
     return ca.substitute(ca.jtimes(cq["Phi"] @ vs, q, cq["dq"]), vs, v)
 
 
-def constraint_costs(model: Model) -> tuple[int, int]:
-    """Operations of phi, Phi and dPhi/dt v in the step's two possible forms: (from the
-    derivatives of phi through the chain, from the geometric Jacobian: constraint.contact_rates).
-    `ahc model` prints them."""
+def constraint_costs(model: Model) -> dict:
+    """Operations of phi, Phi and dPhi/dt v in each form the step can take them in: from the
+    derivatives of phi through the chain, from the geometric Jacobian (constraint.contact_rates)
+    and from the joint frames (constraint.frame_rates). `ahc model` prints them."""
     n, m = model.n, model.m
     q, dq2, v = SX.sym("q", n), SX.sym("dq2", m), SX.sym("v", n)
-    cost = []
-    for geo in (False, True):
-        cq = constraint.constraint_quantities(model.robot, model.surfaces, model.part, q, dq2, geo)
-        rate = cq["dPhi"] @ v if geo else _dPhi_v(q, cq, v)
-        cost.append(flops(ca.Function("c", [q, dq2, v], [ca.cse(ca.vertcat(
-            cq["phi"], ca.vec(cq["Phi"]), rate))])))
-    return cost[0], cost[1]
+    cost = {}
+    for form in ("derivatives", *constraint.RATES):
+        cq = constraint.constraint_quantities(model.robot, model.surfaces, model.part, q, dq2,
+                                              form)
+        rate = _dPhi_v(q, cq, v) if form == "derivatives" else cq["dPhi"] @ v
+        cost[form] = flops(ca.Function("c", [q, dq2, v], [ca.cse(ca.vertcat(
+            cq["phi"], ca.vec(cq["Phi"]), rate))]))
+    return cost
 
 
-def _geometric(model: Model) -> bool:
-    """Whether phi, Phi and dPhi/dt come from the geometric Jacobian rather than from the
-    derivatives of phi: the form with fewer operations (`constraint_costs`). The derivatives fold
-    a joint frame's zeros that the geometric products keep (panda-plane: 249 against 324); on
-    curved surfaces and dense frames the geometric form takes fewer (panda-sphere 950 against
-    629, planar3-line 132 against 55; tests/test_constraint.py checks these choices)."""
-    derivatives, geometric = constraint_costs(model)
-    return geometric < derivatives
+def constraint_form(model: Model) -> str:
+    """The form of phi, Phi and dPhi/dt the step takes: the one with the fewest operations
+    (`constraint_costs`; the first of equals). The joint frames win on the examples' arms
+    (panda-plane: derivatives 249, geometric 324, frames 199; panda-sphere 950, 629, 364), the
+    geometric Jacobian on planar chains, whose frames compose into plane rotations (planar3-line
+    132, 55, 81; tests/test_constraint.py checks these choices)."""
+    cost = constraint_costs(model)
+    return min(cost, key=cost.get)
 
 
 def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
@@ -115,13 +116,13 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     ddq2r = ddq2d - k_r * (dq2 - dq2d)
     s = dq2 - dq2r
     # F = dE/dt along the actual motion X dq2 (the measured dq2; dq1 is implied by it).
-    geometric = _geometric(model)
-    cq = constraint.constraint_quantities(model.robot, model.surfaces, part, q, dq2, geometric)
+    form = constraint_form(model)
+    cq = constraint.constraint_quantities(model.robot, model.surfaces, part, q, dq2, form)
     E = cq["E"]
     dqr = cq["X"] @ dq2r
     # F dq2r = -Phi1^{-1} (dPhi/dt) X dq2r: one directional derivative of Phi v (v = dqr held
     # fixed), not the m of E that F itself would take
-    dPhi_v = cq["dPhi"] @ dqr if geometric else _dPhi_v(q, cq, dqr)
+    dPhi_v = _dPhi_v(q, cq, dqr) if form == "derivatives" else cq["dPhi"] @ dqr
     ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, -cq["Phi1_inv"] @ dPhi_v,
                                                      SX.zeros(m, 1))
     lam, lam_d = cq["Phi1"].T @ f, cq["Phi1"].T @ f_d

@@ -59,10 +59,12 @@ def _model(args) -> int:
     # printed once complete: a spec refused further down (its trajectory, say) gets its one-line
     # error and no half summary
     out = [model.summary(mdl)]
-    derivatives, geometric = laws.constraint_costs(mdl)
-    out.append(f"  constraint rates (operations): derivatives of phi {derivatives}, geometric "
-               f"Jacobian {geometric}; the step takes the "
-               f"{'geometric Jacobian' if geometric < derivatives else 'derivatives'}")
+    costs, what = laws.constraint_costs(mdl), {"derivatives": "derivatives of phi",
+                                               "geometric": "geometric Jacobian",
+                                               "frames": "joint frames"}
+    out.append(f"  constraint rates (operations): "
+               + ", ".join(f"{what[k]} {v}" for k, v in costs.items())
+               + f"; the step takes the {what[laws.constraint_form(mdl)]}")
     law = laws.build_law(mdl)
     nnz = 0 if law.table_sparsity is None else law.table_sparsity.nnz()
     fl = laws.step_flops(law, nnz)

@@ -185,13 +185,15 @@ def mixed(tmp_path_factory):
     return R, [Surface("sphere", tuple(p0 - np.array([0.0, 0.0, 0.3])), None, 0.3)], q0
 
 
+@pytest.mark.parametrize("form", sorted(cn.RATES))
 @pytest.mark.parametrize("name", CASES + ("mixed",))
-def test_geometric_rates_match_the_derivatives_of_phi(name, request):
-    """contact_rates (the geometric Jacobian and its rate) against phi, its CasADi Jacobian and
-    the directional derivative of Phi v along dq: the same numbers to 1e-12 relative."""
+def test_rates_match_the_derivatives_of_phi(name, form, request):
+    """contact_rates (the geometric Jacobian and its rate) and frame_rates (the same from the
+    joint frames) against phi, its CasADi Jacobian and the directional derivative of Phi v along
+    dq: the same numbers to 1e-12 relative."""
     R, surfaces, q0 = request.getfixturevalue("mixed") if name == "mixed" else case(name)
     q, dq, v = SX.sym("q", R.n), SX.sym("dq", R.n), SX.sym("v", R.n)
-    ph, Phi, rate = cn.contact_rates(R, surfaces, q)
+    ph, Phi, rate = cn.RATES[form](R, surfaces, q)
     ph_ad = cn.phi(R, surfaces, q)
     Phi_ad = ca.jacobian(ph_ad, q)
     f = ca.Function("f", [q, dq, v], [ph, Phi, rate(dq) @ v])
@@ -204,18 +206,19 @@ def test_geometric_rates_match_the_derivatives_of_phi(name, request):
             assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(b).max()), name
 
 
-@pytest.mark.parametrize("example, costs", [("panda-plane", (249, 324)),
-                                            ("panda-sphere", (950, 629)),
-                                            ("planar3-line", (132, 55))])
-def test_the_step_takes_the_cheaper_constraint_form(example, costs):
-    """laws.constraint_costs (what `ahc model` prints and laws._geometric's docstring quotes):
-    the derivatives of phi win on Panda's plane, the geometric Jacobian on a sphere and on
-    planar3."""
+@pytest.mark.parametrize("example, costs, form", [
+    ("panda-plane", (249, 324, 199), "frames"),
+    ("panda-sphere", (950, 629, 364), "frames"),
+    ("planar3-line", (132, 55, 81), "geometric")])
+def test_the_step_takes_the_cheapest_constraint_form(example, costs, form):
+    """laws.constraint_costs (what `ahc model` prints and laws.constraint_form's docstring
+    quotes): the joint frames win on Panda, plane and sphere; the geometric Jacobian on
+    planar3, whose frames compose into plane rotations."""
     from codegen import laws
     from codegen.model import build
     mdl = build(specmod.load(example))
-    assert laws.constraint_costs(mdl) == costs
-    assert laws._geometric(mdl) == (costs[1] < costs[0])
+    assert laws.constraint_costs(mdl) == dict(zip(("derivatives", "geometric", "frames"), costs))
+    assert laws.constraint_form(mdl) == form
 
 
 # --- Omega, E, F, A, X -------------------------------------------------------------------------

@@ -2,7 +2,7 @@
  * for spec panda_plane_le_desired (sha256 6310408185057fc5). Do not edit: regenerate instead. */
 /* panda_plane_le_desired: the checked control step around the CasADi function panda_plane_le_desired_law.
  * Functions exported by panda_plane_le_desired_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_desired_law (1657)
+ *   step        panda_plane_le_desired_law (1638)
  *   step_tau    panda_plane_le_desired_law_tau (28)
  *   regressor   panda_plane_le_desired_regressor (2164)
  *   constraint  panda_plane_le_desired_constraint (54)

@@ -2,7 +2,7 @@
  * for spec panda_plane_le_online (sha256 8bfe481d7c7ebd50). Do not edit: regenerate instead. */
 /* panda_plane_le_online: the checked control step around the CasADi function panda_plane_le_online_law.
  * Functions exported by panda_plane_le_online_casadi.c (role, symbol, instructions):
- *   step        panda_plane_le_online_law (3122)
+ *   step        panda_plane_le_online_law (3056)
  *   step_tau    panda_plane_le_online_law_tau (866)
  *   regressor   panda_plane_le_online_regressor (2164)
  *   constraint  panda_plane_le_online_constraint (54)

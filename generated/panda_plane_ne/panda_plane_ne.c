@@ -2,7 +2,7 @@
  * for spec panda_plane_ne (sha256 efce79cca073eab8). Do not edit: regenerate instead. */
 /* panda_plane_ne: the checked control step around the CasADi function panda_plane_ne_law.
  * Functions exported by panda_plane_ne_casadi.c (role, symbol, instructions):
- *   step        panda_plane_ne_law (3112)
+ *   step        panda_plane_ne_law (3046)
  *   step_tau    panda_plane_ne_law_tau (862)
  *   regressor   panda_plane_ne_regressor (2164)
  *   constraint  panda_plane_ne_constraint (54)
