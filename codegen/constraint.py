@@ -184,6 +184,15 @@ def _det(A: SX) -> SX:
 
 # --- the constraint quantities ---------------------------------------------------------------
 
+def _surfaces_at(surfaces: list, p: SX) -> tuple:
+    """pi (r,), its gradient G^T (r, 3) and its Hessians (r of 3 x 3) at the point p."""
+    ps = SX.sym("p", 3)
+    pis = ca.vertcat(*[surface_pi(s, ps) for s in surfaces])
+    at = [ca.jacobian(pis, ps)] + [ca.hessian(pis[j], ps)[0] for j in range(len(surfaces))]
+    ph, *rest = ca.substitute([pis] + at, [ps], [p])
+    return ph, rest[0], rest[1:]
+
+
 def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
     """(phi (r,), Phi (r, n), dPhi) with dPhi(dq) -> (r, n) = dPhi/dt along dq, from the joint
     frames in the base frame (the geometric Jacobian) instead of differentiating phi through the
@@ -201,10 +210,7 @@ def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
         R0 = R0 @ R
         axes.append((robot.kinds[i] == "revolute", R0 @ ca.DM(robot.axes[i]), o))
     pc = o + R0 @ ca.DM(robot.contact_p)
-    ps = SX.sym("p", 3)
-    pis = ca.vertcat(*[surface_pi(s, ps) for s in surfaces])
-    Gt = ca.substitute(ca.jacobian(pis, ps), ps, pc)
-    Hs = [ca.substitute(ca.hessian(pis[j], ps)[0], ps, pc) for j in range(len(surfaces))]
+    ph, Gt, Hs = _surfaces_at(surfaces, pc)
     cols = [cross(z, pc - oi) if rev else z for rev, z, oi in axes] + [SX.zeros(3)] * (n - k - 1)
     J = ca.horzcat(*cols)
 
@@ -225,7 +231,7 @@ def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
         dGt = ca.vertcat(*[(H @ dpc).T for H in Hs])
         return Gt @ dJ + dGt @ J
 
-    return ca.substitute(pis, ps, pc), Gt @ J, dPhi
+    return ph, Gt @ J, dPhi
 
 
 def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
@@ -248,10 +254,7 @@ def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
         r[i] = x
         x = T[i][1] + T[i][0] @ x
     pc = x
-    ps = SX.sym("p", 3)
-    pis = ca.vertcat(*[surface_pi(s, ps) for s in surfaces])
-    Gt = ca.substitute(ca.jacobian(pis, ps), ps, pc)
-    Hs = [ca.substitute(ca.hessian(pis[j], ps)[0], ps, pc) for j in range(len(surfaces))]
+    ph, Gt, Hs = _surfaces_at(surfaces, pc)
 
     def outward(M: SX) -> list:
         """M (3, r) in the base frame, then in each frame 0..k."""
@@ -280,7 +283,7 @@ def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
                 + h[i].T @ lever[i] for i in range(k + 1)]
         return ca.horzcat(*cols, zeros)
 
-    return ca.substitute(pis, ps, pc), Phi, dPhi
+    return ph, Phi, dPhi
 
 
 RATES = {"geometric": contact_rates, "frames": frame_rates}
