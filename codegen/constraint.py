@@ -189,11 +189,11 @@ def _surfaces_at(surfaces: list, p: SX) -> tuple:
     ps = SX.sym("p", 3)
     pis = ca.vertcat(*[surface_pi(s, ps) for s in surfaces])
     at = [ca.jacobian(pis, ps)] + [ca.hessian(pis[j], ps)[0] for j in range(len(surfaces))]
-    ph, *rest = ca.substitute([pis] + at, [ps], [p])
-    return ph, rest[0], rest[1:]
+    ph, Gt, *Hs = ca.substitute([pis] + at, [ps], [p])
+    return ph, Gt, Hs
 
 
-def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
+def geometric_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
     """(phi (r,), Phi (r, n), dPhi) with dPhi(dq) -> (r, n) = dPhi/dt along dq, from the joint
     frames in the base frame (the geometric Jacobian) instead of differentiating phi through the
     chain. With z_i joint i's axis, o_i its origin, w_i, do_i their rates and p the contact point:
@@ -235,9 +235,9 @@ def contact_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
 
 
 def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
-    """(phi, Phi, dPhi) as `contact_rates` returns them, from the joint frames themselves: every
+    """(phi, Phi, dPhi) as `geometric_rates` returns them, from the joint frames themselves: every
     vector stays in the frame it is built in, so no frame is composed into the base frame (the
-    nine products a joint of R0 R that `contact_rates` pays). With r_i the contact point in
+    3 x 3 product R0 R a joint that `geometric_rates` pays). With r_i the contact point in
     frame i (inward: r_{i-1} = p_i + R_i r_i), g_i the surface gradient G^T rotated out to frame
     i (g_i = R_i^T g_{i-1}), a_i joint i's axis and l_i = a_i x r_i (revolute) or a_i (prismatic)
     its lever: Phi_i = g_i^T l_i. Along dq, with w_i frame i's angular velocity in frame i and
@@ -249,9 +249,9 @@ def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
     T = joint_transforms(robot, q)[:k + 1]
     rev = [robot.kinds[i] == "revolute" for i in range(k + 1)]
     ax = [ca.DM(robot.axes[i]) for i in range(k + 1)]
-    r, x = [None] * (k + 1), ca.DM(robot.contact_p)
+    pts, x = [None] * (k + 1), ca.DM(robot.contact_p)      # r_i: the contact point in frame i
     for i in reversed(range(k + 1)):
-        r[i] = x
+        pts[i] = x
         x = T[i][1] + T[i][0] @ x
     pc = x
     ph, Gt, Hs = _surfaces_at(surfaces, pc)
@@ -265,7 +265,7 @@ def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
         return out
 
     g = outward(Gt.T)
-    lever = [cross(ax[i], r[i]) if rev[i] else ax[i] for i in range(k + 1)]
+    lever = [cross(ax[i], pts[i]) if rev[i] else ax[i] for i in range(k + 1)]
     zeros = SX.zeros(len(surfaces), n - k - 1)
     Phi = ca.horzcat(*[g[i].T @ lever[i] for i in range(k + 1)], zeros)
 
@@ -286,7 +286,7 @@ def frame_rates(robot: Robot, surfaces: list, q: SX) -> tuple:
     return ph, Phi, dPhi
 
 
-RATES = {"geometric": contact_rates, "frames": frame_rates}
+RATES = {"geometric": geometric_rates, "frames": frame_rates}
 
 
 def constraint_quantities(robot: Robot, surfaces: list, part: Partition, q: SX,
@@ -296,7 +296,7 @@ def constraint_quantities(robot: Robot, surfaces: list, part: Partition, q: SX,
     'E' (r, m) = -Phi1^{-1} Phi2, 'F' (r, m) = dE/dt along dq = X dq2,
     'A' (r, n) = Phi1^{-1} Phi, 'X' (n, m), 'dX' (n, m) = dX/dt, 'dq' (n,) = X dq2.
     Full-length ones are in URDF order (module docstring). form "geometric" or "frames": phi
-    and Phi from `contact_rates` or `frame_rates` (RATES), and 'dPhi' (r, n) = dPhi/dt along dq
+    and Phi from `geometric_rates` or `frame_rates` (RATES), and 'dPhi' (r, n) = dPhi/dt along dq
     too; "derivatives": from phi through the chain and CasADi's Jacobian."""
     if form != "derivatives":
         ph, Phi, rate = RATES[form](robot, surfaces, q)

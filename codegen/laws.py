@@ -73,35 +73,43 @@ def _diag(model: Model, key: str) -> ca.DM:
 
 
 def _dPhi_v(q: SX, cq: dict, v: SX) -> SX:
-    """(dPhi/dt) v along cq's dq, v held fixed: the directional derivative of Phi v."""
+    """(dPhi/dt) v along cq's dq, v held fixed: cq's dPhi times v (the geometric and frame
+    forms), or the directional derivative of Phi v (the derivatives of phi)."""
+    if "dPhi" in cq:
+        return cq["dPhi"] @ v
     vs = SX.sym("v", q.shape[0])
     return ca.substitute(ca.jtimes(cq["Phi"] @ vs, q, cq["dq"]), vs, v)
 
 
+# the forms of phi, Phi and dPhi/dt (in the order that breaks a tie), as `ahc model` names them
+CONSTRAINT_FORMS = {"derivatives": "derivatives of phi", "geometric": "geometric Jacobian",
+                    "frames": "joint frames"}
+
+
 def constraint_costs(model: Model) -> dict:
     """Operations of phi, Phi and dPhi/dt v in each form the step can take them in: from the
-    derivatives of phi through the chain, from the geometric Jacobian (constraint.contact_rates)
+    derivatives of phi through the chain, from the geometric Jacobian (constraint.geometric_rates)
     and from the joint frames (constraint.frame_rates). `ahc model` prints them."""
     n, m = model.n, model.m
     q, dq2, v = SX.sym("q", n), SX.sym("dq2", m), SX.sym("v", n)
     cost = {}
-    for form in ("derivatives", *constraint.RATES):
+    for form in CONSTRAINT_FORMS:
         cq = constraint.constraint_quantities(model.robot, model.surfaces, model.part, q, dq2,
                                               form)
-        rate = _dPhi_v(q, cq, v) if form == "derivatives" else cq["dPhi"] @ v
         cost[form] = flops(ca.Function("c", [q, dq2, v], [ca.cse(ca.vertcat(
-            cq["phi"], ca.vec(cq["Phi"]), rate))]))
+            cq["phi"], ca.vec(cq["Phi"]), _dPhi_v(q, cq, v)))]))
     return cost
 
 
-def constraint_form(model: Model) -> str:
+def constraint_form(model: Model, costs: dict | None = None) -> str:
     """The form of phi, Phi and dPhi/dt the step takes: the one with the fewest operations
-    (`constraint_costs`; the first of equals). The joint frames win on the examples' arms
-    (panda-plane: derivatives 249, geometric 324, frames 199; panda-sphere 950, 629, 364), the
-    geometric Jacobian on planar chains, whose frames compose into plane rotations (planar3-line
-    132, 55, 81; tests/test_constraint.py checks these choices)."""
-    cost = constraint_costs(model)
-    return min(cost, key=cost.get)
+    (`constraint_costs`, or `costs` when the caller has them; the first of equals). The joint
+    frames win on the examples' arms (panda-plane: derivatives 249, geometric 324, frames 199;
+    panda-sphere 950, 629, 364), the geometric Jacobian on planar chains, whose frames compose
+    into plane rotations (planar3-line 132, 55, 81; tests/test_constraint.py checks these
+    choices)."""
+    costs = constraint_costs(model) if costs is None else costs
+    return min(costs, key=costs.get)
 
 
 def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
@@ -122,7 +130,7 @@ def _signals(model: Model, q: SX, dq: SX, f: SX, ref: SX, z: SX) -> dict:
     dqr = cq["X"] @ dq2r
     # F dq2r = -Phi1^{-1} (dPhi/dt) X dq2r: one directional derivative of Phi v (v = dqr held
     # fixed), not the m of E that F itself would take
-    dPhi_v = _dPhi_v(q, cq, dqr) if form == "derivatives" else cq["dPhi"] @ dqr
+    dPhi_v = _dPhi_v(q, cq, dqr)
     ddqr = cq["X"] @ ddq2r + constraint.scatter_rows(part, -cq["Phi1_inv"] @ dPhi_v,
                                                      SX.zeros(m, 1))
     lam, lam_d = cq["Phi1"].T @ f, cq["Phi1"].T @ f_d

@@ -59,12 +59,10 @@ def _model(args) -> int:
     # printed once complete: a spec refused further down (its trajectory, say) gets its one-line
     # error and no half summary
     out = [model.summary(mdl)]
-    costs, what = laws.constraint_costs(mdl), {"derivatives": "derivatives of phi",
-                                               "geometric": "geometric Jacobian",
-                                               "frames": "joint frames"}
-    out.append(f"  constraint rates (operations): "
-               + ", ".join(f"{what[k]} {v}" for k, v in costs.items())
-               + f"; the step takes the {what[laws.constraint_form(mdl)]}")
+    costs, names = laws.constraint_costs(mdl), laws.CONSTRAINT_FORMS
+    out.append("  constraint rates (operations): "
+               + ", ".join(f"{names[k]} {v}" for k, v in costs.items())
+               + f"; the step takes the {names[laws.constraint_form(mdl, costs)]}")
     law = laws.build_law(mdl)
     nnz = 0 if law.table_sparsity is None else law.table_sparsity.nnz()
     fl = laws.step_flops(law, nnz)

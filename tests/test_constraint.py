@@ -173,25 +173,33 @@ def test_phi_and_jacobian_match_pinocchio(name):
 
 @pytest.fixture(scope="module")
 def mixed(tmp_path_factory):
-    """test_dynamics' chain with a continuous, a prismatic and an unaligned revolute joint, and a
-    sphere around its nominal contact point."""
+    """test_dynamics' chain with a continuous, a prismatic and an unaligned revolute joint, with
+    a sphere around a contact point: at the tip ("mixed"), or on the prismatic joint's link l2
+    ("mixed-l2": the contact joint is not the last, so Phi's last column is zero)."""
     from test_dynamics import LINK, MIXED_URDF
     links = "\n".join(LINK.format(name=f"l{i}", c="0.05 0.02 0.1", m=1.0) for i in (1, 2, 3))
     path = tmp_path_factory.mktemp("urdf") / "mixed.urdf"
     path.write_text(MIXED_URDF.format(links=links))
-    R = load_robot(str(path), {}, "tip", [0.0, 0.0, 0.0])
     q0 = np.array([0.3, 0.2, 0.4])
-    p0 = contact_point_numeric(R, q0)
-    return R, [Surface("sphere", tuple(p0 - np.array([0.0, 0.0, 0.3])), None, 0.3)], q0
+    out = {}
+    for name, frame, offset in (("mixed", "tip", [0.0, 0.0, 0.0]),
+                                ("mixed-l2", "l2", [0.1, 0.05, -0.02])):
+        R = load_robot(str(path), {}, frame, offset)
+        p0 = contact_point_numeric(R, q0)
+        out[name] = R, [Surface("sphere", tuple(p0 - np.array([0.0, 0.0, 0.3])), None, 0.3)], q0
+    return out
 
 
 @pytest.mark.parametrize("form", sorted(cn.RATES))
-@pytest.mark.parametrize("name", CASES + ("mixed",))
+@pytest.mark.parametrize("name", CASES + ("mixed", "mixed-l2"))
 def test_rates_match_the_derivatives_of_phi(name, form, request):
-    """contact_rates (the geometric Jacobian and its rate) and frame_rates (the same from the
+    """geometric_rates (the geometric Jacobian and its rate) and frame_rates (the same from the
     joint frames) against phi, its CasADi Jacobian and the directional derivative of Phi v along
     dq: the same numbers to 1e-12 relative."""
-    R, surfaces, q0 = request.getfixturevalue("mixed") if name == "mixed" else case(name)
+    R, surfaces, q0 = (request.getfixturevalue("mixed")[name] if name.startswith("mixed")
+                       else case(name))
+    if name == "mixed-l2":
+        assert R.contact_joint == 1 < R.n - 1 and R.kinds[1] == "prismatic"
     q, dq, v = SX.sym("q", R.n), SX.sym("dq", R.n), SX.sym("v", R.n)
     ph, Phi, rate = cn.RATES[form](R, surfaces, q)
     ph_ad = cn.phi(R, surfaces, q)
