@@ -246,14 +246,33 @@ def test_stage_passes_follow_reused_variables():
         casadi_c.early_stores(c.replace("  return 0;", "  if (a0) return 1;\n  return 0;"))
 
 
-def test_stage_stores_early_and_reads_in_place(tmp_path):
-    """codegen.emit.casadi_c moves each result's store up to its value's assignment and reads
-    each argument where it is used (the step's spill pressure). On a graph with a value two
-    outputs share, an argument read in several places and CasADi's reused variables, the C
-    must compute exactly what CasADi computes, with no argument held in a variable and no
-    store apart from its assignment."""
+def test_read_back_reads_a_stored_value_until_it_is_reassigned():
+    """read_back: a use more than `after` statements past the assignment reads the result the
+    value was stored to; a nearer use, a literal and a value never stored keep the variable;
+    once reassigned, the variable reads its new result."""
+    from codegen.emit import casadi_c
+    body = ["  casadi_real a0, a1, a2;", "  a0=(arg[0][0]*arg[0][1]);", "  res[0][0]=a0;",
+            "  a1=(a0+arg[0][2]);", "  a2=2.;", "  res[0][1]=a2;", "  a1=(a1*a2);",
+            "  a0=(a0*a1);", "  res[0][2]=a0;", "  a1=(a0-a1);", "  res[1][0]=a1;",
+            "  a1=(a0*arg[0][0]);", "  res[1][1]=a1;", "  return 0;"]
+    c = "\n".join([_SIG, *body, "}"])
+    want = body[:7] + ["  a0=(res[0][0]*a1);"] + body[8:11] + ["  a1=(res[0][2]*arg[0][0]);"] \
+        + body[12:]
+    assert casadi_c.read_back(c, 2).split("\n") == [_SIG, *want, "}"]
+
+
+@pytest.mark.parametrize("read_back", [None, 0], ids=["read-back-default", "read-back-0"])
+def test_stage_stores_early_and_reads_in_place(tmp_path, monkeypatch, read_back):
+    """codegen.emit.casadi_c moves each result's store up to its value's assignment, reads
+    each argument where it is used and a stored value from its result (the step's spill
+    pressure; read_back 0 reads every later use back). On a graph with a value two outputs
+    share, an argument read in several places and CasADi's reused variables, the C must
+    compute exactly what CasADi computes, with no argument held in a variable and no store
+    apart from its assignment."""
     import casadi as ca
     from codegen.emit import casadi_c
+    if read_back is not None:
+        monkeypatch.setattr(casadi_c, "READ_BACK", read_back)
     x, z = ca.SX.sym("x", 4), ca.SX.sym("z", 2)
     w = [x[i] * x[(i + 1) % 4] + z[i % 2] for i in range(4)]       # shared by both outputs
     g = ca.vertcat(*[w[i] * w[(i + 2) % 4] - x[0] * z[1] for i in range(4)])
@@ -263,6 +282,8 @@ def test_stage_stores_early_and_reads_in_place(tmp_path):
     body = c[c.index("static int"):]
     body = body[:body.index("\n}\n")].split("\n")
     assert not any(re.match(r"  a\d+=arg\[", ln) for ln in body), body
+    if read_back == 0:
+        assert any(re.match(r"  \S+=.*\bres\[", ln) for ln in body), body
     for i, ln in enumerate(body):
         if m := re.match(r"  res\[\d+\]\[\d+\]=(a\d+);$", ln):
             j = i - 1

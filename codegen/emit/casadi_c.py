@@ -46,6 +46,18 @@ memory operand of the instruction that uses it. The same expressions again: noth
 the arguments. Both together: Panda le-online's step (paper's law, native) 4,261 -> 3,865
 instructions (`ahc bench` counts, docs/benchmarks.md "Stop 23").
 
+Third (`read_back`), a use of a value more than READ_BACK statements past its assignment reads
+the result it was stored to, when it was: gcc would otherwise keep such a value twice, in the
+result and in a spill slot, and a result read is a memory operand of the instruction that uses
+it as a spill's reload is. Whether a value outlives the registers is gcc's to decide, so the
+pass only guesses, by distance: nearer uses keep the register. The values that live long are
+those of the forward pass that the inward pass and the adaptation vectors use again (Panda ne's
+first stage holds 94 values live on average, chain32's 473, against 16 registers), and most of
+them leave in mid. The stored value is the one read (a double or float is stored exactly), and
+no other write reaches that result (each is written once, and none overlaps an argument).
+Panda ne (paper's law, native) 3,489 -> 3,372 instructions a step, chain32 20,247 -> 19,287
+(callgrind, 200 states; READ_BACK 0 gives 3,399 and 19,320, 100 gives 3,383 and 19,506).
+
 `work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
 function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
 Python's Function.sz_w() counts them (about 410 for Panda). With `avoid_stack` they would live
@@ -174,6 +186,40 @@ def _inlined(lines: list[str]) -> list[str]:
     return out
 
 
+READ_BACK = 20          # statements between a value's assignment and a use that reads it back
+_LITERAL = re.compile(r"^-?[0-9.]+(e[+-]?[0-9]+)?$")
+
+
+def read_back(c: str, after: int) -> str:
+    """In the stages, a use of aN more than `after` statements past aN's assignment reads the
+    result aN was stored to, if it was and aN is not a literal (module docstring)."""
+    return _rewrite_stages(c, lambda body: _read_back(body, after))
+
+
+def _read_back(lines: list[str], after: int) -> list[str]:
+    out, assigned, stored = [], {}, {}     # variable -> its line; -> (its result, that line)
+
+    def use(v: re.Match) -> str:
+        x = stored.get(v.group(0))
+        return x[0] if x is not None and i - x[1] > after else v.group(0)
+
+    for i, line in enumerate(lines):
+        if not (m := _STATEMENT.match(line)):
+            out.append(line)
+            continue
+        lhs, rhs = m.group(1), m.group(2)
+        if lhs[0] == "a":
+            rhs = _VARIABLE.sub(use, rhs)
+            stored.pop(lhs, None)
+            assigned[lhs] = None if _LITERAL.match(rhs) else i
+        elif assigned.get(rhs) is not None and rhs not in stored:
+            stored[rhs] = (lhs, assigned[rhs])
+        else:
+            rhs = _VARIABLE.sub(use, rhs)
+        out.append(f"  {lhs}={rhs};")
+    return out
+
+
 _CONFIG_C = re.compile(r"^/\* Configuration this file was compiled with \*/\n"
                        r"CASADI_SYMBOL_EXPORT void \w+_casadi_version\(.*?\n}\n"
                        r"CASADI_SYMBOL_EXPORT int \w+_casadi_int_size.*?\n"
@@ -208,7 +254,8 @@ def export(name: str, functions: list[ca.Function], roles: bool = False,
     c, h = (old_fn.sub(f"{name}_{VERSION_FN}(", x) for x in (c, h))
     c = c.replace("#include <math.h>\n", f'#include <math.h>\n#include "{stem}.h"\n\n' + _PRAGMA, 1)
     if not roles:
-        c, h = inline_inputs(early_stores(dense_io(c))), _DENSE_NOTE + h
+        c = read_back(inline_inputs(early_stores(dense_io(c))), READ_BACK)
+        h = _DENSE_NOTE + h
     if real == "float":
         c = single_precision(c)
     return _tidy(c), _tidy(h)

@@ -324,10 +324,10 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a67=(arg[7][2]+a68);
   a09=(a09-a67);
   a07=(a07*a09);
-  a09=(a06*a07);
+  a09=(res[5][12]*a07);
   a09=(arg[7][0]!=0?a09:0);
   res[0][1]=a09;
-  a09=(a12*a07);
+  a09=(res[5][13]*a07);
   a09=(arg[7][0]!=0?a09:0);
   res[0][3]=a09;
   a17=(a17*a07);
@@ -382,7 +382,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a55=(a55-a42);
   res[1][1]=a55;
   a73=(a73/a71);
-  a73=(a73*a14);
+  a73=(a73*res[1][0]);
   a63=(a63*a48);
   a55=(arg[3][3]-a63);
   a61=(arg[1][2]-a55);
@@ -410,7 +410,7 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a71=casadi_fabs(a71);
   res[3][0]=a71;
   a18=1.0000000000000000e-03;
-  a14=(a14-a19);
+  a14=(res[1][0]-a19);
   a18=(a18*a14);
   a71=(arg[5][0]+a18);
   res[4][0]=a71;
@@ -472,8 +472,8 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a05=(a05*a66);
   a62=(a62+a05);
   res[5][11]=a62;
-  a43=(arg[6][0]*a31);
-  a60=(arg[6][1]*a61);
+  a43=(arg[6][0]*res[6][1]);
+  a60=(arg[6][1]*res[6][2]);
   a43=(a43+a60);
   res[6][0]=a43;
   return 0;
