@@ -261,14 +261,34 @@ def test_read_back_reads_a_stored_value_until_it_is_reassigned():
     assert casadi_c.read_back(c, 2).split("\n") == [_SIG, *want, "}"]
 
 
-@pytest.mark.parametrize("read_back", [None, 0], ids=["read-back-default", "read-back-0"])
-def test_stage_stores_early_and_reads_in_place(tmp_path, monkeypatch, read_back):
+def test_bottom_up_schedules_a_reduction_in_fewer_variables():
+    """bottom_up, on the stage of the Function named only: CasADi's order computes the four
+    products first (four values live); from the results back, each sum's operands come just
+    before it (three), the literal and the copy are read in place, a result keeps its store."""
+    from codegen.emit import casadi_c
+    body = ["  casadi_real a0, a1, a2, a3;", "  a0=(arg[0][0]*arg[0][1]);",
+            "  a1=(arg[0][2]*arg[0][3]);", "  a2=(arg[0][4]*arg[0][5]);",
+            "  a3=(arg[0][6]*arg[0][7]);", "  a0=(a0+a1);", "  a2=(a2+a3);", "  a1=2.;",
+            "  a3=a1;", "  a0=(a0*a2);", "  a0=(a3*a0);", "  res[0][0]=a0;", "  a3=(a2-a1);",
+            "  res[0][1]=a3;", "  return 0;"]
+    c = "\n".join(["/* f:(x[8])->(y[2]) */", _SIG, *body, "}"])
+    assert casadi_c.bottom_up(c, frozenset({"g"})) == c
+    assert casadi_c.bottom_up(c, frozenset({"f"})).split("\n")[2:-1] == [
+        "  casadi_real a0, a1, a2;", "  a0=(arg[0][4]*arg[0][5]);", "  a1=(arg[0][6]*arg[0][7]);",
+        "  a0=(a0+a1);", "  a1=(arg[0][0]*arg[0][1]);", "  a2=(arg[0][2]*arg[0][3]);",
+        "  a1=(a1+a2);", "  a1=(a1*a0);", "  a1=(2.*a1);", "  res[0][0]=a1;", "  a0=(a0-2.);",
+        "  res[0][1]=a0;", "  return 0;"]
+
+
+@pytest.mark.parametrize("read_back, reduction", [(None, False), (0, False), (None, True)],
+                         ids=["read-back-default", "read-back-0", "bottom-up"])
+def test_stage_stores_early_and_reads_in_place(tmp_path, monkeypatch, read_back, reduction):
     """codegen.emit.casadi_c moves each result's store up to its value's assignment, reads
     each argument where it is used and a stored value from its result (the step's spill
-    pressure; read_back 0 reads every later use back). On a graph with a value two outputs
-    share, an argument read in several places and CasADi's reused variables, the C must
-    compute exactly what CasADi computes, with no argument held in a variable and no store
-    apart from its assignment."""
+    pressure; read_back 0 reads every later use back), and schedules a reduction bottom up.
+    On a graph with a value two outputs share, an argument read in several places and
+    CasADi's reused variables, the C must compute exactly what CasADi computes, with no
+    argument held in a variable and no store apart from its assignment."""
     import casadi as ca
     from codegen.emit import casadi_c
     if read_back is not None:
@@ -278,7 +298,7 @@ def test_stage_stores_early_and_reads_in_place(tmp_path, monkeypatch, read_back)
     g = ca.vertcat(*[w[i] * w[(i + 2) % 4] - x[0] * z[1] for i in range(4)])
     mid = ca.vertcat(w[3], w[1] / x[2], x[0], ca.fabs(w[0] - z[0]))
     f = ca.Function("es_f", [x, z], [g, mid])
-    c, h = casadi_c.export("es", [f])
+    c, h = casadi_c.export("es", [f], reductions=frozenset({"es_f"} if reduction else ()))
     body = c[c.index("static int"):]
     body = body[:body.index("\n}\n")].split("\n")
     assert not any(re.match(r"  a\d+=arg\[", ln) for ln in body), body

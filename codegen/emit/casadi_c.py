@@ -55,8 +55,19 @@ those of the forward pass that the inward pass and the adaptation vectors use ag
 first stage holds 94 values live on average, chain32's 473, against 16 registers), and most of
 them leave in mid. The stored value is the one read (a double or float is stored exactly), and
 no other write reaches that result (each is written once, and none overlaps an argument).
-Panda ne (paper's law, native) 3,489 -> 3,372 instructions a step, chain32 20,247 -> 19,287
+Panda ne (paper's law, native) 3,489 -> 3,372 instructions a step, chain32 20,247 -> 19,308
 (callgrind, 200 states; READ_BACK 0 gives 3,399 and 19,320, 100 gives 3,383 and 19,506).
+
+Fourth (`bottom_up`), the torque stage (`reductions`) is scheduled anew. It is the first stage's
+opposite: about 340 arguments (theta_next, mid) folded into n torques by the inward pass.
+CasADi's order, depth first from each result in turn, leaves the partial sums of one link live
+while it starts the next; bottom-up list scheduling (from the results back, a statement once
+every statement that reads it is placed, first the one that makes the fewest values live) lets
+Panda's stage run in 16 variables where CasADi's needs 83 (a value takes the lowest variable
+free). Torque stage, callgrind: Panda 568 -> 535 instructions, chain32 3,479 -> 3,129. The
+first stage stores its results as it computes them, so CasADi's order already ends most of its
+ranges at a store, and this order costs it instructions (Panda +27, chain32 +721): it keeps
+CasADi's. The same statements, so the same values.
 
 `work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
 function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
@@ -65,6 +76,7 @@ in the caller's w[] instead, but that step costs 15 % more instructions (callgri
 and le-online), so the state holds only what the exported C uses."""
 from __future__ import annotations
 
+import heapq
 import re
 import tempfile
 from pathlib import Path
@@ -113,18 +125,25 @@ _STATEMENT = re.compile(r"^  (a\d+|res\[\d+\]\[\d+\])=(.*);$")
 _DECLARATION = re.compile(r"^  casadi_real (a\d+(?:, a\d+)*);$")
 _READ = re.compile(r"^arg\[\d+\]\[\d+\]$")
 _VARIABLE = re.compile(r"\ba\d+\b")
+_VARIABLE_GROUP = re.compile(r"\b(a\d+)\b")
 
 
-def _rewrite_stages(c: str, rewrite) -> str:
-    """c with the body of every stage function replaced by rewrite(its lines). The passes
-    below hold for straight-line code only, so any other line in a body raises."""
-    out, body = [], None
+_COMMENT = re.compile(r"^/\* (\w+):\(")   # CasADi's line before a function: its name, signature
+
+
+def _rewrite_stages(c: str, rewrite, only: frozenset | None = None) -> str:
+    """c with the body of every stage function (or of those whose Function's name is in
+    `only`) replaced by rewrite(its lines). The passes below hold for straight-line code only,
+    so any other line in a body raises."""
+    out, body, name = [], None, None
     for line in c.split("\n"):
         if body is None:
             out.append(line)
             body = [] if _STAGE.match(line) else None
+            if body is not None:
+                name = m.group(1) if len(out) > 1 and (m := _COMMENT.match(out[-2])) else None
         elif line == "}":
-            out += rewrite(body) + [line]
+            out += (rewrite(body) if only is None or name in only else body) + [line]
             body = None
         elif _STATEMENT.match(line) or _DECLARATION.match(line) or line == "  return 0;":
             body.append(line)
@@ -220,6 +239,102 @@ def _read_back(lines: list[str], after: int) -> list[str]:
     return out
 
 
+def bottom_up(c: str, names: frozenset) -> str:
+    """The stages of the Functions named rescheduled bottom up (module docstring)."""
+    return _rewrite_stages(c, _bottom_up, names)
+
+
+def _bottom_up(lines: list[str]) -> list[str]:
+    # The body as a graph: a node a statement, its rhs as text and the nodes it reads (CasADi
+    # reuses variables: a read is of the latest assignment before it; literals are read in
+    # place, copies alias); a value's stores stay right behind it.
+    nodes, current, stores = [], {}, {}   # (result or None, [text | node, ...]); variable ->
+    for line in lines:                    # a node or a literal; node -> the results it fills
+        if not (m := _STATEMENT.match(line)):
+            continue
+        lhs, rhs = m.groups()
+        if lhs[0] == "a" and _LITERAL.match(rhs):
+            current[lhs] = f"({rhs})" if rhs[0] == "-" else rhs
+        elif lhs[0] == "a" and _VARIABLE.fullmatch(rhs):
+            current[lhs] = current[rhs]
+        elif _VARIABLE.fullmatch(rhs) and isinstance(current[rhs], int):
+            stores.setdefault(current[rhs], []).append(lhs)
+        else:
+            nodes.append((None if lhs[0] == "a" else lhs,
+                          [current[x] if k % 2 else x
+                           for k, x in enumerate(_VARIABLE_GROUP.split(rhs))]))
+            if lhs[0] == "a":
+                current[lhs] = len(nodes) - 1
+    deps = [sorted({x for x in rhs if isinstance(x, int)}) for _, rhs in nodes]
+    users = [[] for _ in nodes]
+    for i, d in enumerate(deps):
+        for j in d:
+            users[j].append(i)
+    order = _schedule(deps, users)
+    pos = {i: k for k, i in enumerate(order)}
+    last = [max((pos[u] for u in us), default=-1) for us in users]
+    # emitted in that order, each value in the lowest variable free at its assignment
+    name, free, body, fresh = {}, [], [], 0
+    for k, i in enumerate(order):
+        result, rhs = nodes[i]
+        text = "".join(f"a{name[x]}" if isinstance(x, int) else x for x in rhs)
+        for j in deps[i]:
+            if last[j] == k:
+                heapq.heappush(free, name[j])
+        if result is None:
+            if free:
+                name[i] = heapq.heappop(free)
+            else:
+                name[i], fresh = fresh, fresh + 1
+            result = f"a{name[i]}"
+        body.append(f"  {result}={text};")
+        body += [f"  {r}={result};" for r in stores.get(i, ())]
+        if result[0] == "a" and last[i] < 0:
+            heapq.heappush(free, name[i])         # stored only
+    names = [f"a{v}" for v in range(fresh)]
+    return ([f"  casadi_real {', '.join(names[k:k + 12])};" for k in range(0, fresh, 12)]
+            + body + ["  return 0;"])
+
+
+def _schedule(deps: list[list[int]], users: list[list[int]]) -> list[int]:
+    """The nodes in the order bottom-up list scheduling gives: from the results back, a node
+    once all its users are placed; of those, first the one that makes the fewest values live
+    (its operands not yet live, less itself), then the one that went live last (depth first),
+    then the later in CasADi's order."""
+    n = len(deps)
+    waiting = [len(us) for us in users]         # users not yet placed
+    opens = [len(d) for d in deps]              # operands not yet live
+    went_live = [-1] * n
+
+    def key(i: int) -> tuple:
+        return (opens[i] - (1 if users[i] else 0), -went_live[i], -i)
+
+    heap = [key(i) for i in range(n) if not users[i]]
+    heapq.heapify(heap)
+    placed, rev = [False] * n, []
+    while heap:
+        k = heapq.heappop(heap)
+        i = -k[2]
+        if placed[i] or k != key(i):            # placed, or an entry its key has left behind
+            continue
+        placed[i] = True
+        rev.append(i)
+        for j in deps[i]:
+            if went_live[j] < 0:
+                went_live[j] = len(rev)
+                for u in users[j]:
+                    if not placed[u]:
+                        opens[u] -= 1
+                        if waiting[u] == 0:
+                            heapq.heappush(heap, key(u))
+            waiting[j] -= 1
+            if waiting[j] == 0:
+                heapq.heappush(heap, key(j))
+    if len(rev) != n:
+        raise AssertionError("a stage of CasADi's C is not a graph this pass can order")
+    return rev[::-1]
+
+
 _CONFIG_C = re.compile(r"^/\* Configuration this file was compiled with \*/\n"
                        r"CASADI_SYMBOL_EXPORT void \w+_casadi_version\(.*?\n}\n"
                        r"CASADI_SYMBOL_EXPORT int \w+_casadi_int_size.*?\n"
@@ -229,11 +344,12 @@ _CONFIG_H = re.compile(r"^(void \w+_casadi_version\(|int \w+_casadi_(int|real)_s
 
 
 def export(name: str, functions: list[ca.Function], roles: bool = False,
-           real: str = "double") -> tuple[str, str]:
+           real: str = "double", reductions: frozenset = frozenset()) -> tuple[str, str]:
     """(C text, header text) of the Functions, post-processed: NAME_casadi.c/.h, or with roles
     NAME_roles.c/.h (module docstring; always double: only verify uses them). real = "float"
     (build.real): casadi_real is float, and every literal and math call a float one
-    (cformat.single_precision)."""
+    (cformat.single_precision). The stages of the Functions named in `reductions` (many
+    arguments, few results) are scheduled bottom up."""
     stem = f"{name}_roles" if roles else f"{name}_casadi"
     cg = ca.CodeGenerator(stem, options(stem if roles else name, real))
     for f in functions:
@@ -255,6 +371,7 @@ def export(name: str, functions: list[ca.Function], roles: bool = False,
     c = c.replace("#include <math.h>\n", f'#include <math.h>\n#include "{stem}.h"\n\n' + _PRAGMA, 1)
     if not roles:
         c = read_back(inline_inputs(early_stores(dense_io(c))), READ_BACK)
+        c = bottom_up(c, reductions)
         h = _DENSE_NOTE + h
     if real == "float":
         c = single_precision(c)

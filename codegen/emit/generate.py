@@ -155,7 +155,8 @@ def render_files(spec_or_model: Spec | Model, desired: DesiredSource = None,
     files = {}
     for roles, stem in ((False, f"{name}_casadi"), (True, f"{name}_roles")):
         fns = [f for role, f in law.functions.items() if manifest.is_role(role) == roles]
-        c, h = casadi_c.export(name, fns, roles, "double" if roles else real)
+        c, h = casadi_c.export(name, fns, roles, "double" if roles else real,
+                               frozenset({law.functions["step_tau"].name()}))
         files[f"{stem}.c"], files[f"{stem}.h"] = ban + c, ban + h
     work = manifest.stage_work(files[f"{name}_casadi.c"], law)
     rendered = render.render_all(_context(law, table, work))
