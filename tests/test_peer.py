@@ -178,6 +178,8 @@ def test_peer_timing_records(binary):
     for r in recs:
         assert r["n"] == 7 and r["repeats"] == 3 and r["build"] == info["build"]
         assert 0 < r["ns_per_call_min"] <= r["ns_per_call_median"] <= r["ns_per_call_max"]
+        assert len(r["blocks"]) == 3 and min(r["blocks"]) == r["ns_per_call_min"]
+        assert max(r["blocks"]) == r["ns_per_call_max"]
         assert np.isfinite(r["checksum"])
     with pytest.raises(RuntimeError, match="no joint"):
         peer_build.run_peer(binary, robot.urdf, {"nope": 0.0}, random_states(robot, 2, 3))

@@ -243,9 +243,9 @@ def peer_states(case, states: dict) -> dict:
 
 
 def peer_job(case, binary: Path, states: dict, settings, timers: dict, make_timer):
-    """One round of the peer's implementations (it alternates them itself): the median of each
-    round is a block, the extremes of all its blocks are kept. make_timer(impl) makes the
-    implementation's records.Timer the first time."""
+    """One round of the peer's implementations (it alternates them itself): each of its blocks
+    is a block, as each of the C driver's is, so that medians and minima compare like with like.
+    make_timer(impl) makes the implementation's records.Timer the first time."""
     rob = case.model.robot
     pst = peer_states(case, states)
 
@@ -255,9 +255,7 @@ def peer_job(case, binary: Path, states: dict, settings, timers: dict, make_time
             if rec["impl"] not in timers:
                 timers[rec["impl"]] = make_timer(rec["impl"])
             t = timers[rec["impl"]]
-            t.blocks.append(rec["ns_per_call_median"])
+            t.blocks += rec["blocks"]
             t.extra.update(build=rec["build"], flags=rec["flags"],
                            calls_per_repeat=rec["calls_per_repeat"], states=rec["states"])
-            t.extra["peer_min"] = min(t.extra.get("peer_min", np.inf), rec["ns_per_call_min"])
-            t.extra["peer_max"] = max(t.extra.get("peer_max", 0.0), rec["ns_per_call_max"])
     return run

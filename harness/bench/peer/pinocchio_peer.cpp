@@ -365,10 +365,12 @@ static int cmd_time(const Model & model, const States & s, int repeats, double t
     std::printf("%s\n {\"impl\": \"%s\", \"n\": %d, \"ns_per_call_median\": %.3f, "
                 "\"ns_per_call_min\": %.3f, \"ns_per_call_max\": %.3f, \"repeats\": %d, "
                 "\"calls_per_repeat\": %lld, \"states\": %lld, \"build\": \"%s\", "
-                "\"flags\": \"%s\", \"checksum\": %.17g}",
+                "\"flags\": \"%s\", \"checksum\": %.17g, \"blocks\": [",
                 m ? "," : "", IMPLS[m].name, model.nv, median(ns[m]), *mm.first, *mm.second,
                 repeats, (long long)calls[m], (long long)s.N, AHC_PEER_BUILD, AHC_PEER_FLAGS,
                 sink);
+    for (size_t k = 0; k < ns[m].size(); ++k) std::printf("%s%.3f", k ? ", " : "", ns[m][k]);
+    std::printf("]}");
   }
   std::printf("\n]\n");
   return 0;
