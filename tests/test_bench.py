@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from harness.bench import cases
+from codegen.errors import SpecError
 from harness.bench import report as bench_report
 from harness.bench import run as bench
 
@@ -124,3 +125,26 @@ def test_markdown_keeps_prose(run, tmp_path):
     assert "prose before" in text and "prose after" in text and "old" not in text
     assert "| planar2 | 2 |" in text and "### Targets" in text
     assert "The Pinocchio peer is absent from this run (--peer none)" in text
+
+
+def test_temporary_work_directory_is_removed(tmp_path, monkeypatch):
+    """Without --work the bench works in a temporary directory (a whole run leaves about 4 GB
+    there) and removes it, also when the run fails; an unknown robot is refused before."""
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    seen = []
+
+    def failing_run(robots, st, work, *rest):
+        (work / "gen").mkdir()
+        seen.append(work)
+        raise RuntimeError("the run failed")
+
+    monkeypatch.setattr(bench, "run", failing_run)
+    p = argparse.ArgumentParser()
+    bench.add_arguments(p)
+    with pytest.raises(RuntimeError, match="the run failed"):
+        bench.command(p.parse_args(["--robots", "planar2", "--peer", "none"]))
+    assert seen and not seen[0].exists() and not list(tmp_path.glob("ahc-bench-*"))
+    with pytest.raises(SpecError, match="'no-such-robot' is not one of"):
+        bench.command(p.parse_args(["--robots", "planar2,no-such-robot", "--peer", "none"]))
+    assert len(seen) == 1 and not list(tmp_path.glob("ahc-bench-*"))

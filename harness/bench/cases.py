@@ -91,14 +91,19 @@ class Controller:
         return " ".join(cbuild.flags_of(self.profile))
 
 
+def check_robot(robot: str) -> None:
+    """SpecError unless `robot` names a built-in example or chain<n>."""
+    if robot not in EXAMPLES and not re.fullmatch(r"chain[1-9][0-9]*", robot):
+        raise SpecError(f"--robots: {robot!r} is not one of {', '.join(EXAMPLES)} or chain<n>")
+
+
 def load_case(robot: str, work: Path) -> Case:
     """The spec of a robot name: a built-in example, or chain<n> written into work/specs."""
+    check_robot(robot)
     if robot in EXAMPLES:
         arg = EXAMPLES[robot]
-    elif re.fullmatch(r"chain[1-9][0-9]*", robot):
-        arg = str(chains.write_chain(work / "specs", int(robot[5:]), seed=0))
     else:
-        raise SpecError(f"--robots: {robot!r} is not one of {', '.join(EXAMPLES)} or chain<n>")
+        arg = str(chains.write_chain(work / "specs", int(robot[5:]), seed=0))
     sp = spec_mod.load(arg)
     sets = _frequency_sets(sp, robot) + OPEN_ENVELOPE
     sp = sp.with_overrides(list(sets))

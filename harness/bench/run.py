@@ -38,6 +38,7 @@ from .records import Timer, machine_record
 from .report import markdown_tables, plot, rederive, write_markdown
 
 CHAINS = (2, 4, 8, 12, 16, 24, 32)
+WORK_GB = 5        # what a whole run leaves in its working directory: about 4 GB (stop 26)
 SCHEMES = ("ne", "le-online", "le-desired")
 VARIANT_ROBOTS = ("panda",)          # also shared estimates (native, as shipped)
 
@@ -102,7 +103,7 @@ def time_case(case: cases.Case, work: Path, st: Settings, peer: Path | None,
         _log(f"{case.robot}: generate-c + build {impl}")
         got = cases.generate_and_build(case, scheme, work, st, config, profile, sets, tag)
         if isinstance(got, dict):
-            _log(f"{case.robot} {impl}: skipped ({got['skipped'][:120]})")
+            _log(f"{case.robot} {impl}: skipped ({_gist(got['skipped'])})")
             records.append(got)
             continue
         case.built[impl] = got
@@ -145,6 +146,13 @@ def time_case(case: cases.Case, work: Path, st: Settings, peer: Path | None,
                 timers[impl].extra.update(instructions=ins,
                                           count_flags=peer_build.peer_info(counter)["flags"])
     return records + [t.record() for t in timers.values()]
+
+
+def _gist(why: str) -> str:
+    """A skip's reason on one line: its stage and the child's last line, where the error is
+    (warnings come first)."""
+    lines = why.strip().splitlines()
+    return lines[0][:160] if len(lines) == 1 else f"{why.split(':', 1)[0]}: {lines[-1][-160:]}"
 
 
 def _peer(mode: str | None, peer_dir: Path, count: bool) -> tuple[Path | None, Path | None,
@@ -215,7 +223,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--peer-dir", default=os.environ.get(
         "AHC_PEER_DIR", str(Path(tempfile.gettempdir()) / "ahc-peer")),
         help="cache of the peer build")
-    p.add_argument("--work", default=None, help="working directory (default: a temporary one)")
+    p.add_argument("--work", default=None,
+                   help="working directory, kept (default: a temporary one, removed at the end)")
     p.add_argument("--repeats", type=int, default=None, help="timed blocks a round")
     p.add_argument("--no-storage", action="store_true", help="skip the le-desired storage study")
     p.add_argument("--no-variants", action="store_true",
@@ -254,6 +263,8 @@ def command(args) -> int:
         st = replace(st, count=False)
     robots = ([r.strip() for r in args.robots.split(",") if r.strip()] if args.robots
               else list(QUICK_ROBOTS if args.quick else FULL_ROBOTS))
+    for robot in robots:
+        cases.check_robot(robot)
     schemes = tuple(s.strip() for s in args.schemes.split(",") if s.strip())
     bad = [s for s in schemes if s not in SCHEMES]
     if bad:
@@ -266,7 +277,15 @@ def command(args) -> int:
             Path(args.json).parent.mkdir(parents=True, exist_ok=True)
             Path(args.json).write_text(json.dumps(records, indent=1, default=float) + "\n")
 
-    records = run(robots, st, work.resolve(), peer_mode, Path(args.peer_dir), schemes, save)
+    work.mkdir(parents=True, exist_ok=True)
+    free_gb = shutil.disk_usage(work).free / 1e9
+    if free_gb < WORK_GB:
+        _log(f"warning: {free_gb:.1f} GB free under {work}; a whole run writes about {WORK_GB} GB")
+    try:
+        records = run(robots, st, work.resolve(), peer_mode, Path(args.peer_dir), schemes, save)
+    finally:
+        if not args.work:
+            shutil.rmtree(work, ignore_errors=True)
     save(records)
     _outputs(args, records)
     return 0
