@@ -38,7 +38,7 @@ from .records import Timer, machine_record
 from .report import markdown_tables, plot, rederive, write_markdown
 
 CHAINS = (2, 4, 8, 12, 16, 24, 32)
-WORK_GB = 5        # what a whole run leaves in its working directory: about 4 GB (stop 26)
+WORK_GB = 4        # what a whole run writes into its working directory (measured, stop 26)
 SCHEMES = ("ne", "le-online", "le-desired")
 VARIANT_ROBOTS = ("panda",)          # also shared estimates (native, as shipped)
 
@@ -279,7 +279,7 @@ def command(args) -> int:
 
     work.mkdir(parents=True, exist_ok=True)
     free_gb = shutil.disk_usage(work).free / 1e9
-    if free_gb < WORK_GB:
+    if free_gb < 1.25 * WORK_GB:
         _log(f"warning: {free_gb:.1f} GB free under {work}; a whole run writes about {WORK_GB} GB")
     try:
         records = run(robots, st, work.resolve(), peer_mode, Path(args.peer_dir), schemes, save)
