@@ -52,8 +52,8 @@ result and in a spill slot, and a result read is a memory operand of the instruc
 it as a spill's reload is. Whether a value outlives the registers is gcc's to decide, so the
 pass only guesses, by distance: nearer uses keep the register. The values that live long are
 those of the forward pass that the inward pass and the adaptation vectors use again (Panda ne's
-first stage holds 94 values live on average, chain32's 473, against 16 registers), and most of
-them leave in mid. The stored value is the one read (a double or float is stored exactly), and
+first stage holds 94 values live on average, chain32's 473, against 16 registers), and many
+are results (94 of the 244 of Panda's that live past 100 statements). The stored value is the one read (a double or float is stored exactly), and
 no other write reaches that result (each is written once, and none overlaps an argument).
 Panda ne (paper's law, native) 3,489 -> 3,372 instructions a step, chain32 20,247 -> 19,308
 (callgrind, 200 states; READ_BACK 0 gives 3,399 and 19,320, 100 gives 3,383 and 19,506).
@@ -64,10 +64,10 @@ CasADi's order, depth first from each result in turn, leaves the partial sums of
 while it starts the next; bottom-up list scheduling (from the results back, a statement once
 every statement that reads it is placed, first the one that makes the fewest values live) lets
 Panda's stage run in 16 variables where CasADi's needs 83 (a value takes the lowest variable
-free). Torque stage, callgrind: Panda 568 -> 535 instructions, chain32 3,479 -> 3,129. The
-first stage stores its results as it computes them, so CasADi's order already ends most of its
-ranges at a store, and this order costs it instructions (Panda +27, chain32 +721): it keeps
-CasADi's. The same statements, so the same values.
+free). Torque stage, callgrind: Panda 568 -> 535 instructions, chain32 3,479 -> 3,129. On the
+first stage, whose results are stored as they are computed, this order costs instructions
+(Panda +27, chain32 +721), so that stage keeps CasADi's. The same statements, so the same
+values.
 
 `work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
 function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
