@@ -16,8 +16,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from harness.bench import cases
 from codegen.errors import SpecError
+from harness.bench import cases
 from harness.bench import report as bench_report
 from harness.bench import run as bench
 

@@ -264,8 +264,10 @@ def test_read_back_reads_a_stored_value_until_it_is_reassigned():
 def test_bottom_up_schedules_a_reduction_in_fewer_variables():
     """bottom_up, on the stage of the Function named only: CasADi's order computes the four
     products first (four values live); from the results back, each sum's operands come just
-    before it (three), the literal and the copy are read in place, a result keeps its store."""
+    before it (three), the literal and the copy are read in place, a result keeps its store.
+    harness.studies.pressure reads the same counts."""
     from codegen.emit import casadi_c
+    from harness.studies.pressure import pressure
     body = ["  casadi_real a0, a1, a2, a3;", "  a0=(arg[0][0]*arg[0][1]);",
             "  a1=(arg[0][2]*arg[0][3]);", "  a2=(arg[0][4]*arg[0][5]);",
             "  a3=(arg[0][6]*arg[0][7]);", "  a0=(a0+a1);", "  a2=(a2+a3);", "  a1=2.;",
@@ -273,6 +275,9 @@ def test_bottom_up_schedules_a_reduction_in_fewer_variables():
             "  res[0][1]=a3;", "  return 0;"]
     c = "\n".join(["/* f:(x[8])->(y[2]) */", _SIG, *body, "}"])
     assert casadi_c.bottom_up(c, frozenset({"g"})) == c
+    before, after = (pressure(x)["f"] for x in (c, casadi_c.bottom_up(c, frozenset({"f"}))))
+    assert (before["variables"], before["live_max"]) == (4, 4)
+    assert (after["variables"], after["live_max"]) == (3, 3)
     assert casadi_c.bottom_up(c, frozenset({"f"})).split("\n")[2:-1] == [
         "  casadi_real a0, a1, a2;", "  a0=(arg[0][4]*arg[0][5]);", "  a1=(arg[0][6]*arg[0][7]);",
         "  a0=(a0+a1);", "  a1=(arg[0][0]*arg[0][1]);", "  a2=(arg[0][2]*arg[0][3]);",

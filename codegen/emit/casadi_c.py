@@ -52,9 +52,10 @@ result and in a spill slot, and a result read is a memory operand of the instruc
 it as a spill's reload is. Whether a value outlives the registers is gcc's to decide, so the
 pass only guesses, by distance: nearer uses keep the register. The values that live long are
 those of the forward pass that the inward pass and the adaptation vectors use again (Panda ne's
-first stage holds 94 values live on average, chain32's 473, against 16 registers), and many
-are results (94 of the 244 of Panda's that live past 100 statements). The stored value is the one read (a double or float is stored exactly), and
-no other write reaches that result (each is written once, and none overlaps an argument).
+first stage held 147 values live on average against 16 registers), and many are results (98 of
+the 388 that lived past 100 statements; harness.studies.pressure counts them). The stored value
+is the one read (a double or float is stored exactly), and no other write reaches that result
+(each is written once, and none overlaps an argument).
 Panda ne (paper's law, native) 3,489 -> 3,372 instructions a step, chain32 20,247 -> 19,308
 (callgrind, 200 states; READ_BACK 0 gives 3,399 and 19,320, 100 gives 3,383 and 19,506).
 
@@ -63,7 +64,7 @@ opposite: about 340 arguments (theta_next, mid) folded into n torques by the inw
 CasADi's order, depth first from each result in turn, leaves the partial sums of one link live
 while it starts the next; bottom-up list scheduling (from the results back, a statement once
 every statement that reads it is placed, first the one that makes the fewest values live) lets
-Panda's stage run in 16 variables where CasADi's needs 83 (a value takes the lowest variable
+Panda's stage run in 16 variables where CasADi's needs 61 (a value takes the lowest variable
 free). Torque stage, callgrind: Panda 568 -> 535 instructions, chain32 3,479 -> 3,129. On the
 first stage, whose results are stored as they are computed, this order costs instructions
 (Panda +27, chain32 +721), so that stage keeps CasADi's. The same statements, so the same
@@ -124,8 +125,7 @@ _STAGE = re.compile(r"^static int \w+\(const casadi_real\*\* arg, casadi_real\*\
 _STATEMENT = re.compile(r"^  (a\d+|res\[\d+\]\[\d+\])=(.*);$")
 _DECLARATION = re.compile(r"^  casadi_real (a\d+(?:, a\d+)*);$")
 _READ = re.compile(r"^arg\[\d+\]\[\d+\]$")
-_VARIABLE = re.compile(r"\ba\d+\b")
-_VARIABLE_GROUP = re.compile(r"\b(a\d+)\b")
+_VARIABLE = re.compile(r"\b(a\d+)\b")
 
 
 _COMMENT = re.compile(r"^/\* (\w+):\(")   # CasADi's line before a function: its name, signature
@@ -244,12 +244,23 @@ def bottom_up(c: str, names: frozenset) -> str:
     return _rewrite_stages(c, _bottom_up, names)
 
 
-def _bottom_up(lines: list[str]) -> list[str]:
-    # The body as a graph: a node a statement, its rhs as text and the nodes it reads (CasADi
-    # reuses variables: a read is of the latest assignment before it; literals are read in
-    # place, copies alias); a value's stores stay right behind it.
-    nodes, current, stores = [], {}, {}   # (result or None, [text | node, ...]); variable ->
-    for line in lines:                    # a node or a literal; node -> the results it fills
+def stage_bodies(c: str) -> dict[str, list[str]]:
+    """{the Function's name: its stage's body, as the passes read it} (harness.studies.pressure)."""
+    bodies, lines = [], c.split("\n")
+    _rewrite_stages(c, lambda body: bodies.append(body) or body)
+    names = [_COMMENT.match(lines[k - 1]).group(1)
+             for k, ln in enumerate(lines) if _STAGE.match(ln)]
+    return dict(zip(names, bodies))
+
+
+def stage_graph(lines: list[str]) -> tuple[list, list, list, dict]:
+    """A stage's body as a graph, one node a statement: (nodes, deps, users, stores). A node is
+    (its result, or None for a value; its rhs as text and the nodes it reads); deps[i] and
+    users[i] the nodes node i reads and that read it; stores[i] the results that copy value i.
+    CasADi reuses variables, so a read is of the latest assignment before it; literals are read
+    in place, copies alias."""
+    nodes, current, stores = [], {}, {}   # variable -> a node or a literal
+    for line in lines:
         if not (m := _STATEMENT.match(line)):
             continue
         lhs, rhs = m.groups()
@@ -261,8 +272,7 @@ def _bottom_up(lines: list[str]) -> list[str]:
             stores.setdefault(current[rhs], []).append(lhs)
         else:
             nodes.append((None if lhs[0] == "a" else lhs,
-                          [current[x] if k % 2 else x
-                           for k, x in enumerate(_VARIABLE_GROUP.split(rhs))]))
+                          [current[x] if k % 2 else x for k, x in enumerate(_VARIABLE.split(rhs))]))
             if lhs[0] == "a":
                 current[lhs] = len(nodes) - 1
     deps = [sorted({x for x in rhs if isinstance(x, int)}) for _, rhs in nodes]
@@ -270,6 +280,12 @@ def _bottom_up(lines: list[str]) -> list[str]:
     for i, d in enumerate(deps):
         for j in d:
             users[j].append(i)
+    return nodes, deps, users, stores
+
+
+def _bottom_up(lines: list[str]) -> list[str]:
+    # a value's stores stay right behind it
+    nodes, deps, users, stores = stage_graph(lines)
     order = _schedule(deps, users)
     pos = {i: k for k, i in enumerate(order)}
     last = [max((pos[u] for u in us), default=-1) for us in users]
