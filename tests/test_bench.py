@@ -148,3 +148,58 @@ def test_temporary_work_directory_is_removed(tmp_path, monkeypatch):
     with pytest.raises(SpecError, match="'no-such-robot' is not one of"):
         bench.command(p.parse_args(["--robots", "planar2,no-such-robot", "--peer", "none"]))
     assert len(seen) == 1 and not list(tmp_path.glob("ahc-bench-*"))
+
+
+def test_timing_plugin_runs_the_step(run):
+    """driver.c as the peer's plugin (-DAHC_PLUGIN): its blocks run NAME_step as the driver's
+    `time` does, and count bad statuses the same way (states off the constraint)."""
+    import ctypes
+    from harness.bench import driver
+    from harness.compiled import build as cbuild
+    tmp, _ = run
+    case = cases.load_case("planar2", tmp / "work")
+    name = f"{case.spec.name}_ne"
+    d = tmp / "work" / "gen" / name
+    plugin = driver.compile_plugin(name, d, d / "build", tuple(cbuild.flags_of("portable")))
+    lib = ctypes.CDLL(str(plugin))
+    lib.ahc_plugin_block.restype = ctypes.c_double
+    lib.ahc_plugin_block.argtypes = [ctypes.c_long]
+    lib.ahc_plugin_nonzero.restype = ctypes.c_long
+    states = cases.make_states(case, 32, seed=3)
+    good = tmp / "plugin-good.bin"
+    cases.write_states(good, states, walk=False)
+    assert lib.ahc_plugin_open(str(good).encode()) == 0
+    assert lib.ahc_plugin_block(64) > 0 and lib.ahc_plugin_nonzero() == 0
+    states["q"] = states["q"] + 0.05
+    off = tmp / "plugin-off.bin"
+    cases.write_states(off, states, walk=False)
+    assert lib.ahc_plugin_open(str(off).encode()) == 0
+    assert lib.ahc_plugin_block(32) > 0 and lib.ahc_plugin_nonzero() == 32
+
+
+def test_paired_targets_are_ratios_within_pairs():
+    """The [paired] targets take the median over the pairs of the ratio within each pair (the
+    route's inverted), not the ratio of the medians; the worst chain is the largest ratio."""
+    from harness.bench.records import paired_record
+
+    def pr(robot, n, impl, peer_impl, ours, peer):
+        return paired_record(robot, n, impl, {"impl": peer_impl, "nonzero": 0, "ours": ours,
+                                              "peer": peer})
+
+    recs = [{"kind": "timing", "robot": f"chain{n}", "n": n, "impl": "c-ne-paper-native",
+             "ns_per_call_median": 1.0, "ns_per_call_min": 1.0} for n in (2, 4)]
+    recs += [pr("panda", 7, "c-ne-paper-native", "pinocchio-rnea", [1, 3, 10], [4, 4, 40]),
+             pr("panda", 7, "c-le-online-paper-native", "pinocchio-le-online", [1, 2, 4],
+                [20, 10, 60]),
+             pr("chain2", 2, "c-ne-paper-native", "pinocchio-rnea", [1, 1, 1], [2, 2, 2]),
+             pr("chain4", 4, "c-ne-paper-native", "pinocchio-rnea", [3, 3, 3], [4, 4, 4])]
+    assert recs[2]["ratio_median"] == 0.25 and recs[2]["pairs"] == 3    # medians: 3 / 4
+    got = {t["target"]: t for t in bench_report.targets(recs, "paired")}
+    ne = got["ne-vs-rnea-paper-native@paired"]
+    assert ne["value"] == 0.25 and ne["pass"] and ne["what"].endswith("[paired blocks]")
+    assert got["le-online-vs-route-paper-native@paired"]["value"] == 15.0     # medians: 10
+    assert got["le-online-vs-regressor-paper-native@paired"]["value"] is None
+    chain = got["chains-ne-vs-rnea-paper-native@paired"]
+    assert chain["value"] == 0.75 and "n = 4" in chain["what"]
+    assert not any(k.startswith("le-desired") for k in got)
+    assert not any("builtin" in k or "portable" in k for k in got)   # nothing paired there

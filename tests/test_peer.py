@@ -183,3 +183,31 @@ def test_peer_timing_records(binary):
         assert np.isfinite(r["checksum"])
     with pytest.raises(RuntimeError, match="no joint"):
         peer_build.run_peer(binary, robot.urdf, {"nope": 0.0}, random_states(robot, 2, 3))
+
+
+@needs_peer
+def test_peer_paired_blocks(binary, tmp_path):
+    """`paired`: our step (a planar2 controller's timing plugin) and rnea alternate block by
+    block, every state returning status 0; an unknown implementation is refused."""
+    from dataclasses import replace
+
+    from harness.bench import cases, driver
+    from harness.bench.run import QUICK
+    from harness.compiled import build as cbuild
+    case = cases.load_case("planar2", tmp_path)
+    ctrl = cases.generate_and_build(case, "ne", tmp_path, replace(QUICK, count=False), "paper")
+    states = cases.make_states(case, 32, seed=2)
+    ours = tmp_path / "ours.bin"
+    cases.write_states(ours, states, walk=False)
+    plugin = driver.compile_plugin(ctrl.name, ctrl.directory, ctrl.directory / "build",
+                                   tuple(cbuild.flags_of(ctrl.profile)))
+    pst, locked = peer_build.peer_states(case, states), case.spec["robot.locked_joints"]
+    out = peer_build.run_paired(binary, case.model.robot.urdf, locked, pst, plugin, ours,
+                                "pinocchio-rnea", 4, 1.0)
+    assert out["impl"] == "pinocchio-rnea" and out["n"] == 2 and out["nonzero"] == 0
+    assert len(out["ours"]) == len(out["peer"]) == 4
+    assert min(out["ours"]) > 0 and min(out["peer"]) > 0 and np.isfinite(out["checksum"])
+    with pytest.raises(RuntimeError, match="unknown implementation"):
+        peer_build.run_paired(binary, case.model.robot.urdf, locked, pst, plugin, ours,
+                              "pinocchio-nope", 2, 1.0)
+

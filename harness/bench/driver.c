@@ -9,6 +9,13 @@
  *   bench_driver time STATES REPEATS MS     JSON: ns a step (median/min/max of REPEATS blocks)
  *   bench_driver bandwidth MBYTES REPEATS   JSON: stream-read and memcpy bandwidth, GB/s
  *
+ * Compiled with -DAHC_PLUGIN -shared instead, it is the plugin that the Pinocchio peer loads for
+ * its `paired` command (harness/bench/peer): no main, and three entry points, so that our step
+ * and Pinocchio's alternate block by block in one process:
+ *   ahc_plugin_open(STATES)   read the states (0, or it exits with the message as above)
+ *   ahc_plugin_block(CALLS)   ns a call of CALLS steps cycled over the states, as `time` does
+ *   ahc_plugin_nonzero()      the non-zero statuses so far
+ *
  * STATES (written by harness/bench.py write_states): int64 magic "AHCB", N, nq, nc, nref,
  * walk (1: pass ref = NULL, the embedded table's next sample; le-desired), 0, 0; then float64
  * q (N x nq), dq (N x nq), force (N x nc), ref (N x nref), row-major.
@@ -119,6 +126,32 @@ static double block(state_t *st, const states_t *s, long calls, long *bad, doubl
     return (t1 - t0) / (double)calls;
 }
 
+#ifdef AHC_PLUGIN
+#define AHC_EXPORT __attribute__((visibility("default")))
+AHC_EXPORT int ahc_plugin_open(const char *path);
+AHC_EXPORT double ahc_plugin_block(long calls);
+AHC_EXPORT long ahc_plugin_nonzero(void);
+static states_t plugin_states;
+static state_t plugin_state;
+static long plugin_bad;
+static double plugin_sink;
+
+AHC_EXPORT int ahc_plugin_open(const char *path)
+{
+    plugin_states = read_states(path);
+    return 0;
+}
+
+AHC_EXPORT double ahc_plugin_block(long calls)
+{
+    return block(&plugin_state, &plugin_states, calls, &plugin_bad, &plugin_sink);
+}
+
+AHC_EXPORT long ahc_plugin_nonzero(void)
+{
+    return plugin_bad;
+}
+#else
 static int cmp_double(const void *a, const void *b)
 {
     double x = *(const double *)a, y = *(const double *)b;
@@ -239,3 +272,4 @@ int main(int argc, char **argv)
             "bandwidth MBYTES REPEATS\n", argv[0]);
     return 2;
 }
+#endif

@@ -42,6 +42,20 @@ def compile_driver(name: str, directory: Path, build_dir: Path, flags: tuple) ->
     return driver
 
 
+def compile_plugin(name: str, directory: Path, build_dir: Path, flags: tuple) -> Path:
+    """driver.c as the plugin of the peer's `paired` command (its header): the controller's
+    objects linked in, bound to themselves (-Bsymbolic), so its calls are the direct ones of
+    the driver's executable."""
+    plugin = build_dir / "bench_plugin.so"
+    proc = subprocess.run(["gcc", *flags, "-fPIC", "-fvisibility=hidden", "-shared",
+                           "-Wl,-Bsymbolic", "-DAHC_PLUGIN", f"-DAHC_NAME={name}", "-I",
+                           str(directory), str(DRIVER), str(build_dir / f"lib{name}.a"), "-lm",
+                           "-o", str(plugin)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"compiling the timing plugin for {name} failed:\n{proc.stderr}")
+    return plugin
+
+
 def counting_build(name: str, directory: Path, profile: str) -> Path | None:
     """The driver that callgrind runs: the `ahc build` one for portable, a build without
     AVX-512 for native (DIR/build-count). None without valgrind."""

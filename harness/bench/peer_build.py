@@ -82,7 +82,7 @@ def compile_command(mode: str, output: Path) -> list[str]:
     incs = [f"-I{pfx / 'include' / d}" for d in ("", "eigen3", "urdfdom_headers", "urdfdom")]
     label = [f'-DAHC_PEER_BUILD="{mode}"', f'-DAHC_PEER_FLAGS="{" ".join([*opt, "-DNDEBUG"])}"']
     return ([CXX, *_COMMON, *opt, *defines, *label, *incs, str(SOURCE), "-o", str(output),
-             f"-L{pfx / 'lib'}", f"-Wl,-rpath,{pfx / 'lib'}", *libs])
+             f"-L{pfx / 'lib'}", f"-Wl,-rpath,{pfx / 'lib'}", *libs, "-ldl"])   # dl: `paired`
 
 
 def _compiler_version() -> str:
@@ -190,6 +190,17 @@ def run_peer(binary: str | Path, urdf: str | Path, locked: dict,
     return _invoke(binary, urdf, locked, states, "time", [str(int(repeats)), repr(target_ms)])
 
 
+def run_paired(binary: str | Path, urdf: str | Path, locked: dict,
+               states: dict[str, np.ndarray], plugin: Path, our_states: Path, impl: str,
+               repeats: int, target_ms: float) -> dict:
+    """Our step (`plugin`: driver.compile_plugin, on `our_states`) and the peer's `impl`
+    alternating block by block in one process (cmd_paired in the C++ source): {impl, n,
+    repeats, calls_ours, calls_peer, nonzero, checksum, ours, peer}, ours and peer the ns a call
+    of each block, pair by pair."""
+    return _invoke(binary, urdf, locked, states, "paired",
+                   [str(plugin), str(our_states), impl, str(int(repeats)), repr(target_ms)])
+
+
 def count_peer(binary: str | Path, urdf: str | Path, locked: dict,
                states: dict[str, np.ndarray], impls: tuple[str, ...] = IMPLS) -> dict:
     """impl -> instructions a call (callgrind, every state once, the second of two passes:
@@ -235,6 +246,9 @@ def have_toolchain() -> bool:
 
 
 # --- the bench's peer jobs ----------------------------------------------------------------------
+
+# our scheme -> the peer implementations its step is paired with (the targets' comparisons)
+PAIRS = {"ne": ("pinocchio-rnea",), "le-online": ("pinocchio-regressor", "pinocchio-le-online")}
 
 def peer_states(case, states: dict) -> dict:
     """The peer's inputs from the bench states: q, dq, dqr, ddqr, theta (the spec's theta0)."""

@@ -5,6 +5,8 @@
 - check: every state through the controller once, the statuses counted;
 - timing: one implementation on one robot (`Timer`): ns a call (median, min, max of the
   blocks), non-zero statuses, flops a step, instructions a call (callgrind, when counted);
+- paired: one C controller and one peer implementation alternating block by block in one
+  process (`paired_record`): the blocks of each and the ratios pair by pair;
 - bandwidth, storage: the le-desired table study (storage.py);
 - growth, crossover, target: derived from the others (report.py; `ahc bench --from-json`
   recomputes them)."""
@@ -39,6 +41,17 @@ class Timer:
         if rec.get("flops"):
             rec["flops_per_s"] = rec["flops"] / rec["ns_per_call_median"] * 1e9
         return rec
+
+
+def paired_record(robot: str, n: int, impl: str, out: dict) -> dict:
+    """The record of a peer `paired` run (peer_build.run_paired) of our `impl`."""
+    a, b = np.array(out["ours"]), np.array(out["peer"])
+    r = a / b
+    return {"kind": "paired", "robot": robot, "n": n, "impl": impl, "peer_impl": out["impl"],
+            "pairs": int(r.size), "ratio_median": float(np.median(r)),
+            "ratio_min": float(r.min()), "ratio_max": float(r.max()),
+            "ours_median": float(np.median(a)), "peer_median": float(np.median(b)),
+            "nonzero_status": out["nonzero"], "ours": a.tolist(), "peer": b.tolist()}
 
 
 def machine_record(peer: Path | None, peer_missing: str | None, flags: dict) -> dict:

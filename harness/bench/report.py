@@ -74,34 +74,58 @@ def _chains(records: list[dict]) -> list[int]:
                    and r["robot"].startswith("chain")})
 
 
+def _paired(records: list[dict], robot: str, impl: str, peer_impl: str) -> dict | None:
+    for r in records:
+        if r.get("kind") == "paired" and (r["robot"], r["impl"], r["peer_impl"]) == \
+                (robot, impl, peer_impl):
+            return r
+    return None
+
+
+def _ratio(records: list[dict], stat: str, robot: str, impl: str, ref: str,
+           inverse: bool = False) -> float | None:
+    """impl / ref on one robot (inverse: ref / impl): of the medians or minima of their
+    blocks, or (stat "paired") the median over the pairs of the ratio within each pair."""
+    if stat != "paired":
+        a, b = _t(records, robot, impl, stat), _t(records, robot, ref, stat)
+        return _div(b, a) if inverse else _div(a, b)
+    rec = _paired(records, robot, impl, ref)
+    if rec is None:
+        return None
+    a, b = np.array(rec["ours"]), np.array(rec["peer"])
+    return float(np.median(b / a if inverse else a / b))
+
+
 def targets(records: list[dict], stat: str = "median") -> list[dict]:
     """The issue's targets from the medians (stat "min": from the fastest blocks, which
-    contention on a loaded machine can only slow down; reported beside the medians), for each
-    configuration and build profile measured."""
+    contention on a loaded machine can only slow down; "paired": from the blocks paired with
+    the peer's in one process, which share the machine's conditions; both reported beside the
+    medians), for each configuration and build profile measured."""
     P = "panda"
-    rnea, reg = _t(records, P, "pinocchio-rnea", stat), _t(records, P, "pinocchio-regressor", stat)
-    route = _t(records, P, "pinocchio-le-online", stat)
     out = []
     for cfg, prof, label in VARIANTS:
-        ne, leo = _t(records, P, f"c-ne{cfg}{prof}", stat), _t(records, P,
-                                                                f"c-le-online{cfg}{prof}", stat)
-        led = _t(records, P, f"c-le-desired{cfg}{prof}", stat)
-        if ne is None and leo is None and led is None and not prof:
+        ne, leo = f"c-ne{cfg}{prof}", f"c-le-online{cfg}{prof}"
+        led = None if stat == "paired" else _t(records, P, f"c-le-desired{cfg}{prof}", stat)
+        ratios = [_ratio(records, stat, P, ne, "pinocchio-rnea"),
+                  _ratio(records, stat, P, leo, "pinocchio-regressor"),
+                  _ratio(records, stat, P, leo, "pinocchio-le-online", inverse=True)]
+        if all(x is None for x in (*ratios, led)) and (not prof or stat == "paired"):
             continue                # the portable rows only where they were timed
         key = f"{cfg or '-builtin'}{prof or '-portable'}"
         out += [
-            _target("ne-vs-rnea" + key, _div(ne, rnea), 0.5, "<=",
+            _target("ne-vs-rnea" + key, ratios[0], 0.5, "<=",
                     f"c-ne / pinocchio-rnea (Panda; {label})"),
-            _target("le-online-vs-regressor" + key, _div(leo, reg), 0.25, "<=",
+            _target("le-online-vs-regressor" + key, ratios[1], 0.25, "<=",
                     f"c-le-online / pinocchio-regressor (Panda; {label})"),
-            _target("le-online-vs-route" + key, _div(route, leo), 10.0, ">=",
+            _target("le-online-vs-route" + key, ratios[2], 10.0, ">=",
                     f"pinocchio-le-online / c-le-online (Panda; {label})"),
-            _target("le-desired-ns" + key, led, 150.0, "<=",
-                    f"c-le-desired step, ns (Panda, {DESIRED_STORAGE} table in cache; {label})"),
         ]
+        if stat != "paired":        # no Pinocchio counterpart to pair it with
+            out.append(_target("le-desired-ns" + key, led, 150.0, "<=",
+                               f"c-le-desired step, ns (Panda, {DESIRED_STORAGE} table in "
+                               f"cache; {label})"))
         ns = _chains(records)
-        rel = {n: _div(_t(records, f"chain{n}", f"c-ne{cfg}{prof}", stat),
-                       _t(records, f"chain{n}", "pinocchio-rnea", stat)) for n in ns}
+        rel = {n: _ratio(records, stat, f"chain{n}", ne, "pinocchio-rnea") for n in ns}
         rel = {n: v for n, v in rel.items() if v is not None}
         if rel:
             worst = max(rel, key=rel.get)
@@ -282,6 +306,20 @@ def markdown_tables(records: list[dict]) -> str:
                      f"{_fmt(None if ins is None else round(ins))} | "
                      f"{_fmt(None if ins is None else ins / r['ns_per_call_median'])} | "
                      f"{_fmt(ratio)} |")
+    pairs = [r for r in records if r.get("kind") == "paired"]
+    if pairs:
+        lines += ["", "### Paired: each C step and its Pinocchio counterpart, block by block in one "
+                      "process", "",
+                  "Alternating blocks of about the same length, the order swapped every pair, so "
+                  "that each pair runs in the same conditions (the peer's `paired`); the ratio "
+                  "is taken within each pair:", "",
+                  "| robot | impl | peer | pairs | median ns (ours / peer) | ratio: median | "
+                  "min | max | non-zero |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in pairs:
+            lines.append(f"| {r['robot']} | {r['impl']} | {r['peer_impl']} | {r['pairs']} | "
+                         f"{_fmt(r['ours_median'])} / {_fmt(r['peer_median'])} | "
+                         f"{_fmt(r['ratio_median'])} | {_fmt(r['ratio_min'])} | "
+                         f"{_fmt(r['ratio_max'])} | {r['nonzero_status']} |")
     gens = [r for r in records if r.get("kind") == "generation"]
     lines += ["", "### Generation and build (through the CLI; CPU = user + sys of the child)", "",
               "| robot | n | impl | generate wall / CPU s | build wall / CPU s | C source | "
@@ -385,4 +423,5 @@ def rederive(records: list[dict]) -> list[dict]:
         if bw is not None and r.get("kind") == "generation" and r.get("table_bytes_per_sample"):
             # the bound of streaming the table from memory at the measured memcpy bandwidth
             r["bandwidth_bound_ns"] = r["table_bytes_per_sample"] / bw["copy_gb_per_s_median"]
-    return kept + growth(kept) + [crossover(kept)] + targets(kept) + targets(kept, "min")
+    return (kept + growth(kept) + [crossover(kept)] + targets(kept) + targets(kept, "min")
+            + targets(kept, "paired"))

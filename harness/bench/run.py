@@ -7,7 +7,9 @@ For each robot (built-in examples and the synthetic chains of chains.py) and sch
    must return 0 (checked and counted);
 3. time, alternating the implementations round by round on the same states: the C controllers
    through the timing driver, NAME_step through ctypes, the Python reference controllers
-   (driver.py), the Pinocchio C++ peer (peer_build.py); and count each C controller's and the
+   (driver.py), the Pinocchio C++ peer (peer_build.py); then each C controller paired with its
+   Pinocchio counterpart, block by block in one process (the peer's `paired`: the ratios of
+   the targets, measured in the same conditions); and count each C controller's and the
    peer's instructions a call with callgrind;
 4. derive the targets, growth exponents on the chains, the le-desired storage study (Panda,
    storage.py) and the memory-bandwidth bound (report.py).
@@ -34,7 +36,7 @@ from harness.compiled import build as cbuild
 
 from . import cases, driver, peer_build, storage
 from .cases import CONFIGS, PROFILES, _log
-from .records import Timer, machine_record
+from .records import Timer, machine_record, paired_record
 from .report import markdown_tables, plot, rederive, write_markdown
 
 CHAINS = (2, 4, 8, 12, 16, 24, 32)
@@ -136,6 +138,8 @@ def time_case(case: cases.Case, work: Path, st: Settings, peer: Path | None,
     for r in range(st.rounds):
         for k in range(len(jobs)):
             jobs[(k + r) % len(jobs)]()     # rotate the order: slow drifts spread out
+    if peer is not None:
+        records += paired(case, peer, states, st, files[False])
     if counter is not None and st.count:
         _log(f"{case.robot}: callgrind of the Pinocchio peer")
         counts = peer_build.count_peer(counter, case.model.robot.urdf,
@@ -146,6 +150,26 @@ def time_case(case: cases.Case, work: Path, st: Settings, peer: Path | None,
                 timers[impl].extra.update(instructions=ins,
                                           count_flags=peer_build.peer_info(counter)["flags"])
     return records + [t.record() for t in timers.values()]
+
+
+def paired(case: cases.Case, peer: Path, states: dict, st: Settings, states_file: Path) -> list[dict]:
+    """Each C controller whose scheme the peer has a counterpart of (peer_build.PAIRS) and that
+    counterpart, block by block in one process: repeats x rounds pairs of about target_ms."""
+    rob, out = case.model.robot, []
+    pst = peer_build.peer_states(case, states)
+    for impl, ctrl in case.built.items():
+        pairs = peer_build.PAIRS.get(ctrl.scheme, ())
+        if not pairs:
+            continue
+        _log(f"{case.robot}: {impl} paired with {', '.join(pairs)}")
+        plugin = driver.compile_plugin(ctrl.name, ctrl.directory, ctrl.directory / "build",
+                                       tuple(cbuild.flags_of(ctrl.profile)))
+        for peer_impl in pairs:
+            got = peer_build.run_paired(peer, rob.urdf, case.spec["robot.locked_joints"], pst,
+                                        plugin, states_file, peer_impl, st.repeats * st.rounds,
+                                        st.target_ms)
+            out.append(paired_record(case.robot, case.model.n, impl, got))
+    return out
 
 
 def _gist(why: str) -> str:

@@ -21,6 +21,9 @@
 //   pinocchio_peer time  MODEL STATES REPEATS TARGET_MS [joint=value ...]
 //   pinocchio_peer check MODEL STATES K [joint=value ...]
 //   pinocchio_peer count MODEL STATES IMPL [joint=value ...]   (for callgrind: see cmd_count)
+//   pinocchio_peer paired MODEL STATES PLUGIN OUR_STATES IMPL REPEATS TARGET_MS [joint=value ...]
+//                                      our step (PLUGIN: harness/bench/driver.c built as a plugin,
+//                                      on OUR_STATES) and IMPL, block by block: see cmd_paired
 // MODEL is a .urdf (linked build; the listed joints are locked at the values) or a saved .txt.
 // STATES is the binary file peer_build.write_states writes: int64 magic, N, nv, np, then float64
 // arrays q, dq, dqr, ddqr (N x nv each, row-major; q holds joint angles, continuous joints as one
@@ -40,6 +43,7 @@
 #include <vector>
 
 #include <Eigen/Core>
+#include <dlfcn.h>
 
 #include "pinocchio/multibody.hpp"
 #include "pinocchio/algorithm/crba.hpp"
@@ -389,11 +393,14 @@ extern "C" __attribute__((noinline)) double ahc_count_pass(int kind, Peer & p, c
   return acc;
 }
 
-static int cmd_count(const Model & model, const States & s, const std::string & impl) {
-  int kind = -1;
+static int kind_of(const std::string & impl) {
   for (int m = 0; m < N_IMPLS; ++m)
-    if (impl == IMPLS[m].name) kind = IMPLS[m].kind;
-  if (kind < 0) throw std::runtime_error("unknown implementation " + impl);
+    if (impl == IMPLS[m].name) return IMPLS[m].kind;
+  throw std::runtime_error("unknown implementation " + impl);
+}
+
+static int cmd_count(const Model & model, const States & s, const std::string & impl) {
+  const int kind = kind_of(impl);
   Peer p(model);
   Outputs o;
   LeWork w;
@@ -403,6 +410,52 @@ static int cmd_count(const Model & model, const States & s, const std::string & 
   sink += ahc_count_pass(kind, p, s, o, w);
   std::printf("{\"impl\": \"%s\", \"calls\": %lld, \"checksum\": %.17g}\n", impl.c_str(),
               (long long)s.N, sink);
+  return 0;
+}
+
+// Our step, from the plugin (driver.c compiled with -DAHC_PLUGIN: see its header), and IMPL
+// alternating block by block in this one process, the order of each pair swapped every pair: on
+// a shared machine whose speed changes from second to second, each pair of blocks runs in the
+// same conditions, which blocks of two processes run at different times do not. Both warm up,
+// and each block is sized to about target_ms from the fastest of three probes (as cmd_time).
+static int cmd_paired(const Model & model, const States & s, const char * plugin,
+                      const char * our_states, const std::string & impl, int repeats,
+                      double target_ms) {
+  const int kind = kind_of(impl);
+  void * lib = dlopen(plugin, RTLD_NOW | RTLD_LOCAL);
+  if (lib == nullptr) throw std::runtime_error(dlerror());
+  auto open = reinterpret_cast<int (*)(const char *)>(dlsym(lib, "ahc_plugin_open"));
+  auto ours = reinterpret_cast<double (*)(long)>(dlsym(lib, "ahc_plugin_block"));
+  auto nonzero = reinterpret_cast<long (*)()>(dlsym(lib, "ahc_plugin_nonzero"));
+  if (open == nullptr || ours == nullptr || nonzero == nullptr)
+    throw std::runtime_error(std::string(plugin) + ": not a timing plugin");
+  open(our_states);
+  Peer p(model);
+  Outputs o;
+  LeWork w;
+  init_outputs(model, o, w);
+  double sink = 0.0, ns_ours = 1e300, ns_peer = 1e300;
+  const int64_t probe = std::max<int64_t>(s.N, 2000);
+  for (int k = 0; k < 4; ++k) {
+    const double a = ours(long(probe)), b = timed_block(kind, p, s, probe, o, w, sink);
+    if (k > 0) ns_ours = std::min(ns_ours, a), ns_peer = std::min(ns_peer, b);
+  }
+  const long calls_ours = std::max<long>(long(target_ms * 1e6 / std::max(ns_ours, 1.0)), 100);
+  const int64_t calls_peer = std::max<int64_t>(int64_t(target_ms * 1e6 / std::max(ns_peer, 1.0)),
+                                               100);
+  std::vector<double> a, b;
+  for (int r = 0; r < repeats; ++r) {
+    if (r % 2) b.push_back(timed_block(kind, p, s, calls_peer, o, w, sink));
+    a.push_back(ours(calls_ours));
+    if (r % 2 == 0) b.push_back(timed_block(kind, p, s, calls_peer, o, w, sink));
+  }
+  std::printf("{\"impl\": \"%s\", \"n\": %d, \"repeats\": %d, \"calls_ours\": %ld, "
+              "\"calls_peer\": %lld, \"nonzero\": %ld, \"checksum\": %.17g, \"ours\": [",
+              impl.c_str(), model.nv, repeats, calls_ours, (long long)calls_peer, nonzero(), sink);
+  for (size_t k = 0; k < a.size(); ++k) std::printf("%s%.3f", k ? ", " : "", a[k]);
+  std::printf("], \"peer\": [");
+  for (size_t k = 0; k < b.size(); ++k) std::printf("%s%.3f", k ? ", " : "", b[k]);
+  std::printf("]}\n");
   return 0;
 }
 
@@ -460,10 +513,18 @@ int main(int argc, char ** argv) {
       const States s = read_states(argv[3], model);
       return cmd_count(model, s, argv[4]);
     }
+    if (cmd == "paired" && argc >= 9) {
+      Model model = load_model(argv[2], parse_locks(argc, argv, 9));
+      const States s = read_states(argv[3], model);
+      return cmd_paired(model, s, argv[4], argv[5], argv[6], std::atoi(argv[7]),
+                        std::atof(argv[8]));
+    }
     std::fprintf(stderr, "usage: %s info | save URDF OUT.txt [joint=value ...] | "
                  "time MODEL STATES REPEATS TARGET_MS [joint=value ...] | "
                  "check MODEL STATES K [joint=value ...] | "
-                 "count MODEL STATES IMPL [joint=value ...]\n", argv[0]);
+                 "count MODEL STATES IMPL [joint=value ...] | "
+                 "paired MODEL STATES PLUGIN OUR_STATES IMPL REPEATS TARGET_MS "
+                 "[joint=value ...]\n", argv[0]);
     return 2;
   } catch (const std::exception & e) {
     std::fprintf(stderr, "pinocchio_peer: %s\n", e.what());
