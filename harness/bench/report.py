@@ -308,8 +308,8 @@ def markdown_tables(records: list[dict]) -> str:
                      f"{_fmt(ratio)} |")
     pairs = [r for r in records if r.get("kind") == "paired"]
     if pairs:
-        lines += ["", "### Paired: each C step and its Pinocchio counterpart, block by block in one "
-                      "process", "",
+        lines += ["", "### Paired: each C step and its Pinocchio counterpart, block by block "
+                      "in one process", "",
                   "Alternating blocks of about the same length, the order swapped every pair, so "
                   "that each pair runs in the same conditions (the peer's `paired`); the ratio "
                   "is taken within each pair:", "",

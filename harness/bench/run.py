@@ -152,7 +152,8 @@ def time_case(case: cases.Case, work: Path, st: Settings, peer: Path | None,
     return records + [t.record() for t in timers.values()]
 
 
-def paired(case: cases.Case, peer: Path, states: dict, st: Settings, states_file: Path) -> list[dict]:
+def paired(case: cases.Case, peer: Path, states: dict, st: Settings,
+           states_file: Path) -> list[dict]:
     """Each C controller whose scheme the peer has a counterpart of (peer_build.PAIRS) and that
     counterpart, block by block in one process: repeats x rounds pairs of about target_ms."""
     rob, out = case.model.robot, []
