@@ -203,3 +203,17 @@ def test_paired_targets_are_ratios_within_pairs():
     assert chain["value"] == 0.75 and "n = 4" in chain["what"]
     assert not any(k.startswith("le-desired") for k in got)
     assert not any("builtin" in k or "portable" in k for k in got)   # nothing paired there
+
+
+def test_walk_states_follow_the_table(run):
+    """A walk of the embedded table (ref = NULL) reads sample i at call i, from 0 again where
+    the table ends: the walk's states are at those samples' times."""
+    tmp, _ = run
+    case = cases.load_case("planar2", tmp / "work")
+    rate = case.spec["controller.rate"]
+    t = cases.walk_times(case, 7, 2.0 / rate)              # a table of 3 samples
+    assert np.allclose(t * rate, [0, 1, 2, 0, 1, 2, 0])
+    states = cases.make_states(case, 7, times=t)
+    assert np.array_equal(states["t"], t)
+    ref = cases.reference_of(case.model)
+    assert max(abs(ref.phi(q)).max() for q in states["q"]) < 1e-10

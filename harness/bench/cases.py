@@ -243,12 +243,21 @@ def generate_and_build(case: Case, scheme: str, work: Path, settings, config: st
 
 # --- states -----------------------------------------------------------------------------------
 
-def make_states(case: Case, count: int, seed: int = 0) -> dict[str, np.ndarray]:
+def walk_times(case: Case, count: int, duration: float) -> np.ndarray:
+    """The times of `count` states for a walk of an embedded table of `duration` s: the driver
+    passes ref = NULL, so call i reads the table's sample i (from 0 again where the table
+    ends, where the driver re-initialises), and state i belongs at t = i / rate."""
+    rate = float(case.spec["controller.rate"])
+    return (np.arange(count) % spec_mod.desired_steps(duration, rate)) / rate
+
+
+def make_states(case: Case, count: int, seed: int = 0,
+                times: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """`count` states near the desired trajectory, on the constraint.
 
-    t (N,) uniform over the trajectory; q2 = q2d(t) + N(0, 0.01 rad), dq2 = dq2d(t) +
-    N(0, 0.05 rad/s); q, dq = Reference.complete (q1 = Omega(q2), dq = X dq2); force = f_d(t) +
-    N(0, 0.5 N); ref (N, 3m + r) = [q2d, dq2d, ddq2d, f_d] at t. For the peers also dqr, ddqr
+    t (N,) uniform over the trajectory, sorted (or `times`: walk_times); q2 = q2d(t) + N(0,
+    0.01 rad), dq2 = dq2d(t) + N(0, 0.05 rad/s); q, dq = Reference.complete (q1 = Omega(q2),
+    dq = X dq2); force = f_d(t) + N(0, 0.5 N); ref (N, 3m + r) = [q2d, dq2d, ddq2d, f_d] at t. For the peers also dqr, ddqr
     (N, n) (THEORY 4, from harness.controllers.signals) and theta (N, p) = theta^0 (p,)."""
     model, sp = case.model, case.spec
     ref = reference_of(model)
@@ -256,7 +265,7 @@ def make_states(case: Case, count: int, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng([seed, model.n])
     T = float(sp["trajectory.duration"])
     out = {k: [] for k in ("t", "q", "dq", "force", "ref", "dqr", "ddqr")}
-    for t in np.sort(rng.uniform(0.0, T, count)):
+    for t in np.sort(rng.uniform(0.0, T, count)) if times is None else times:
         d = traj.desired(float(t))
         q2 = d["q2"] + rng.normal(0.0, 0.01, model.m)
         dq2 = d["dq2"] + rng.normal(0.0, 0.05, model.m)

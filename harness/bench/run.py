@@ -93,8 +93,11 @@ def time_case(case: cases.Case, work: Path, st: Settings, peer: Path | None,
     sdir = work / "states"
     sdir.mkdir(parents=True, exist_ok=True)
     files = {walk: sdir / f"{case.robot}{'-walk' if walk else ''}.bin" for walk in (False, True)}
-    for walk, path in files.items():
-        cases.write_states(path, states, walk)
+    cases.write_states(files[False], states, False)
+    # le-desired walks its 1 s table: its states follow it (at random times, their errors were
+    # large enough to take the update's slow path at every step)
+    cases.write_states(files[True], cases.make_states(
+        case, st.states, times=cases.walk_times(case, st.states, st.desired_duration)), True)
     for scheme, config, profile, sets, tag in _variants(case, st, schemes):
         if scheme != "ne" and n > st.ne_only_above:
             records.append({"kind": "generation", "robot": case.robot, "n": n, "scheme": scheme,

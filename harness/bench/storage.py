@@ -49,7 +49,8 @@ def storage_study(case: cases.Case, work: Path, st, bw: dict | None,
     from harness.sim.simulate import run as simulate_run
     base = case.spec.with_overrides(['controller.scheme="le-desired"'])
     full = sample_desired(build_model(base))             # trajectory.duration at the rate
-    states = cases.make_states(case, st.states, seed=5)
+    states = cases.make_states(case, st.states, seed=5, times=cases.walk_times(
+        case, st.states, float(base["trajectory.duration"])))
     records, taus = [], {}
     for storage, k in STORAGE_OPTIONS:
         sets = [f'table.storage="{storage}"', f"table.decimation={k}"]
