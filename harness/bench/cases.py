@@ -257,8 +257,9 @@ def make_states(case: Case, count: int, seed: int = 0,
 
     t (N,) uniform over the trajectory, sorted (or `times`: walk_times); q2 = q2d(t) + N(0,
     0.01 rad), dq2 = dq2d(t) + N(0, 0.05 rad/s); q, dq = Reference.complete (q1 = Omega(q2),
-    dq = X dq2); force = f_d(t) + N(0, 0.5 N); ref (N, 3m + r) = [q2d, dq2d, ddq2d, f_d] at t. For the peers also dqr, ddqr
-    (N, n) (THEORY 4, from harness.controllers.signals) and theta (N, p) = theta^0 (p,)."""
+    dq = X dq2); force = f_d(t) + N(0, 0.5 N); ref (N, 3m + r) = [q2d, dq2d, ddq2d, f_d] at t.
+    For the peers also dqr, ddqr (N, n) (THEORY 4, from harness.controllers.signals) and theta
+    (N, p) = theta^0 (p,)."""
     model, sp = case.model, case.spec
     ref = reference_of(model)
     traj = Trajectory(sp, ref)

@@ -250,6 +250,7 @@ def have_toolchain() -> bool:
 # our scheme -> the peer implementations its step is paired with (the targets' comparisons)
 PAIRS = {"ne": ("pinocchio-rnea",), "le-online": ("pinocchio-regressor", "pinocchio-le-online")}
 
+
 def peer_states(case, states: dict) -> dict:
     """The peer's inputs from the bench states: q, dq, dqr, ddqr, theta (the spec's theta0)."""
     return {"q": states["q"], "dq": states["dq"], "dqr": states["dqr"],
