@@ -165,11 +165,13 @@ def test_timing_plugin_runs_the_step(run):
     lib.ahc_plugin_block.restype = ctypes.c_double
     lib.ahc_plugin_block.argtypes = [ctypes.c_long]
     lib.ahc_plugin_nonzero.restype = ctypes.c_long
+    lib.ahc_plugin_checksum.restype = ctypes.c_double
     states = cases.make_states(case, 32, seed=3)
     good = tmp / "plugin-good.bin"
     cases.write_states(good, states, walk=False)
     assert lib.ahc_plugin_open(str(good).encode()) == 0
     assert lib.ahc_plugin_block(64) > 0 and lib.ahc_plugin_nonzero() == 0
+    assert np.isfinite(lib.ahc_plugin_checksum()) and lib.ahc_plugin_checksum() != 0.0
     states["q"] = states["q"] + 0.05
     off = tmp / "plugin-off.bin"
     cases.write_states(off, states, walk=False)

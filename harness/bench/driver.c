@@ -15,6 +15,7 @@
  *   ahc_plugin_open(STATES)   read the states (0, or it exits with the message as above)
  *   ahc_plugin_block(CALLS)   ns a call of CALLS steps cycled over the states, as `time` does
  *   ahc_plugin_nonzero()      the non-zero statuses so far
+ *   ahc_plugin_checksum()     the torques summed so far (the peer prints it: the work is used)
  *
  * STATES (written by harness/bench.py write_states): int64 magic "AHCB", N, nq, nc, nref,
  * walk (1: pass ref = NULL, the embedded table's next sample; le-desired), 0, 0; then float64
@@ -131,6 +132,7 @@ static double block(state_t *st, const states_t *s, long calls, long *bad, doubl
 AHC_EXPORT int ahc_plugin_open(const char *path);
 AHC_EXPORT double ahc_plugin_block(long calls);
 AHC_EXPORT long ahc_plugin_nonzero(void);
+AHC_EXPORT double ahc_plugin_checksum(void);
 static states_t plugin_states;
 static state_t plugin_state;
 static long plugin_bad;
@@ -150,6 +152,11 @@ AHC_EXPORT double ahc_plugin_block(long calls)
 AHC_EXPORT long ahc_plugin_nonzero(void)
 {
     return plugin_bad;
+}
+
+AHC_EXPORT double ahc_plugin_checksum(void)
+{
+    return plugin_sink;
 }
 #else
 static int cmp_double(const void *a, const void *b)

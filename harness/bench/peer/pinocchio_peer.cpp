@@ -427,7 +427,8 @@ static int cmd_paired(const Model & model, const States & s, const char * plugin
   auto open = reinterpret_cast<int (*)(const char *)>(dlsym(lib, "ahc_plugin_open"));
   auto ours = reinterpret_cast<double (*)(long)>(dlsym(lib, "ahc_plugin_block"));
   auto nonzero = reinterpret_cast<long (*)()>(dlsym(lib, "ahc_plugin_nonzero"));
-  if (open == nullptr || ours == nullptr || nonzero == nullptr)
+  auto checksum = reinterpret_cast<double (*)()>(dlsym(lib, "ahc_plugin_checksum"));
+  if (open == nullptr || ours == nullptr || nonzero == nullptr || checksum == nullptr)
     throw std::runtime_error(std::string(plugin) + ": not a timing plugin");
   open(our_states);
   Peer p(model);
@@ -451,7 +452,8 @@ static int cmd_paired(const Model & model, const States & s, const char * plugin
   }
   std::printf("{\"impl\": \"%s\", \"n\": %d, \"repeats\": %d, \"calls_ours\": %ld, "
               "\"calls_peer\": %lld, \"nonzero\": %ld, \"checksum\": %.17g, \"ours\": [",
-              impl.c_str(), model.nv, repeats, calls_ours, (long long)calls_peer, nonzero(), sink);
+              impl.c_str(), model.nv, repeats, calls_ours, (long long)calls_peer, nonzero(),
+              sink + checksum());
   for (size_t k = 0; k < a.size(); ++k) std::printf("%s%.3f", k ? ", " : "", a[k]);
   std::printf("], \"peer\": [");
   for (size_t k = 0; k < b.size(); ++k) std::printf("%s%.3f", k ? ", " : "", b[k]);
