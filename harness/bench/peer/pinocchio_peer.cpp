@@ -439,7 +439,10 @@ static int cmd_paired(const Model & model, const States & s, const char * plugin
   const int64_t probe = std::max<int64_t>(s.N, 2000);
   for (int k = 0; k < 4; ++k) {
     const double a = ours(long(probe)), b = timed_block(kind, p, s, probe, o, w, sink);
-    if (k > 0) ns_ours = std::min(ns_ours, a), ns_peer = std::min(ns_peer, b);
+    if (k > 0) {  // the first is the warm-up
+      ns_ours = std::min(ns_ours, a);
+      ns_peer = std::min(ns_peer, b);
+    }
   }
   const long calls_ours = std::max<long>(long(target_ms * 1e6 / std::max(ns_ours, 1.0)), 100);
   const int64_t calls_peer = std::max<int64_t>(int64_t(target_ms * 1e6 / std::max(ns_peer, 1.0)),
