@@ -285,6 +285,28 @@ def test_bottom_up_schedules_a_reduction_in_fewer_variables():
         "  res[0][1]=a0;", "  return 0;"]
 
 
+def test_bottom_up_keeps_a_read_back_after_its_store():
+    """A value read back from its result (`read_back`) is no use of the value, but its reader
+    must stay after the store. Here the product stored in res[0][0] has no other user, so the
+    schedule alone would compute it last, after the statement that reads res[0][0] (xarm7's
+    torque stage read the previous call's torque so). And export refuses a stage that reads a
+    result before writing it."""
+    from codegen.emit import casadi_c
+    body = ["  casadi_real a0, a1, a2;", "  a0=(arg[0][0]*arg[0][1]);", "  res[0][0]=a0;",
+            "  a1=(arg[0][2]*arg[0][3]);", "  a2=(arg[0][4]*arg[0][5]);", "  a1=(a1+a2);",
+            "  a1=(a1*res[0][0]);", "  res[0][1]=a1;", "  return 0;"]
+    c = "\n".join(["/* f:(x[6])->(y[2]) */", _SIG, *body, "}"])
+    out = casadi_c.bottom_up(c, frozenset({"f"})).split("\n")
+    store = out.index("  res[0][0]=a0;") if "  res[0][0]=a0;" in out else \
+        next(k for k, ln in enumerate(out) if ln.startswith("  res[0][0]="))
+    read = next(k for k, ln in enumerate(out) if "*res[0][0]" in ln)
+    assert store < read, "\n".join(out)
+    early = [body[0], "  a1=(arg[0][2]*res[0][0]);", "  res[0][1]=a1;", "  res[0][0]=arg[0][0];",
+             "  return 0;"]
+    with pytest.raises(AssertionError, match="reads a result before it is written"):
+        casadi_c.stage_graph(early)
+
+
 @pytest.mark.parametrize("read_back, reduction", [(None, False), (0, False), (None, True)],
                          ids=["read-back-default", "read-back-0", "bottom-up"])
 def test_stage_stores_early_and_reads_in_place(tmp_path, monkeypatch, read_back, reduction):

@@ -68,7 +68,11 @@ Panda's stage run in 16 variables where CasADi's needs 61 (a value takes the low
 free). Torque stage, callgrind: Panda 568 -> 535 instructions, chain32 3,479 -> 3,129. On the
 first stage, whose results are stored as they are computed, this order costs instructions
 (Panda +27, chain32 +721), so that stage keeps CasADi's. The same statements, so the same
-values.
+values. A result `read_back` reads is a value whose statement must stay after the result's
+store: the scheduler keeps that order. Where a joint's placement is not exactly axis-aligned
+(xarm7's rpy 1.5708, cos = -3.7e-6), a torque enters the next joint's through the placement,
+and without that order the stage read the previous call's torque (verify: 2e-8 on xarm7, 5e-3
+on a placement of 1.2 rad). export checks every stage for a result read before it is written.
 
 `work_sizes(c, symbol)` reads the work sizes the exported C reports: CasADi 3.8's C keeps a
 function's intermediates in locals (on the stack), so its NAME_law_work says sz_w = 0 where
@@ -126,6 +130,7 @@ _STATEMENT = re.compile(r"^  (a\d+|res\[\d+\]\[\d+\])=(.*);$")
 _DECLARATION = re.compile(r"^  casadi_real (a\d+(?:, a\d+)*);$")
 _READ = re.compile(r"^arg\[\d+\]\[\d+\]$")
 _VARIABLE = re.compile(r"\b(a\d+)\b")
+_RESULT = re.compile(r"\bres\[\d+\]\[\d+\]")
 
 
 _COMMENT = re.compile(r"^/\* (\w+):\(")   # CasADi's line before a function: its name, signature
@@ -253,13 +258,16 @@ def stage_bodies(c: str) -> dict[str, list[str]]:
     return dict(zip(names, bodies))
 
 
-def stage_graph(lines: list[str]) -> tuple[list, list, list, dict]:
-    """A stage's body as a graph, one node a statement: (nodes, deps, users, stores). A node is
-    (its result, or None for a value; its rhs as text and the nodes it reads); deps[i] and
-    users[i] the nodes node i reads and that read it; stores[i] the results that copy value i.
+def stage_graph(lines: list[str]) -> tuple[list, list, list, dict, list]:
+    """A stage's body as a graph, one node a statement: (nodes, deps, users, stores, reads). A
+    node is (its result, or None for a value; its rhs as text and the nodes it reads); deps[i]
+    and users[i] the nodes node i reads and that read it; stores[i] the results that copy value
+    i; reads[i] the values whose results node i reads back (`read_back`: the value is in the
+    rhs as its result's name, so a new order must keep the read after that result's store).
     CasADi reuses variables, so a read is of the latest assignment before it; literals are read
     in place, copies alias."""
     nodes, current, stores = [], {}, {}   # variable -> a node or a literal
+    slot, reads = {}, []                  # result -> the value node stored there
     for line in lines:
         if not (m := _STATEMENT.match(line)):
             continue
@@ -270,23 +278,30 @@ def stage_graph(lines: list[str]) -> tuple[list, list, list, dict]:
             current[lhs] = current[rhs]
         elif _VARIABLE.fullmatch(rhs) and isinstance(current[rhs], int):
             stores.setdefault(current[rhs], []).append(lhs)
+            slot[lhs] = current[rhs]
         else:
+            back = _RESULT.findall(rhs)
+            if any(r not in slot for r in back):
+                raise AssertionError(f"a stage reads a result before it is written: {line!r}")
+            reads.append(sorted({slot[r] for r in back}))
             nodes.append((None if lhs[0] == "a" else lhs,
                           [current[x] if k % 2 else x for k, x in enumerate(_VARIABLE.split(rhs))]))
             if lhs[0] == "a":
                 current[lhs] = len(nodes) - 1
+            else:
+                slot[lhs] = len(nodes) - 1
     deps = [sorted({x for x in rhs if isinstance(x, int)}) for _, rhs in nodes]
     users = [[] for _ in nodes]
     for i, d in enumerate(deps):
         for j in d:
             users[j].append(i)
-    return nodes, deps, users, stores
+    return nodes, deps, users, stores, reads
 
 
 def _bottom_up(lines: list[str]) -> list[str]:
     # a value's stores stay right behind it
-    nodes, deps, users, stores = stage_graph(lines)
-    order = _schedule(deps, users)
+    nodes, deps, users, stores, reads = stage_graph(lines)
+    order = _schedule(deps, users, reads)
     pos = {i: k for k, i in enumerate(order)}
     last = [max((pos[u] for u in us), default=-1) for us in users]
     # emitted in that order, each value in the lowest variable free at its assignment
@@ -312,20 +327,31 @@ def _bottom_up(lines: list[str]) -> list[str]:
             + body + ["  return 0;"])
 
 
-def _schedule(deps: list[list[int]], users: list[list[int]]) -> list[int]:
+def _written_before_read(lines: list[str]) -> list[str]:
+    """lines, unchanged, once every result a stage reads back is written before (else
+    AssertionError: the stage would read the previous call's value)."""
+    stage_graph(lines)
+    return lines
+
+
+def _schedule(deps: list[list[int]], users: list[list[int]], reads: list[list[int]]) -> list[int]:
     """The nodes in the order bottom-up list scheduling gives: from the results back, a node
-    once all its users are placed; of those, first the one that makes the fewest values live
-    (its operands not yet live, less itself), then the one that went live last (depth first),
-    then the later in CasADi's order."""
+    once all its users, and all that read its result back, are placed; of those, first the one
+    that makes the fewest values live (its operands not yet live, less itself), then the one
+    that went live last (depth first), then the later in CasADi's order. A read back is an
+    order only: it keeps no value live."""
     n = len(deps)
-    waiting = [len(us) for us in users]         # users not yet placed
+    waiting = [len(us) for us in users]         # users (and readers back) not yet placed
+    for r in reads:
+        for j in r:
+            waiting[j] += 1
     opens = [len(d) for d in deps]              # operands not yet live
     went_live = [-1] * n
 
     def key(i: int) -> tuple:
         return (opens[i] - (1 if users[i] else 0), -went_live[i], -i)
 
-    heap = [key(i) for i in range(n) if not users[i]]
+    heap = [key(i) for i in range(n) if waiting[i] == 0]
     heapq.heapify(heap)
     placed, rev = [False] * n, []
     while heap:
@@ -343,6 +369,10 @@ def _schedule(deps: list[list[int]], users: list[list[int]]) -> list[int]:
                         opens[u] -= 1
                         if waiting[u] == 0:
                             heapq.heappush(heap, key(u))
+            waiting[j] -= 1
+            if waiting[j] == 0:
+                heapq.heappush(heap, key(j))
+        for j in reads[i]:
             waiting[j] -= 1
             if waiting[j] == 0:
                 heapq.heappush(heap, key(j))
@@ -387,7 +417,7 @@ def export(name: str, functions: list[ca.Function], roles: bool = False,
     c = c.replace("#include <math.h>\n", f'#include <math.h>\n#include "{stem}.h"\n\n' + _PRAGMA, 1)
     if not roles:
         c = read_back(inline_inputs(early_stores(dense_io(c))), READ_BACK)
-        c = bottom_up(c, reductions)
+        c = _rewrite_stages(bottom_up(c, reductions), _written_before_read)
         h = _DENSE_NOTE + h
     if real == "float":
         c = single_precision(c)

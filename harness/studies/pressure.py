@@ -21,7 +21,7 @@ _NAME = re.compile(r"\ba\d+\b")
 def pressure(c: str) -> dict[str, dict]:
     out = {}
     for name, body in casadi_c.stage_bodies(c).items():
-        nodes, deps, users, stores = casadi_c.stage_graph(body)
+        nodes, deps, users, stores, _ = casadi_c.stage_graph(body)
         n = len(nodes)
         span = [max(us) - i if us else 0 for i, us in enumerate(users)]
         live = [0] * (n + 1)
