@@ -13,10 +13,9 @@ import sys
 
 from codegen.errors import SpecError
 
-# Set before numpy loads. ahc's linear algebra is on matrices of a few hundred rows at most,
-# where OpenBLAS's threads only spin: on 2 cores they made generate-c's CPU time 2.5 -> 3.5 s.
-# A user's own setting wins.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from . import numerics
+
+numerics.before_numpy()
 
 DESCRIPTION = ("ahc: adaptive hybrid position/force controllers (Jean & Fu) from a URDF and a "
                "contact task, as verified standalone C99.")

@@ -6,11 +6,13 @@ Import plain helpers with `from conftest import ...` (tests/ has no __init__.py)
 from __future__ import annotations
 
 import functools
-import os
 
-# as harness.cli does for `ahc`: before numpy loads, OpenBLAS single-threaded (the matrices are
-# small, and two test workers share two cores)
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# as harness.cli does for `ahc`, before numpy loads: OpenBLAS single-threaded (two test workers
+# share two cores), and numpy's and OpenBLAS's vector loops those of generated/ (subprocesses
+# inherit them, and compare their output with this process's)
+from harness import numerics
+
+numerics.before_numpy()
 
 import numpy as np  # noqa: E402
 import pinocchio as pin  # noqa: E402
