@@ -111,6 +111,56 @@ def test_verify_decimated_table(tmp_path):
     assert all(c.ok for c in checks), "\n".join(c.line() for c in checks if not c.ok)
 
 
+XARM7_PLANE = """
+name = "xarm7_plane"
+[robot]
+urdf = "{urdf}"
+frame = "link_eef"
+offset = [0.0, 0.0, 0.05]
+nominal_q = [-0.436, -0.805, -0.34, 0.852, -0.264, 1.612, 0.906]
+[constraint]
+type = "plane"
+point = [0.1391, -0.22271, 0.45382]
+normal = [0.0, 0.0, 1.0]
+"""
+
+
+def test_closed_loop_rel_is_relative_to_the_signals_size():
+    """A loop that starts at rest: the first samples of dq are 1e-17 .. 1e-6 rad/s, so the
+    step's rounding (a float32 table: 1e-9 rad/s) read as 1e-3 against each sample itself, above
+    the float tolerance (z1, le-desired, float32 table: 2.5e-3). Against LOOP_FLOOR x the run's
+    largest |dq| it is 2e-6; an error in a sample of that size still reads as itself."""
+    run = np.array([[1e-17, 0.0], [1e-9, 1e-9], [1e-6, 0.0], [0.1, 0.3], [0.5, -0.2]])
+    floor = verify._loop_floor(run)
+    assert floor == pytest.approx(verify.LOOP_FLOOR * np.linalg.norm(run[4]))
+    off = np.array([1e-9, 0.0])
+    assert verify.rel(run[2] + off, run[2]) == pytest.approx(1e-3)
+    assert verify.rel(run[2] + off, run[2], floor) < 3e-6
+    assert verify.rel(run[3] * 1.01, run[3], floor) == pytest.approx(0.01)
+    assert verify._loop_floor(np.zeros((3, 2))) == 1e-6
+
+
+def test_verify_xarm7_whose_placements_are_not_axis_aligned(tmp_path):
+    """xarm7.urdf places its joints at rpy 1.5708, not pi/2: each torque enters the next
+    joint's through a cosine of -3.7e-6, the torque stage reads a torque back from its result,
+    and the scheduler once moved that read before the store (the step used the previous call's
+    torque: step tau 2e-8, closed-loop dq 1e-4). Found on no built-in example."""
+    from codegen import spec as specmod
+    from codegen.emit import generate_c
+    from codegen.model import build as build_model
+    from codegen.robot import models_dir
+    from harness.compiled.build import build
+    from harness.compiled.generate import sample_desired
+    path = tmp_path / "xarm7.toml"
+    path.write_text(XARM7_PLANE.format(
+        urdf=models_dir() / "xarm_description" / "urdf" / "xarm7.urdf"))
+    model = build_model(specmod.load(str(path)).with_overrides(["trajectory.duration=0.3"]))
+    directory = generate_c(model, tmp_path / "xarm7_plane", sample_desired(model))
+    b = build(directory)
+    checks = verify.verify(b.directory, 50, 40, 0.1, seed=1, build_dir=b.shared.parent)
+    assert all(c.ok for c in checks), "\n".join(c.line() for c in checks if not c.ok)
+
+
 SO100_CYLINDER = """
 name = "so100_cyl"
 [robot]

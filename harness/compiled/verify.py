@@ -109,6 +109,17 @@ def loop_tolerance(spec) -> float:
     return LOOP_GAIN * step_tolerance(spec)
 
 
+LOOP_FLOOR = 1e-3      # of a signal's largest norm over the run: where rel stops being relative
+
+
+def _loop_floor(run: np.ndarray) -> float:
+    """rel's floor for a closed-loop signal: a sample of it far below its size over the run (dq
+    at rest at the start) is compared relative to LOOP_FLOOR x that size, not to itself, where
+    the step's rounding (a float32 table's 1e-9 rad/s against |dq| = 1e-6) would read as 1e-3."""
+    peak = max((float(np.linalg.norm(x)) for x in run), default=0.0)
+    return max(1e-6, LOOP_FLOOR * peak)
+
+
 def rel(a, b, floor: float = 1e-6) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), floor))
@@ -323,9 +334,9 @@ def check_closed_loop(s: Setup, duration: float) -> list[Check]:
     # A run that diverges (the law and gains, not the C, are then at fault) is compared over
     # the samples before it left the workspace; both runs must last equally long.
     n = min(n_py, n_c)
-    checks = [Check(f"closed loop {k}", max((rel(c[k][i], py[k][i]) for i in range(n)),
+    checks = [Check(f"closed loop {k}", max((rel(c[k][i], py[k][i], floor) for i in range(n)),
                                             default=np.inf), loop_tolerance(s.spec), n)
-              for k in ("q", "dq", "tau", "theta")]
+              for k in ("q", "dq", "tau", "theta") for floor in [_loop_floor(py[k][:n])]]
     checks.append(Check("closed loop length (steps)", float(abs(n_py - n_c)), 0.0,
                         max(n_py, n_c)))
     # the envelope's counters (saturation, clamps, refusals, ...) must agree exactly; a float
