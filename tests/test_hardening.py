@@ -250,7 +250,7 @@ def test_zero_width_limits_read_as_none(tmp_path):
     ('<limit lower="-1.05" upper="-0.95" effort="200" velocity="5"/>', "outside its limits"),
     # velocity: 0.05 rad/s (tiago's torso, 0.07 m/s, was asked for 0.39 m/s)
     ('<limit lower="-3.0" upper="3.0" effort="200" velocity="0.05"/>',
-     "above its URDF velocity limit"),
+     "faster than its URDF velocity limit"),
 ])
 def test_generate_refuses_a_trajectory_outside_the_limits(tmp_path, capsys, joint2, words):
     """As simulate does: a desired motion that leaves joint 2's limits is refused up front."""

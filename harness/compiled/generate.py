@@ -76,9 +76,15 @@ def _sample(model: Model, T: float) -> Desired:
         q_ind = np.full((N, model.n), np.nan)
         q_ind[:, model.part.ind] = q2
         check_limits(model.robot, t, q_ind, np.zeros_like(q_ind))
-        # else the same failure the per-sample reference reports (no point on the surface)
+        # else where the per-sample reference finds no point on the surface, as `ahc simulate`
+        # says it (check_trajectory)
         for tk in t:
-            traj.desired(float(tk))
+            try:
+                traj.desired(float(tk))
+            except SpecError:
+                raise SpecError(f"spec field trajectory: at t = {tk:.3f} s the desired q2 has no "
+                                f"point on the surface (Omega fails); reduce "
+                                f"trajectory.amplitude") from None
         raise SpecError(f"trajectory: Omega(q2d) did not converge (|phi| = {worst:.2e} m)")
     check_limits(model.robot, t, q.T, dq.T)  # as `ahc simulate` refuses it (check_trajectory)
     return Desired(q2d=q2, dq2d=dq2, ddq2d=ddq2, f_d=force, q_d=q.T, dq_d=dq.T, ddq_d=ddq.T)

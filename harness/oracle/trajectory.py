@@ -265,11 +265,13 @@ def check_limits(robot, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
     bad = np.argwhere(np.abs(dq) > vmax)
     if bad.size:
         k, j = (int(x) for x in bad[0])
+        peak = int(np.argmax(np.abs(dq[:, j])))       # the first sample over is barely over
         unit = "m/s" if robot.kinds[j] == "prismatic" else "rad/s"
-        raise SpecError(f"spec field trajectory.amplitude: at t = {t[k]:.3f} s joint "
-                        f"{robot.joint_names[j]} moves at {abs(dq[k, j]):.4g} {unit}, above its "
-                        f"URDF velocity limit {vmax[j]:.4g} {unit}; reduce the amplitude or the "
-                        f"frequency")
+        raise SpecError(f"spec field trajectory.amplitude: from t = {t[k]:.3f} s joint "
+                        f"{robot.joint_names[j]} moves faster than its URDF velocity limit "
+                        f"{vmax[j]:.4g} {unit}, at up to {abs(dq[peak, j]):.4g} {unit} "
+                        f"({abs(dq[peak, j]) / vmax[j]:.0%}) at t = {t[peak]:.3f} s; reduce "
+                        f"the amplitude or the frequency")
 
 
 def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | None = None) -> None:
