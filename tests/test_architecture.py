@@ -26,7 +26,8 @@ HARNESS = {
     "sim": {"oracle", "compiled"},
     "studies": {"oracle", "compiled", "sim"},
     "bench": {"oracle", "compiled", "sim"},
-    "cli": {"oracle", "compiled", "sim", "studies", "bench", "demo"},
+    "numerics": set(),                                 # the environment numpy loads in
+    "cli": {"numerics", "oracle", "compiled", "sim", "studies", "bench", "demo"},
     "demo": {"oracle", "compiled", "sim", "studies", "bench"},
     "": set(),                                         # harness/__init__.py
 }
