@@ -297,8 +297,7 @@ def test_bottom_up_keeps_a_read_back_after_its_store():
             "  a1=(a1*res[0][0]);", "  res[0][1]=a1;", "  return 0;"]
     c = "\n".join(["/* f:(x[6])->(y[2]) */", _SIG, *body, "}"])
     out = casadi_c.bottom_up(c, frozenset({"f"})).split("\n")
-    store = out.index("  res[0][0]=a0;") if "  res[0][0]=a0;" in out else \
-        next(k for k, ln in enumerate(out) if ln.startswith("  res[0][0]="))
+    store = next(k for k, ln in enumerate(out) if ln.startswith("  res[0][0]="))
     read = next(k for k, ln in enumerate(out) if "*res[0][0]" in ln)
     assert store < read, "\n".join(out)
     early = [body[0], "  a1=(arg[0][2]*res[0][0]);", "  res[0][1]=a1;", "  res[0][0]=arg[0][0];",

@@ -111,20 +111,6 @@ def test_verify_decimated_table(tmp_path):
     assert all(c.ok for c in checks), "\n".join(c.line() for c in checks if not c.ok)
 
 
-XARM7_PLANE = """
-name = "xarm7_plane"
-[robot]
-urdf = "{urdf}"
-frame = "link_eef"
-offset = [0.0, 0.0, 0.05]
-nominal_q = [-0.436, -0.805, -0.34, 0.852, -0.264, 1.612, 0.906]
-[constraint]
-type = "plane"
-point = [0.1391, -0.22271, 0.45382]
-normal = [0.0, 0.0, 1.0]
-"""
-
-
 def test_closed_loop_rel_is_relative_to_the_signals_size():
     """A loop that starts at rest: the first samples of dq are 1e-17 .. 1e-6 rad/s, so the
     step's rounding (a float32 table: 1e-9 rad/s) read as 1e-3 against each sample itself, above
@@ -138,6 +124,20 @@ def test_closed_loop_rel_is_relative_to_the_signals_size():
     assert verify.rel(run[2] + off, run[2], floor) < 3e-6
     assert verify.rel(run[3] * 1.01, run[3], floor) == pytest.approx(0.01)
     assert verify._loop_floor(np.zeros((3, 2))) == 1e-6
+
+
+XARM7_PLANE = """
+name = "xarm7_plane"
+[robot]
+urdf = "{urdf}"
+frame = "link_eef"
+offset = [0.0, 0.0, 0.05]
+nominal_q = [-0.436, -0.805, -0.34, 0.852, -0.264, 1.612, 0.906]
+[constraint]
+type = "plane"
+point = [0.1391, -0.22271, 0.45382]
+normal = [0.0, 0.0, 1.0]
+"""
 
 
 def test_verify_xarm7_whose_placements_are_not_axis_aligned(tmp_path):

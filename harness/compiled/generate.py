@@ -21,7 +21,7 @@ from codegen.errors import SpecError
 from codegen.memo import Kept
 from codegen.model import Model, build
 from harness.oracle.reference import OMEGA_TOL, Reference
-from harness.oracle.trajectory import Trajectory, check_limits
+from harness.oracle.trajectory import Trajectory, check_limits, off_surface
 
 
 def _checkout_generated() -> Path | None:
@@ -82,9 +82,7 @@ def _sample(model: Model, T: float) -> Desired:
             try:
                 traj.desired(float(tk))
             except SpecError:
-                raise SpecError(f"spec field trajectory: at t = {tk:.3f} s the desired q2 has no "
-                                f"point on the surface (Omega fails); reduce "
-                                f"trajectory.amplitude") from None
+                raise off_surface(tk) from None
         raise SpecError(f"trajectory: Omega(q2d) did not converge (|phi| = {worst:.2e} m)")
     check_limits(model.robot, t, q.T, dq.T)  # as `ahc simulate` refuses it (check_trajectory)
     return Desired(q2d=q2, dq2d=dq2, ddq2d=ddq2, f_d=force, q_d=q.T, dq_d=dq.T, ddq_d=ddq.T)

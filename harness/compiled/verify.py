@@ -334,9 +334,11 @@ def check_closed_loop(s: Setup, duration: float) -> list[Check]:
     # A run that diverges (the law and gains, not the C, are then at fault) is compared over
     # the samples before it left the workspace; both runs must last equally long.
     n = min(n_py, n_c)
-    checks = [Check(f"closed loop {k}", max((rel(c[k][i], py[k][i], floor) for i in range(n)),
-                                            default=np.inf), loop_tolerance(s.spec), n)
-              for k in ("q", "dq", "tau", "theta") for floor in [_loop_floor(py[k][:n])]]
+    checks = []
+    for k in ("q", "dq", "tau", "theta"):
+        floor = _loop_floor(py[k][:n])
+        worst = max((rel(c[k][i], py[k][i], floor) for i in range(n)), default=np.inf)
+        checks.append(Check(f"closed loop {k}", worst, loop_tolerance(s.spec), n))
     checks.append(Check("closed loop length (steps)", float(abs(n_py - n_c)), 0.0,
                         max(n_py, n_c)))
     # the envelope's counters (saturation, clamps, refusals, ...) must agree exactly; a float

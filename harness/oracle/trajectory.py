@@ -274,6 +274,12 @@ def check_limits(robot, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
                         f"the amplitude or the frequency")
 
 
+def off_surface(t: float) -> SpecError:
+    """The error for a desired q2 with no point on the surface at time t."""
+    return SpecError(f"spec field trajectory: at t = {t:.3f} s the desired q2 has no point on "
+                     f"the surface (Omega fails); reduce trajectory.amplitude")
+
+
 def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | None = None) -> None:
     """SpecError before the run if q_d leaves the joint limits, or sigma_min(Phi1) falls below
     10 x controller.phi1_min_sv, anywhere on [0, duration]. Sampled every dt (default: 1/40 of
@@ -291,8 +297,7 @@ def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | N
         try:
             q1 = ref.omega(q2, guess)
         except SpecError:
-            raise SpecError(f"spec field trajectory: at t = {t:.3f} s the desired q2 has no point "
-                            f"on the surface (Omega fails); reduce trajectory.amplitude") from None
+            raise off_surface(t) from None
         guess = q1
         q = ref.join(q1, q2)
         dq = ref.X(q) @ traj.dq2d(t)
