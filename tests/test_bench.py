@@ -219,3 +219,16 @@ def test_walk_states_follow_the_table(run):
     assert np.array_equal(states["t"], t)
     ref = cases.reference_of(case.model)
     assert max(abs(ref.phi(q)).max() for q in states["q"]) < 1e-10
+
+
+def test_stage_forms_study_counts_both_forms(tmp_path):
+    """harness.bench.stage_forms (docs/benchmarks.md "Stop 28") on planar3: the torque stage
+    without W theta (the inward pass only) is smaller than it is now (the first stage need not
+    be: a planar W has so few nonzeros that handing them over costs more than its products),
+    and the fused stage is counted both ways; the kernels compile and run (valgrind)."""
+    from harness.bench import stage_forms
+    r = stage_forms.measure("planar3", tmp_path)
+    assert r["n"] == 3 and r["kernel"][1] < r["now"][1] and r["kernel"][0] > 0
+    assert min(r["fused"]) > 0
+    if r["kernels"] is not None:
+        assert all(k > 0 for k in r["kernels"])
