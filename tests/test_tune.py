@@ -71,3 +71,46 @@ def test_velocity_gains_bound_the_sampled_motion_loop():
         Mbar = X.T @ ref.M(q) @ X
         lam = np.linalg.eigvals(np.linalg.solve(Mbar, np.diag(mbar))).real
         assert lam.min() > 0 and lam.max() <= mdl.m * (1 + 1e-9)
+
+
+SOLO_FL_LINE = """
+name = "solo_fl_line"
+[robot]
+urdf = "{urdf}"
+locked_joints = {{ FR_HAA = 0.0, FR_HFE = 0.0, FR_KFE = 0.0, HL_HAA = 0.0, HL_HFE = 0.0, HL_KFE = 0.0, HR_HAA = 0.0, HR_HFE = 0.0, HR_KFE = 0.0 }}
+frame = "FL_FOOT"
+nominal_q = [-0.287, -1.491, -1.545]
+[[constraint]]
+type = "plane"
+point = [0.370954, 0.185948, 0.12354]
+normal = [0.0, 0.0, 1.0]
+[[constraint]]
+type = "plane"
+point = [0.370954, 0.185948, 0.12354]
+normal = [0.0, 1.0, 0.0]
+"""
+
+
+def test_a_link_the_motion_does_not_excite_gets_an_excited_links_rate(tmp_path):
+    """solo12's front leg held on a line (two planes, m = 1): the reduced dynamics see the hip
+    abduction's parameters only through rounding (its exchange 1e-17 of the knee's). Its rate
+    from that exchange was 3e16: verify's step check then parted C and reference by 0.2 in theta's
+    increment (rounding, amplified), and the composite gain it set came out 1e-16. It now gets
+    the fastest excited link's rate; a weakly but truly excited link keeps its own."""
+    from codegen.robot import models_dir
+    from harness.compiled.tune import EX_ROUNDING, _scales
+    from harness.oracle.reference import Reference
+    from harness.oracle.trajectory import Trajectory
+    path = tmp_path / "solo.toml"
+    path.write_text(SOLO_FL_LINE.format(
+        urdf=models_dir() / "solo_description" / "robots" / "solo12.urdf"))
+    sp = specmod.load(str(path))
+    mdl = build(sp)
+    ref = Reference(mdl.robot, mdl.surfaces, mdl.part.dep, mdl.part.ind)
+    mbar, ex, kg, lam = _scales(ref, Trajectory(sp, ref))
+    assert ex[0] < EX_ROUNDING * ex.max() < ex[1:].min()
+    g, why = choose(sp, 100.0, 300.0, mbar, ex, kg, lam)
+    assert g["sigma_j"][0] == min(g["sigma_j"][1:]) and "does not excite" in why["sigma_j"]
+    weak = np.array([1e-6, 0.5, 2.0])                  # ur10's spread is 1e-6: a real exchange
+    g, _ = choose(sp, 100.0, 300.0, mbar, weak)
+    assert g["sigma_j"][0] < g["sigma_j"][1] / 1e5

@@ -15,7 +15,9 @@ trajectory (diagonal shaping: a light wrist gets a small gain, a heavy shoulder 
   |X^T dG/dq X|: the Sadegh-Horowitz condition of THEORY 6);
 - the adaptation: link j's rate such that its exchange with s, the eigenvalues of
   Mbar^-1 X^T Y_j Y_j^T X rate_j, stays at A_DT^2 / (n dt^2) (together dt w_a ~ A_DT): the
-  wrist mode of the adaptation issue was this exchange at dt w_a = 0.6;
+  wrist mode of the adaptation issue was this exchange at dt w_a = 0.6; a link the motion
+  does not excite (its exchange rounding, below EX_ROUNDING of the largest) gets the fastest
+  excited link's rate instead of one that divides by rounding;
 - the composite force learning: gamma_f with dt gamma_f |W1|^2_R = COMPOSITE (0.4; the sampled
   update diverges at 2);
 - the force loop: K_f = 1 (deadbeat in the sampled loop, THEORY 9); K_fi kept from the spec
@@ -56,6 +58,7 @@ TRIES = 6
 POINTS = 8             # trajectory points for the inertia and regressor scales
 FD_STEP = 1e-6         # rad, central differences of the gravity torque
 GRAVITY_MARGIN = 2.0   # le-desired: K_p,i >= this x joint i's gravity stiffness
+EX_ROUNDING = 1e-9     # a link's exchange below this x the largest is rounding, not excitation
 
 
 def _scales(ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray,
@@ -94,6 +97,15 @@ def _scales(ref: Reference, traj: Trajectory) -> tuple[np.ndarray, np.ndarray, n
     return mbar, ex, kg, lam
 
 
+def _excited_floor(ex: np.ndarray) -> float:
+    """The smallest exchange of a link the motion excites (above EX_ROUNDING x the largest). A
+    link below it (solo12's hip abduction when a line holds the leg in its plane: 1e-17 of the
+    knee's) is seen only through rounding; at the rate its own exchange gives (3e16 there) the
+    update amplified rounding into O(1) steps, and the composite gain it set was 1e-16."""
+    excited = ex[ex > EX_ROUNDING * float(np.max(ex, initial=0.0))]
+    return float(excited.min()) if excited.size else 1e-12
+
+
 def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray,
            kg: np.ndarray | None = None, lam: float = 1.0) -> tuple[dict, dict]:
     """(gains, reasons): the [gains] table for the rates w_v, w_a (module docstring)."""
@@ -117,11 +129,14 @@ def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray,
             g["K_p"] = [_r(max(p, GRAVITY_MARGIN * k)) for p, k in zip(g["K_p"], kg)]
             why["K_p"] += (f", at least {GRAVITY_MARGIN:g} x the gravity stiffness (le-desired "
                            f"takes gravity at q_d: the Sadegh-Horowitz condition)")
-    rates = (w_a ** 2 / n) / np.maximum(ex, 1e-12)
+    rates = (w_a ** 2 / n) / np.maximum(ex, _excited_floor(ex))
     key = "sigma_j" if spec["controller.scheme"] == "ne" else "Gamma"
     g[key] = [_r(1.0 / x) for x in rates]
     why[key] = (f"one a link: its exchange with s at (dt w_a)^2 / n, dt w_a = {w_a * dt:.3g} "
                 f"(the adaptation's wrist mode diverged at dt w_a = 0.6 with explicit Euler)")
+    if np.any(ex < _excited_floor(ex)):
+        why[key] += ("; links the motion does not excite (exchange at rounding level) at the "
+                     "fastest excited link's rate")
     g["K_f"] = 1.0
     why["K_f"] = "deadbeat in the sampled force loop (stable for 0 < K_f < 2)"
     K_fi = float(np.max(spec.vector("gains.K_fi", len(spec.surfaces))))
