@@ -5,6 +5,7 @@ the physics (energy conservation, static equilibrium) and the two plant formulat
 other."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -139,6 +140,21 @@ def test_true_theta_payload_is_a_point_mass_at_the_contact_point():
     assert relerr(true.G(q) - 1.3 * ref.G(q), -ref.Jh(q).T @ (2.0 * g)) < 1e-12
     with pytest.raises(spec.SpecError, match="plant.mass_scale"):
         true_theta(_spec("panda-plane", mass_scale="[1.0, 2.0]"), ref.robot)
+
+
+def test_true_theta_keeps_a_massless_link_and_refuses_a_scale_that_is_not_positive():
+    """human.urdf's shoulder is three joints with massless links between them: such an arm's
+    plant is the bodies its joints move. It was refused, and the error blamed plant.mass_scale,
+    which the spec did not set."""
+    ref = ref_of("panda-plane")
+    th = ref.robot.theta.copy()
+    th[1] = 0.0
+    true = true_theta(_spec("panda-plane", mass_scale=1.2),
+                      dataclasses.replace(ref.robot, theta=th)).reshape(-1, 10)
+    assert np.all(true[1] == 0.0) and relerr(true[2], 1.2 * th[2]) < 1e-15
+    for bad in ("0.0", "-1.0"):
+        with pytest.raises(spec.SpecError, match="plant.mass_scale: .*must be positive"):
+            true_theta(_spec("panda-plane", mass_scale=bad), ref.robot)
 
 
 # --- Plant: the two formulations ----------------------------------------------------------------

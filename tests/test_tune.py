@@ -6,9 +6,11 @@ from __future__ import annotations
 import tomllib
 
 import numpy as np
+import pytest
 
 from codegen import spec as specmod
 from codegen import stability
+from codegen.errors import SpecError
 from codegen.model import build
 from harness.cli import main
 from harness.compiled.generate import sample_desired
@@ -114,3 +116,21 @@ def test_a_link_the_motion_does_not_excite_gets_an_excited_links_rate(tmp_path):
     weak = np.array([1e-6, 0.5, 2.0])                  # ur10's spread is 1e-6: a real exchange
     g, _ = choose(sp, 100.0, 300.0, mbar, weak)
     assert g["sigma_j"][0] < g["sigma_j"][1] / 1e5
+
+
+@pytest.mark.parametrize("radii, hint", [((1.002, 1.004, 1.005, 1.005, 1.006, 1.006),
+                                          "smaller gains did not help"),
+                                         ((1.3, 1.2, 1.1, 1.05, 1.02, 1.01),
+                                          "raise controller.rate")])
+def test_tune_says_what_to_change_when_it_finds_no_gains(monkeypatch, radii, hint):
+    """A mode that smaller gains make no better (pr2's arm that cannot hold itself, human.urdf's
+    shoulder 10 degrees from gimbal lock: 1.0031 -> 1.0062) is not one a faster rate removes;
+    one that shrinks with the gains but not enough is."""
+    from harness.compiled import tune as tune_mod
+    left = list(radii)
+    monkeypatch.setattr(tune_mod.stability, "check", lambda *a, **k: stability.Result(
+        left.pop(0), 1.0, "dq2", 1.0 + 0j, 1e-3, np.ones(1), np.zeros(1)))
+    with pytest.raises(SpecError, match=hint) as err:
+        tune_mod.tune(specmod.load("planar3-line").with_overrides(["trajectory.duration=1.0"]),
+                      progress=lambda line: None)
+    assert not left and not str(err.value).startswith("ahc tune")

@@ -174,6 +174,7 @@ def tune(spec, progress=print) -> tuple[object, dict, stability.Result]:
     mbar, ex, kg, lam = _scales(ref, traj)
     rate = spec["controller.rate"]
     w_v, w_a = V_DT * rate, A_DT * rate
+    radii = []
     for attempt in range(TRIES):
         gains, why = choose(spec, w_v, w_a, mbar, ex, kg, lam)
         # the composite force learning, scaled to these adaptation rates
@@ -189,9 +190,20 @@ def tune(spec, progress=print) -> tuple[object, dict, stability.Result]:
         if res.radius < 1.0 and not (res.frequency > stability.OSCILLATING_HZ
                                       and res.radius >= 1.0 - MARGIN):
             return cand, why, res
+        radii.append(res.radius)
         w_v, w_a = SHRINK * w_v, SHRINK * w_a
-    raise SpecError(f"ahc tune: no gains found that keep the sampled loop stable at "
-                    f"{rate:g} Hz after {TRIES} tries ({res.line()}); raise controller.rate")
+    if radii[-1] >= radii[0]:
+        # a mode the gains do not set: the arm or the task (pr2's arm that cannot hold itself,
+        # human.urdf's shoulder near gimbal lock), which neither smaller gains nor a faster rate
+        # remove
+        hint = (f"smaller gains did not help (radius {radii[0]:.6f} -> {radii[-1]:.6f}), so "
+                f"the gains do not set that mode: look at the arm and the task near t = "
+                f"{res.t:.3f} s (a configuration close to a singularity, an effort the arm "
+                f"cannot give)")
+    else:
+        hint = "raise controller.rate"
+    raise SpecError(f"no gains found that keep the sampled loop stable at "
+                    f"{rate:g} Hz after {TRIES} tries ({res.line()}); {hint}")
 
 
 # --- TOML out ---------------------------------------------------------------------------------
@@ -246,11 +258,6 @@ def command(args) -> int:
         raise SpecError(f"-o {args.output!r}: {str(out.parent)!r} is not a directory")
     spec = spec_mod.load(args.spec).with_overrides(args.set)
     print(f"tuning {spec.name} at {spec['controller.rate']:g} Hz ({spec['controller.scheme']})")
-    tuned, why, res = tune(spec)
-    gains = tuned.raw["gains"]
-    for k, v in gains.items():
-        print(f"  gains.{k} = {_value(v)}: {why.get(k, 'from the spec')}")
-    print(f"  {res.line()}")
     plant = Plant.from_spec(spec)
     share, joint = holding_share(plant.ref_true, np.asarray(spec["robot.nominal_q"], float),
                                  np.full(plant.r, limits.desired_force_range(spec)[1]))
@@ -259,6 +266,11 @@ def command(args) -> int:
               f"largest desired force, takes {share:.0%} of joint {joint}'s URDF effort limit "
               f"with the spec's plant masses (plant.mass_scale, plant.payload_mass); the torque "
               f"will saturate", file=sys.stderr)
+    tuned, why, res = tune(spec)
+    gains = tuned.raw["gains"]
+    for k, v in gains.items():
+        print(f"  gains.{k} = {_value(v)}: {why.get(k, 'from the spec')}")
+    print(f"  {res.line()}")
     text = (f"# Tuned by `ahc tune` from {spec.source}: the gains below, each with the reason it "
             f"was chosen;\n# the design-time check: {res.line()}.\n"
             + to_toml(tuned.raw, {f"gains.{k}": v for k, v in why.items()}))

@@ -128,7 +128,7 @@ def _inertial(th: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     m, h = float(th[0]), np.asarray(th[1:4], float)
     Ixx, Ixy, Iyy, Ixz, Iyz, Izz = th[4:10]
     I_o = np.array([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]])
-    c = h / m
+    c = h / m if m > 0 else np.zeros(3)      # massless: the caller refuses it by name
     I_c = I_o - m * (float(c @ c) * np.eye(3) - np.outer(c, c))   # parallel axis theorem
     return m, c, np.array([I_c[0, 0], I_c[1, 1], I_c[2, 2], I_c[0, 1], I_c[0, 2], I_c[1, 2]])
 
