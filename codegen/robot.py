@@ -83,6 +83,14 @@ class Robot:
                 out[jm.idx_q] = q[i]
         return out
 
+    def inertia_conditions(self, qs: np.ndarray) -> np.ndarray:
+        """(N,) the condition number of the joint-space inertia M(q) (URDF parameters) at each
+        row of qs (N, n): how close each configuration is to one that moves no mass."""
+        data = self.pin_model.createData()
+        Ms = np.array([pin.crba(self.pin_model, data, self.pin_q(q)) for q in qs])
+        lam = np.linalg.eigvalsh(Ms, UPLO="U")         # crba fills the upper triangle
+        return lam[:, -1] / np.maximum(lam[:, 0], 1e-300)
+
     def theta_vector(self) -> np.ndarray:
         """(10 n,) URDF parameters, stacked link by link."""
         return self.theta.reshape(-1).copy()

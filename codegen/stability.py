@@ -207,7 +207,11 @@ class Check:
         ns = 2 * m
         big = np.zeros((ns + n, ns + n))
         big[:ns, :ns], big[:ns, ns:] = A, B
-        E = expm(big * self.dt)
+        with np.errstate(over="ignore", invalid="ignore"):
+            E = expm(big * self.dt)
+        if not np.all(np.isfinite(E)):    # finite A whose period overflows: M near singular
+            raise SpecError("the sampled plant is not finite there (its inertia is close to "
+                            "singular on the desired trajectory)")
         Ad, Bd = E[:ns, :ns], E[:ns, ns:]
         T = np.zeros((xi.size, xi.size))
         T[:ns] = Bd @ J_tau
@@ -243,13 +247,24 @@ class Check:
         return float(np.abs(lam[k])), max(weight, key=weight.get), complex(lam[k])
 
 
+def least_conditioned(model: Model, q_d: np.ndarray) -> int:
+    """The sample of the desired motion where the arm's inertia M(q) is closest to singular
+    (its largest condition number), a point `check` adds to its evenly spaced ones. A loop can
+    fail within tens of ms of such a point and be sound elsewhere: human.urdf's shoulder, three
+    joints with massless links between them, passes gimbal lock at t = 1.404 s (M's condition
+    2e12), and its loop diverged at 1.13 s while the radius at the points 0.909 s apart was
+    0.99999."""
+    return int(np.argmax(model.robot.inertia_conditions(q_d)))
+
+
 def check(model: Model, desired, points: int = POINTS, explicit: bool = False) -> Result:
     """The worst spectral radius along `desired` (codegen.emit.Desired at the control rate; the
     full desired state q_d, dq_d and, for le-desired, the table rows are needed). explicit:
     the explicit Euler rule instead of the generated one (docs only)."""
     chk = Check(model, explicit)
     N = len(desired)
-    idx = np.unique(np.linspace(0, N - 1, points).round().astype(int))
+    idx = np.unique(np.append(np.linspace(0, N - 1, points).round().astype(int),
+                              least_conditioned(model, desired.q_d)))
     row_fn = laws.table_regressor(model) if chk.table_sp else None
 
     def at(i: int):

@@ -156,3 +156,43 @@ def test_a_non_finite_linearisation_is_a_one_line_error(monkeypatch):
     with pytest.raises(SpecError, match=r"^stability check at t = 0\.000 s: the "
                                                    r"linearised closed loop is not finite"):
         stability.check(mdl, des, points=3)
+
+
+HUMAN_RARM_SPHERE = """
+name = "human_rarm"
+[robot]
+urdf = "{urdf}"
+locked_joints = {{ {locked} }}
+frame = "right_hand"
+nominal_q = [-0.996, 1.748, 1.64, 1.894, 1.657, -0.207, 0.068]
+[constraint]
+type = "sphere"
+center = [-0.199175, 0.212222, 0.13981]
+radius = 0.3
+[controller]
+scheme = "ne"
+"""
+
+
+def test_the_check_looks_where_the_arms_inertia_is_closest_to_singular(tmp_path, capsys):
+    """human.urdf's right shoulder is three joints with massless links between them; this task
+    takes it through gimbal lock at t = 1.404 s (M's condition 2e12). At the evenly spaced points
+    (0.909 s apart) the radius was 0.99999, tune passed, and the loop diverged at 1.13 s. The
+    check adds the least-conditioned sample, where the sampled plant overflows: a one-line
+    refusal naming the time."""
+    import pinocchio as pin
+    from codegen.robot import models_dir
+    urdf = models_dir() / "human_description" / "robots" / "human.urdf"
+    arm = ("right_shoulder", "right_elbow", "right_wrist")
+    locked = ", ".join(f"{j} = 0.0" for j in pin.buildModelFromUrdf(str(urdf)).names[1:]
+                       if not j.startswith(arm))
+    path = tmp_path / "human.toml"
+    path.write_text(HUMAN_RARM_SPHERE.format(urdf=urdf, locked=locked))
+    mdl = build(specmod.load(str(path)))
+    des = sample_desired(mdl)
+    assert stability.least_conditioned(mdl, des.q_d) == 1404
+    assert main(["tune", str(path), "-o", str(tmp_path / "tuned.toml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "stability check at t = 1.404 s" in err[0] \
+        and "inertia is close to singular" in err[0]
+    assert not (tmp_path / "tuned.toml").exists()
