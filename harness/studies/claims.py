@@ -458,7 +458,8 @@ def write_beyond(add, b: dict) -> None:
     add("")
     add("**The linearised sampled loop** (`codegen/stability.py`, the design-time check of "
         "`ahc generate-c`): the generated step itself and the nominal plant held over the "
-        "period, at 40 points of panda-plane's trajectory (paper's law, spec rates "
+        "period, at 40 points of panda-plane's trajectory and where its inertia is least "
+        "well conditioned (paper's law, spec rates "
         "sigma_j = 0.05, 1 kHz):")
     add("")
     add("| rule | spectral radius, smallest over the points | largest | its mode |")
