@@ -212,8 +212,12 @@ def check_inertials(path: Path, locked=()) -> None:
                             f"most the sum of the other two")
 
 
-def _joint_kind(jm) -> tuple[str, np.ndarray, bool]:
+def _joint_kind(jm, jname: str) -> tuple[str, np.ndarray, bool]:
     name = jm.shortname()
+    if jm.nv > 1:       # floating, planar, spherical: robot.locked_joints cannot hold them
+        raise SpecError(f"robot.urdf: joint {jname!r} is a {jm.nv}-DOF joint ({name}); ahc "
+                        f"takes single-axis joints and cannot lock a multi-axis one: give a URDF "
+                        f"without it (a floating base: the arm fixed at its root link)")
     if name in _REVOLUTE:
         return "revolute", _AXES[_REVOLUTE[name]], name.startswith("JointModelRUB")
     if name in _PRISMATIC:
@@ -303,8 +307,10 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
                                 f"its limits [{lo:g}, {hi:g}]")
             q_ref[jm.idx_q] = value
         else:
-            raise SpecError(f"spec field robot.locked_joints: joint {jname!r} is not a "
-                            f"single-axis joint")
+            raise SpecError(f"spec field robot.locked_joints: joint {jname!r} is a "
+                            f"{jm.nv}-DOF joint ({jm.shortname()}); only single-axis joints "
+                            f"lock: give a URDF without it (a floating base: the arm fixed at "
+                            f"its root link)")
         lock_ids.append(jid)
     _rename_shared_joint_frames(full, lock_ids)
     model = pin.buildReducedModel(full, sorted(lock_ids), q_ref) if lock_ids else full
@@ -320,8 +326,8 @@ def load_robot(urdf: str, locked_joints: dict, frame: str, offset,
                             f"from {at}; lock the joints of the branch the task does not use "
                             f"with robot.locked_joints")
     kinds, axes, cont = [], [], []
-    for jm in model.joints[1:]:
-        k, ax, c = _joint_kind(jm)
+    for jm, jname in zip(model.joints[1:], model.names[1:]):
+        k, ax, c = _joint_kind(jm, jname)
         kinds.append(k), axes.append(ax), cont.append(c)
     fr = model.frames[_frame_id(model, frame, path)]
     if fr.parentJoint == 0:

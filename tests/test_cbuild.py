@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from codegen.emit import EXAMPLES
 from codegen.model import build as build_model
 from codegen.spec import parse
-from harness.compiled.build import CFLAGS, SANITIZE, cached_build, read_manifest
+from harness.compiled.build import CFLAGS, SANITIZE, build, cached_build, read_manifest
 from harness.compiled.cload import CLibrary
 from harness.compiled.generate import example_dir
 from harness.oracle.reference import Reference
@@ -181,6 +181,17 @@ def test_clang_compiles_warning_free(sources, cache):
         pytest.skip("clang is not installed")
     for d in ("planar3_line_ne", "planar3_line_le_desired"):
         cached_build(sources[d], cache, cc="clang")
+
+
+def test_a_clang_build_leaves_no_gcc_report_behind(sources, tmp_path):
+    """clang has no -fcallgraph-info, so its build writes no report.json; one left in the same
+    build directory by a gcc build read as this build's sizes and stack (`ahc build` printed
+    it). gcc stands in for clang's side: a sanitized build does not account either."""
+    src, out = sources["planar3_line_ne"], tmp_path / "build"
+    build(src, out)
+    assert (out / "report.json").is_file()
+    build(src, out, sanitize=True)
+    assert not (out / "report.json").exists() and not list(out.glob("*.su"))
 
 
 def _exported_output(tmp_path, stem, c, h, main_c, cc="gcc"):

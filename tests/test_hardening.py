@@ -676,3 +676,18 @@ def test_a_prismatic_joints_effort_is_in_newtons():
         lim.check(0.0, tau=np.array([11.0 * EFFORT_FACTOR, 0.0]))
     with pytest.raises(Diverged, match=r"joint elbow above .* limit of 20 N m\)$"):
         lim.check(0.0, tau=np.array([0.0, 21.0 * EFFORT_FACTOR]))
+
+
+@pytest.mark.parametrize("kind, dof", [("floating", 6), ("planar", 3)])
+def test_a_multi_axis_root_joint_is_refused_with_advice_that_works(tmp_path, kind, dof):
+    """solo12 with its floating root joint: the advice was to lock it, and locking it then said
+    only that it 'is not a single-axis joint'. Neither can be done; the URDF must drop it."""
+    urdf = tmp_path / "floating.urdf"
+    urdf.write_text(PLANAR3_URDF.replace(
+        '<link name="base"/>', '<link name="world"/><link name="base"/>'
+        f'<joint name="root_joint" type="{kind}"><parent link="world"/><child link="base"/>'
+        '<axis xyz="0 0 1"/></joint>', 1))
+    for locked, words in (({}, "robot.urdf: joint 'root_joint' is a"),
+                          ({"root_joint": 0.0}, "robot.locked_joints: joint 'root_joint' is a")):
+        with pytest.raises(SpecError, match=f"{words} {dof}-DOF joint.*give a URDF without it"):
+            load_robot(str(urdf), locked, "tip", [0.0, 0.0, 0.0])

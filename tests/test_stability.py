@@ -196,3 +196,6 @@ def test_the_check_looks_where_the_arms_inertia_is_closest_to_singular(tmp_path,
     assert len(err) == 1 and "stability check at t = 1.404 s" in err[0] \
         and "inertia is close to singular" in err[0]
     assert not (tmp_path / "tuned.toml").exists()
+    assert main(["model", str(path)]) == 0          # the model still prints, the check says why
+    assert "sampled closed loop: not checked: stability check at t = 1.404 s" in \
+        capsys.readouterr().out

@@ -134,8 +134,10 @@ def test_surface_path_is_a_straight_stroke_on_the_surface(name):
         u.append((p - p0) @ d)
     reach = [(tr.on_surface(p0 + a * d) - p0) @ d for a in (0.08, -0.08)]   # < 0.08 on a sphere
     assert max(u) == pytest.approx(reach[0], rel=1e-3) and min(u) == pytest.approx(reach[1], rel=1e-3)
-    with pytest.raises(SpecError, match="trajectory.path"):
+    with pytest.raises(SpecError, match="trajectory.path: the direction is"):
         traj_of(name, *PATH, "trajectory.path=[0.0, 0.0, 1.0]")
+    with pytest.raises(SpecError, match="trajectory.path: must not be the zero vector"):
+        traj_of(name, *PATH, "trajectory.path=[0.0, 0.0, 0.0]")
 
 
 def test_check_trajectory_accepts_builtins_and_rejects_limits_and_conditioning():

@@ -4,6 +4,7 @@ the arrays to codegen.emit, which never imports the harness."""
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import os
 import pickle
@@ -194,12 +195,23 @@ def gains_of(mode: str) -> str:
             "z": "gains.K_fi", "comp": "gains.gamma_f, gains.a_f"}.get(mode, "the gains")
 
 
+@functools.cache
+def _codegen_digest() -> str:
+    """A hash of codegen's sources: the verdict depends on the law and the check, and one cached
+    by an older version of either must not pass for today's (the tool's version number did not
+    move when the check began to look at the least-conditioned sample)."""
+    h = hashlib.sha256()
+    for path in sorted(Path(stability.__file__).parent.rglob("*.py")):
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def cached_check(model: Model, desired: Desired) -> stability.Result:
     """stability.check, from the cache when this spec (its fields, the robot's numbers: a URDF
-    may change under the same text, tool and CasADi versions) was checked before: the check
-    costs seconds for a 7-axis arm."""
+    may change under the same text, the tool's code and CasADi's version) was checked before:
+    the check costs seconds for a 7-axis arm."""
     key = hashlib.sha256(f"{model.spec.digest}|{model.robot.digest()}|{__version__}|"
-                         f"{ca.__version__}".encode()).hexdigest()[:20]
+                         f"{_codegen_digest()}|{ca.__version__}".encode()).hexdigest()[:20]
     path = STABILITY_CACHE / f"{key}.pkl"
     if path.is_file():
         try:

@@ -132,8 +132,10 @@ class Trajectory:
         Q, _ = np.linalg.qr(N.T, mode="complete")           # columns r.. span the tangent space
         T = Q[:, ref.r:]
         d_norm = np.linalg.norm(d)
+        if d_norm == 0.0:
+            raise SpecError("spec field trajectory.path: must not be the zero vector")
         d = T @ (T.T @ d)
-        if d_norm == 0.0 or np.linalg.norm(d) < 0.1 * d_norm:
+        if np.linalg.norm(d) < 0.1 * d_norm:
             raise SpecError("spec field trajectory.path: the direction is (nearly) normal to the "
                             "surface at the nominal contact point; give a tangent direction")
         self.path_point, self.path_dir = p0, d / np.linalg.norm(d)
