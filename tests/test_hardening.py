@@ -568,6 +568,20 @@ def test_a_rejected_sample_stops_the_run_and_is_not_called_divergence():
     assert "diverged" not in line and "sample rejected" in line
 
 
+def test_a_divergence_says_what_crossed_which_bound():
+    """human.urdf's loop through gimbal lock stopped with 'diverged at t = 1.1330 s (dq)' and
+    diverged_reason '-': now the value and the bound it crossed."""
+    import numpy as np
+
+    from harness.sim import simulate
+    with pytest.raises(simulate.Diverged) as div:
+        simulate.check_bounds(1.133, q=np.zeros(2), dq=np.array([0.1, -2.5e3]))
+    assert div.value.quantity == "dq" and str(div.value) == (
+        "diverged at t = 1.1330 s (dq: |dq| reached 2.5e+03, above the divergence bound 1000)")
+    with pytest.raises(simulate.Diverged, match=r"\(tau: not finite\)"):
+        simulate.check_bounds(0.0, tau=np.array([np.nan]))
+
+
 def test_pulling_and_unphysical_values_are_divergence(capsys):
     """A force loop just past its boundary (K_f = 2.02) swings to +-100 N and pulls on the
     surface within 0.5 s; the bounds of 1e6 N and 1e5 N m never saw it."""

@@ -121,7 +121,9 @@ def check_bounds(t: float, **values) -> None:
         a = np.abs(np.asarray(v, float))
         worst = float(np.max(a)) if a.size else 0.0
         if not math.isfinite(worst) or worst > DIVERGENCE_BOUNDS[name]:
-            raise Diverged(t, name, worst)
+            raise Diverged(t, name, worst, "not finite" if not math.isfinite(worst) else
+                           f"|{name}| reached {worst:.3g}, above the divergence bound "
+                           f"{DIVERGENCE_BOUNDS[name]:g}")
 
 
 @dataclass(frozen=True)
