@@ -69,8 +69,9 @@ def _model(args) -> int:
                f"stages, {fl['update']} in the C update, {fl['table_products']} in the table "
                f"products)")
     # the design-time check generate-c applies (codegen.stability)
+    desired = sample_desired(mdl)     # a trajectory it refuses refuses the spec
     try:
-        out.append(f"  {cached_check(mdl, sample_desired(mdl)).line()}")
+        out.append(f"  {cached_check(mdl, desired).line()}")
     except SpecError as e:        # the model is still worth printing: the check says where
         out.append(f"  sampled closed loop: not checked: {e}")
     print("\n".join(out))
