@@ -117,8 +117,9 @@ def build(directory: str | Path, build_dir: str | Path | None = None, cc: str = 
     stems = library_stems(name)
     account = not sanitize and _gcc(cc)      # clang has no -fcallgraph-info
     if not account:   # an earlier gcc build's report is not this build's
-        for stale in [out / "report.json", *(out / f"{t}.{x}" for t in stems for x in ("su", "ci"))]:
-            stale.unlink(missing_ok=True)
+        (out / "report.json").unlink(missing_ok=True)
+        for stale in [*out.glob("*.su"), *out.glob("*.ci")]:
+            stale.unlink()
     objs = []
     for stem in stems:
         obj = out / f"{stem}.o"

@@ -129,12 +129,13 @@ def choose(spec, w_v: float, w_a: float, mbar: np.ndarray, ex: np.ndarray,
             g["K_p"] = [_r(max(p, GRAVITY_MARGIN * k)) for p, k in zip(g["K_p"], kg)]
             why["K_p"] += (f", at least {GRAVITY_MARGIN:g} x the gravity stiffness (le-desired "
                            f"takes gravity at q_d: the Sadegh-Horowitz condition)")
-    rates = (w_a ** 2 / n) / np.maximum(ex, _excited_floor(ex))
+    floor = _excited_floor(ex)
+    rates = (w_a ** 2 / n) / np.maximum(ex, floor)
     key = "sigma_j" if spec["controller.scheme"] == "ne" else "Gamma"
     g[key] = [_r(1.0 / x) for x in rates]
     why[key] = (f"one a link: its exchange with s at (dt w_a)^2 / n, dt w_a = {w_a * dt:.3g} "
                 f"(the adaptation's wrist mode diverged at dt w_a = 0.6 with explicit Euler)")
-    if np.any(ex < _excited_floor(ex)):
+    if np.any(ex < floor):
         why[key] += ("; links the motion does not excite (exchange at rounding level) at the "
                      "fastest excited link's rate")
     g["K_f"] = 1.0

@@ -43,7 +43,7 @@ def true_theta(spec: Spec, robot: Robot) -> np.ndarray:
     payload point mass on the contact link."""
     scale = spec.vector("plant.mass_scale", robot.n)
     if np.any(scale <= 0):
-        raise SpecError(f"spec field plant.mass_scale: {_listed(scale)}; each link's scale "
+        raise SpecError(f"spec field plant.mass_scale: {scale.min():g}; each link's scale "
                         f"must be positive")
     # a massless URDF link stays massless (human.urdf's shoulder is three joints, two of them
     # between massless links): the plant's inertia is that of the bodies the joints move
@@ -53,10 +53,6 @@ def true_theta(spec: Spec, robot: Robot) -> np.ndarray:
         c = robot.contact_p + robot.contact_R @ np.asarray(spec["plant.payload_com"], float)
         th[robot.contact_joint] += pin.Inertia(mp, c, np.zeros((3, 3))).toDynamicParameters()
     return th.reshape(-1)
-
-
-def _listed(x: np.ndarray) -> str:
-    return ", ".join(f"{v:g}" for v in x) if len(set(x.tolist())) > 1 else f"{x[0]:g}"
 
 
 HOLDING_WARN = 0.9     # simulate and tune warn above this share of an effort limit
