@@ -279,7 +279,9 @@ def check_limits(robot, t: np.ndarray, q: np.ndarray, dq: np.ndarray) -> None:
 def off_surface(t: float) -> SpecError:
     """The error for a desired q2 with no point on the surface at time t."""
     return SpecError(f"spec field trajectory: at t = {t:.3f} s the desired q2 has no point on "
-                     f"the surface (Omega fails); reduce trajectory.amplitude")
+                     f"the surface (Omega fails); reduce trajectory.amplitude, or name in "
+                     f"partition.dependent joints that move the contact point more along the "
+                     f"surface normal")
 
 
 def check_trajectory(spec: Spec, ref: Reference, traj: Trajectory, dt: float | None = None) -> None:
