@@ -278,3 +278,17 @@ def test_vectorised_sampling_is_the_per_sample_trajectory(example, sets):
         want = np.array([r[key] for r in rows]).reshape(len(des), -1)
         np.testing.assert_allclose(getattr(des, attr), want, rtol=0, atol=1e-13, err_msg=key)
     assert sample_desired(mdl, 0.4) is des          # cached by spec hash and duration
+
+
+def test_generate_c_warns_that_the_papers_update_is_not_for_an_arm_left_running(tmp_path,
+                                                                                capsys):
+    """120 s of sensor noise on alex's arm: the gradient update's estimates drifted (position
+    RMS 5.6 x over the run) and 0.05 N m s/rad of unmodelled friction made it diverge in 1 s;
+    the physical update held on nine arms. generate-c says so once, and only for gradient."""
+    for adaptation, warned in (("gradient", True), ("physical", False)):
+        assert main(["generate-c", "planar3-line", "-o", str(tmp_path / adaptation), "--set",
+                     f'controller.adaptation="{adaptation}"', "--set",
+                     "trajectory.duration=1.0"]) == 0
+        err = capsys.readouterr().err
+        assert ('"gradient" is the paper\'s law' in err) == warned
+        assert err.count("\n") == int(warned)

@@ -168,6 +168,11 @@ def command(args) -> int:
         return des
     path = generate_c(model, out, desired, root=root, max_table_mb=args.max_table_mb)
     print(f"wrote {path}")
+    if sp["controller.adaptation"] == "gradient":   # long noisy runs: README, "physical"
+        print("ahc generate-c: warning: controller.adaptation = \"gradient\" is the paper's "
+              "law, whose estimates nothing holds: under sensor noise they drift, and "
+              "unmodelled friction can make the loop diverge; \"physical\" is for an arm left "
+              "running", file=sys.stderr)
     return 0
 
 
