@@ -42,6 +42,13 @@ def robots() -> dict[str, Robot]:
     return {name: example_robot(name) for name in ROBOT_NAMES}
 
 
+def locked_except(urdf, keep: tuple[str, ...]) -> str:
+    """A TOML inline table's body locking at 0 every joint of urdf whose name does not start
+    with one of keep: one arm (or leg) of a whole robot."""
+    return ", ".join(f"{j} = 0.0" for j in pin.buildModelFromUrdf(str(urdf)).names[1:]
+                     if not j.startswith(keep))
+
+
 def relerr(a, b) -> float:
     """||a - b|| / ||b|| (Frobenius), b the oracle; absolute when b is zero."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)

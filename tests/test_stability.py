@@ -8,6 +8,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from conftest import locked_except
 
 from codegen import laws, stability
 from codegen.errors import SpecError
@@ -180,14 +181,11 @@ def test_the_check_looks_where_the_arms_inertia_is_closest_to_singular(tmp_path,
     (0.909 s apart) the radius was 0.99999, tune passed, and the loop diverged at 1.13 s. The
     check adds the least-conditioned sample, where the sampled plant overflows: a one-line
     refusal naming the time."""
-    import pinocchio as pin
     from codegen.robot import models_dir
     urdf = models_dir() / "human_description" / "robots" / "human.urdf"
-    arm = ("right_shoulder", "right_elbow", "right_wrist")
-    locked = ", ".join(f"{j} = 0.0" for j in pin.buildModelFromUrdf(str(urdf)).names[1:]
-                       if not j.startswith(arm))
     path = tmp_path / "human.toml"
-    path.write_text(HUMAN_RARM_SPHERE.format(urdf=urdf, locked=locked))
+    path.write_text(HUMAN_RARM_SPHERE.format(urdf=urdf, locked=locked_except(
+        urdf, ("right_shoulder", "right_elbow", "right_wrist"))))
     mdl = build(specmod.load(str(path)))
     des = sample_desired(mdl)
     assert stability.least_conditioned(mdl, des.q_d) == 1404

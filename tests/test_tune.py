@@ -7,6 +7,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from conftest import locked_except
 
 from codegen import spec as specmod
 from codegen import stability
@@ -79,7 +80,7 @@ SOLO_FL_LINE = """
 name = "solo_fl_line"
 [robot]
 urdf = "{urdf}"
-locked_joints = {{ FR_HAA = 0.0, FR_HFE = 0.0, FR_KFE = 0.0, HL_HAA = 0.0, HL_HFE = 0.0, HL_KFE = 0.0, HR_HAA = 0.0, HR_HFE = 0.0, HR_KFE = 0.0 }}
+locked_joints = {{ {locked} }}
 frame = "FL_FOOT"
 nominal_q = [-0.287, -1.491, -1.545]
 [[constraint]]
@@ -103,9 +104,9 @@ def test_a_link_the_motion_does_not_excite_gets_an_excited_links_rate(tmp_path):
     from harness.compiled.tune import EX_ROUNDING, _scales
     from harness.oracle.reference import Reference
     from harness.oracle.trajectory import Trajectory
+    urdf = models_dir() / "solo_description" / "robots" / "solo12.urdf"
     path = tmp_path / "solo.toml"
-    path.write_text(SOLO_FL_LINE.format(
-        urdf=models_dir() / "solo_description" / "robots" / "solo12.urdf"))
+    path.write_text(SOLO_FL_LINE.format(urdf=urdf, locked=locked_except(urdf, ("FL_",))))
     sp = specmod.load(str(path))
     mdl = build(sp)
     ref = Reference(mdl.robot, mdl.surfaces, mdl.part.dep, mdl.part.ind)
